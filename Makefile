@@ -1,0 +1,38 @@
+# fgslam: every target installs first, so `make demo` and `make test` work on a fresh machine.
+VENV    ?= .venv
+PY      := $(VENV)/bin/python
+PIP     := $(PY) -m pip
+STAMP   := $(VENV)/.installed
+PYTHON  ?= $(shell command -v python3.11 || command -v python3)
+SUDO    := $(shell [ "$$(id -u)" = 0 ] || echo sudo)
+EXTRAS  ?= dev,models
+
+.PHONY: install test test-slow demo bench clean
+
+install: $(STAMP)
+
+# torch is pinned to the CPU build before anything else can pull a CUDA build of several GB.
+$(STAMP): pyproject.toml Makefile
+	@ldconfig -p | grep -q 'libusb-1.0.so.0' || { $(SUDO) apt-get update -qq && $(SUDO) apt-get install -y -qq libusb-1.0-0; }
+	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
+	$(PIP) install -q --upgrade pip
+	$(PIP) install -q torch==2.13.0
+	$(PIP) install -q -e '.[$(EXTRAS)]'
+	@touch $(STAMP)
+
+test: install
+	$(PY) -m pytest -q
+
+test-slow: install
+	$(PY) -m pytest -q -m slow
+
+demo: install
+	$(VENV)/bin/fgslam demo
+
+bench: install
+	$(PIP) install -q -e '.[$(EXTRAS),bench]'
+	$(PY) bench/factors.py
+	$(PY) bench/rasterizer.py
+
+clean:
+	rm -rf $(VENV) .pytest_cache build *.egg-info

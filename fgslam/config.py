@@ -1,0 +1,116 @@
+"""Configuration: `configs/base.yaml` + one dataset file + CLI `key=value` overrides.
+
+The base file is the schema: every settable key appears there, with a value whose type the
+overrides must match (null in the base admits any type). Unknown keys, in a file or on the command
+line, are an error that names the key, so a typo never silently falls back to a default.
+"""
+from __future__ import annotations
+
+import copy
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+CONFIG_DIR = Path(__file__).resolve().parents[1] / "configs"
+
+
+class ConfigError(ValueError):
+    """A config file or override that does not fit the schema (message names the key)."""
+
+
+def _read_yaml(path: Path) -> dict:
+    if not path.is_file():
+        raise ConfigError(f"config file not found: {path}")
+    try:
+        data = yaml.safe_load(path.read_text()) or {}
+    except yaml.YAMLError as exc:
+        raise ConfigError(f"{path}: not valid YAML ({exc})") from None
+    if not isinstance(data, dict):
+        raise ConfigError(f"{path}: expected a mapping at the top level, got {type(data).__name__}")
+    return data
+
+
+def _check_type(key: str, value: Any, reference: Any, origin: str) -> Any:
+    """Return `value` if it may replace `reference`; ints widen to floats."""
+    if reference is None or value is None:
+        return value
+    if isinstance(reference, bool):
+        if not isinstance(value, bool):
+            raise ConfigError(f"{origin}: {key} expects true/false, got {value!r}")
+        return value
+    if isinstance(reference, float) and isinstance(value, int) and not isinstance(value, bool):
+        return float(value)
+    if isinstance(reference, int) and isinstance(value, bool):
+        raise ConfigError(f"{origin}: {key} expects an integer, got {value!r}")
+    if isinstance(reference, (list, tuple)) and isinstance(value, (list, tuple)):
+        return list(value)
+    if not isinstance(value, type(reference)):
+        raise ConfigError(
+            f"{origin}: {key} expects {type(reference).__name__} (like {reference!r}), got {value!r}")
+    return value
+
+
+def merge(base: dict, update: dict, origin: str, prefix: str = "") -> dict:
+    """Deep-merge `update` into a copy of `base`, refusing keys the base does not define."""
+    out = copy.deepcopy(base)
+    for key, value in update.items():
+        full = f"{prefix}{key}"
+        if key not in base:
+            known = ", ".join(sorted(base)) or "none"
+            raise ConfigError(f"{origin}: unknown key '{full}' (known here: {known})")
+        if isinstance(base[key], dict):
+            if not isinstance(value, dict):
+                raise ConfigError(f"{origin}: {full} is a section, got {value!r}")
+            out[key] = merge(base[key], value, origin, full + ".")
+        else:
+            out[key] = _check_type(full, value, base[key], origin)
+    return out
+
+
+def parse_override(text: str) -> tuple[list[str], Any]:
+    """Split `a.b.c=value` into (['a','b','c'], YAML-parsed value)."""
+    if "=" not in text:
+        raise ConfigError(f"override '{text}': expected key=value")
+    key, raw = text.split("=", 1)
+    if not key:
+        raise ConfigError(f"override '{text}': empty key")
+    try:
+        value = yaml.safe_load(raw) if raw.strip() else None
+    except yaml.YAMLError:
+        value = raw
+    return key.split("."), value
+
+
+def nested(path: list[str], value: Any) -> dict:
+    out: Any = value
+    for part in reversed(path):
+        out = {part: out}
+    return out
+
+
+def load_config(config: str | Path | None = None, overrides: list[str] | tuple[str, ...] = (),
+                base: str | Path | None = None) -> dict:
+    """Resolve base + dataset config + overrides into one plain dict."""
+    base_path = Path(base) if base else CONFIG_DIR / "base.yaml"
+    cfg = _read_yaml(base_path)
+    if config is not None:
+        path = Path(config)
+        if path.resolve() != base_path.resolve():
+            cfg = merge(cfg, _read_yaml(path), str(path))
+    for text in overrides:
+        keys, value = parse_override(text)
+        cfg = merge(cfg, nested(keys, value), f"override '{text}'")
+    return cfg
+
+
+def get(cfg: dict, dotted: str) -> Any:
+    """Read `a.b.c` from a nested config."""
+    node: Any = cfg
+    for part in dotted.split("."):
+        node = node[part]
+    return node
+
+
+def dump(cfg: dict) -> str:
+    return yaml.safe_dump(cfg, sort_keys=False)
