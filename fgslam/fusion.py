@@ -1,0 +1,151 @@
+"""Confidence-weighted proxy depth (ConfidentSplat's contribution) and its ablation modes.
+
+Per pixel of keyframe i, blend the multi-view depth D_mv (the tracker's inverse depths, upsampled
+to mapping resolution) with the scale-aligned monocular prior by how many neighbouring keyframes
+agree with D_mv: w_mv = n_i / N_key, D = w_mv * D_mv + (1 - w_mv) * D_mono. The count comes from
+`fgslam.consistency` (the same code that splits DSPO's high/low-error pixels).
+
+Modes (config `fusion.mode`): `confidence` (the paper), `splatslam` (hard switch: multi-view where
+n >= 2, else mono), `mv` (multi-view where n >= 2, the rest masked), `mono` (scaled prior only).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import cv2
+import numpy as np
+import torch
+
+from fgslam.consistency import consistency_count
+
+MODES = ("confidence", "splatslam", "mv", "mono")
+SPLATSLAM_MIN_COUNT = 2
+
+
+@dataclass
+class FusedDepth:
+    """Proxy depth of one keyframe and the maps that explain it (all (H, W), mapping resolution)."""
+
+    depth: np.ndarray        # proxy depth, 0 where invalid
+    count: np.ndarray        # n_i(p), int
+    n_key: int               # neighbours actually tested
+    w_mv: np.ndarray         # weight of the multi-view depth actually used
+    mv_depth: np.ndarray     # upsampled multi-view depth (0 invalid)
+    mono_depth: np.ndarray | None  # scale-aligned prior depth (0 invalid) or None
+
+
+def upsample_disparity(disparity: np.ndarray, stride: int, height: int, width: int) -> np.ndarray:
+    """Bilinear upsampling of a 1/stride grid disparity to (height, width).
+
+    The grid's intrinsics are the image's divided by `stride` (DROID's convention), so image pixel x
+    sits at grid coordinate x / stride; disparity (not depth) is interpolated because it is linear
+    in the image along planar surfaces and stays finite at far points.
+    """
+    h, w = disparity.shape
+    xs = np.arange(width, dtype=np.float32) / stride
+    ys = np.arange(height, dtype=np.float32) / stride
+    map_x, map_y = np.meshgrid(np.clip(xs, 0, w - 1), np.clip(ys, 0, h - 1))
+    return cv2.remap(disparity.astype(np.float32), map_x, map_y, cv2.INTER_LINEAR)
+
+
+def disparity_to_depth(disparity: np.ndarray, min_disparity: float = 1e-6) -> np.ndarray:
+    valid = np.isfinite(disparity) & (disparity > min_disparity)
+    return np.where(valid, 1.0 / np.where(valid, disparity, 1.0), 0.0).astype(np.float32)
+
+
+def scale_mono(mono_depth: np.ndarray, theta: float, gamma: float) -> np.ndarray:
+    """Depth of the prior after DSPO's alignment: inverse depth theta / D_mono + gamma."""
+    return disparity_to_depth(theta / np.maximum(mono_depth, 1e-12) + gamma)
+
+
+def fit_scale_shift(mono_depth: np.ndarray, target_depth: np.ndarray, mask: np.ndarray) -> tuple[float, float]:
+    """Least-squares (theta, gamma) with theta / D_mono + gamma ~ 1 / target on `mask` pixels."""
+    valid = mask & (target_depth > 0) & (mono_depth > 0)
+    if valid.sum() < 10:
+        raise ValueError("fit_scale_shift: fewer than 10 valid pixels to align the prior")
+    a = np.stack([1.0 / mono_depth[valid], np.ones(valid.sum())], axis=1)
+    (theta, gamma), *_ = np.linalg.lstsq(a, 1.0 / target_depth[valid], rcond=None)
+    return float(theta), float(gamma)
+
+
+def clean_depth(depth: np.ndarray, far_factor: float = 3.0, erode_px: int = 1,
+                inpaint_px: int = 3) -> np.ndarray:
+    """Splat-SLAM-style cleanup: drop far outliers, erode invalid borders, inpaint small holes.
+
+    Far outliers (depth > far_factor * median) are where a prior or a weakly observed pixel runs
+    off to the background; eroding the valid mask removes smeared depth edges; holes narrower
+    than about 2 * inpaint_px are filled by normalised convolution (the mean of the valid
+    neighbours, grown inwards), larger holes stay invalid. OpenCV's Telea inpainting was tried
+    and returns garbage on float32 depth, hence this small filler.
+    """
+    valid = depth > 0
+    if not valid.any():
+        return depth
+    valid &= depth < far_factor * np.median(depth[valid])
+    if erode_px > 0:
+        kernel = np.ones((2 * erode_px + 1, 2 * erode_px + 1), np.uint8)
+        valid = cv2.erode(valid.astype(np.uint8), kernel).astype(bool)
+    out = np.where(valid, depth, 0.0).astype(np.float32)
+    if inpaint_px > 0 and valid.any() and not valid.all():
+        kernel = np.ones((2 * inpaint_px + 1, 2 * inpaint_px + 1), np.uint8)
+        holes = cv2.morphologyEx(valid.astype(np.uint8), cv2.MORPH_CLOSE, kernel).astype(bool) & ~valid
+        filled, known = out.copy(), valid.astype(np.float32)
+        for _ in range(2 * inpaint_px):
+            if not (holes & (known == 0)).any():
+                break
+            total = cv2.blur(filled * known, (3, 3))
+            weight = cv2.blur(known, (3, 3))
+            grow = holes & (known == 0) & (weight > 0)
+            filled[grow] = total[grow] / weight[grow]
+            known[grow] = 1.0
+        out = np.where(holes & (known > 0), filled, out).astype(np.float32)
+    return out
+
+
+def blend(mode: str, mv_depth: np.ndarray, mono_depth: np.ndarray | None, count: np.ndarray,
+          n_key: int) -> tuple[np.ndarray, np.ndarray]:
+    """Proxy depth and the multi-view weight used, for one fusion mode (0 marks invalid)."""
+    if mode not in MODES:
+        raise ValueError(f"fusion.mode must be one of {', '.join(MODES)}, got '{mode}'")
+    mv_ok = mv_depth > 0
+    if mono_depth is None:
+        if mode == "mono":
+            raise ValueError("fusion.mode=mono needs a monocular prior (mono.kind is none)")
+        mode = "mv"
+    if mode == "mono":
+        return mono_depth, np.zeros_like(mono_depth)
+    if mode == "mv":
+        keep = mv_ok & (count >= min(SPLATSLAM_MIN_COUNT, max(n_key, 1)))
+        return np.where(keep, mv_depth, 0.0).astype(np.float32), keep.astype(np.float32)
+    mono_ok = mono_depth > 0
+    if mode == "splatslam":
+        use_mv = mv_ok & (count >= SPLATSLAM_MIN_COUNT)
+        w = use_mv.astype(np.float32)
+    else:
+        w = (count / max(n_key, 1)).astype(np.float32) * mv_ok
+    w = np.where(mono_ok, w, mv_ok.astype(np.float32) * (count > 0))
+    depth = w * np.where(mv_ok, mv_depth, 0.0) + (1.0 - w) * np.where(mono_ok, mono_depth, 0.0)
+    return depth.astype(np.float32), w
+
+
+def fuse_keyframe(mode: str, mv_depth: np.ndarray, pose: np.ndarray, neighbour_depths: list[np.ndarray],
+                  neighbour_poses: list[np.ndarray], intrinsics, mono_depth: np.ndarray | None,
+                  eta: float = 0.01, cleanup: bool = True) -> FusedDepth:
+    """Fuse one keyframe's proxy depth from its multi-view depth, neighbours and scaled prior.
+
+    All depths are (H, W) at mapping resolution with `intrinsics` of that resolution; poses are
+    camera-to-world 4x4. `mono_depth` is already scale-aligned (see `scale_mono`).
+    """
+    if neighbour_depths:
+        count_t, n_key = consistency_count(
+            torch.from_numpy(pose), torch.from_numpy(mv_depth),
+            torch.from_numpy(np.stack(neighbour_poses)), torch.from_numpy(np.stack(neighbour_depths)),
+            intrinsics, eta)
+        count = count_t.numpy()
+    else:
+        count, n_key = np.zeros(mv_depth.shape, np.int64), 0
+    depth, w_mv = blend(mode, mv_depth, mono_depth, count, n_key)
+    if cleanup:
+        depth = clean_depth(depth)
+    return FusedDepth(depth=depth, count=count, n_key=n_key, w_mv=w_mv, mv_depth=mv_depth, mono_depth=mono_depth)
+

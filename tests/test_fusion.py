@@ -1,0 +1,76 @@
+import numpy as np
+import pytest
+
+from fgslam.fusion import (blend, clean_depth, fit_scale_shift, fuse_keyframe, scale_mono,
+                           upsample_disparity)
+
+
+def test_upsample_reproduces_a_planar_disparity():
+    # Disparity of a plane is affine in pixel coordinates; the grid samples image pixel x = stride * u.
+    stride, h, w = 8, 6, 8
+    u, v = np.meshgrid(np.arange(w), np.arange(h))
+    grid = 0.5 + 0.01 * (stride * u) + 0.02 * (stride * v)
+    full = upsample_disparity(grid.astype(np.float32), stride, h * stride, w * stride)
+    x, y = np.meshgrid(np.arange(w * stride), np.arange(h * stride))
+    inner = (x <= (w - 1) * stride) & (y <= (h - 1) * stride)
+    expected = 0.5 + 0.01 * x + 0.02 * y
+    np.testing.assert_allclose(full[inner], expected[inner], rtol=1e-5)
+
+
+def test_scale_shift_fit_recovers_affine_prior():
+    rng = np.random.default_rng(0)
+    true_depth = rng.uniform(1.0, 4.0, (20, 30))
+    theta, gamma = 2.0, 0.1
+    mono = theta / (1.0 / true_depth - gamma)  # so that theta / mono + gamma = 1 / depth
+    got = fit_scale_shift(mono, true_depth, np.ones_like(true_depth, bool))
+    np.testing.assert_allclose(got, (theta, gamma), rtol=1e-8)
+    np.testing.assert_allclose(scale_mono(mono, *got), true_depth, rtol=1e-5)
+
+
+def test_blend_modes_follow_their_rules():
+    mv = np.array([[1.0, 1.0, 1.0, 0.0]], np.float32)
+    mono = np.array([[2.0, 2.0, 2.0, 2.0]], np.float32)
+    count = np.array([[0, 2, 4, 4]])
+    n_key = 4
+    conf, w = blend("confidence", mv, mono, count, n_key)
+    np.testing.assert_allclose(w, [[0.0, 0.5, 1.0, 0.0]])
+    np.testing.assert_allclose(conf, [[2.0, 1.5, 1.0, 2.0]])
+    hard, _ = blend("splatslam", mv, mono, count, n_key)
+    np.testing.assert_allclose(hard, [[2.0, 1.0, 1.0, 2.0]])
+    mv_only, _ = blend("mv", mv, mono, count, n_key)
+    np.testing.assert_allclose(mv_only, [[0.0, 1.0, 1.0, 0.0]])
+    mono_only, _ = blend("mono", mv, mono, count, n_key)
+    np.testing.assert_allclose(mono_only, mono)
+    with pytest.raises(ValueError, match="fusion.mode"):
+        blend("average", mv, mono, count, n_key)
+
+
+def test_clean_depth_drops_far_outliers_and_fills_pinholes():
+    depth = np.full((40, 40), 2.0, np.float32)
+    depth[10, 10] = 0.0           # pinhole: filled
+    depth[30, 30] = 100.0         # far outlier: removed (then a pinhole, filled)
+    depth[:, :5] = 0.0            # wide invalid band: stays invalid
+    out = clean_depth(depth)
+    assert out[10, 10] == pytest.approx(2.0, rel=1e-3)
+    assert out[30, 30] == pytest.approx(2.0, rel=1e-3)
+    assert (out[:, :5] == 0).all()
+    assert out.max() < 2.01
+
+
+def test_fusion_prefers_consistent_multiview_depth():
+    # A fronto-parallel wall at depth 2 seen by three cameras shifted sideways; one neighbour is
+    # corrupted on the right half, so there the count drops and the prior gets weight.
+    h, w, f = 24, 32, 30.0
+    intr = (f, f, w / 2, h / 2)
+    def pose(x):
+        t = np.eye(4); t[0, 3] = x; return t
+    wall = np.full((h, w), 2.0)
+    bad = wall.copy(); bad[:, w // 2:] = 3.0
+    mono = np.full((h, w), 2.2, np.float32)
+    fused = fuse_keyframe("confidence", wall.astype(np.float32), pose(0.0), [wall, bad],
+                          [pose(0.05), pose(-0.05)], intr, mono, cleanup=False)
+    assert fused.n_key == 2
+    left, right = fused.count[:, 2:8], fused.count[:, w // 2 + 4: w - 4]
+    assert (left == 2).all() and (right == 1).all()
+    np.testing.assert_allclose(fused.depth[:, 2:8], 2.0, rtol=1e-6)
+    np.testing.assert_allclose(fused.depth[:, w // 2 + 4: w - 4], 0.5 * 2.0 + 0.5 * 2.2, rtol=1e-6)
