@@ -40,3 +40,8 @@ def test_unknown_key_in_file_names_file_and_key(tmp_path):
 def test_missing_config_file(tmp_path):
     with pytest.raises(ConfigError, match="config file not found"):
         load_config(tmp_path / "nope.yaml")
+
+
+def test_on_off_stay_strings():
+    cfg = load_config(None, ["viz.rerun=off", "mapping.enabled=true"])
+    assert cfg["viz"]["rerun"] == "off" and cfg["mapping"]["enabled"] is True

@@ -1,0 +1,216 @@
+"""`metrics.json` and `report.md` of a run directory, from its files alone.
+
+`fgslam eval DIR` and the end of `fgslam run` both call `evaluate_run_dir`, so a re-evaluation
+reproduces the run's numbers: the trajectory, keyframes, Gaussian map (`gaussians.ply` +
+`map_state.npz`), mesh and proxy depths are read back, GT comes from the dataset named in
+`config.yaml`. A metric that cannot be computed is null, with its reason in `null_reasons`.
+"""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import numpy as np
+import torch
+import yaml
+from tqdm import tqdm
+
+from fgslam.data.trajectory import read_tum_trajectory
+from fgslam.eval import depth as depth_metrics
+from fgslam.eval.image import lpips_or_none, psnr, ssim
+from fgslam.eval.trajectory import align_trajectories, ate
+from fgslam.runio import write_json
+
+METRIC_KEYS = ("ate_rmse_m", "ate_rmse_kf_m", "ate_static_m", "are_rmse_deg", "psnr_kf", "ssim_kf", "lpips_kf",
+               "psnr_heldout", "ssim_heldout", "lpips_heldout", "depth_l1_m", "proxy_depth_l1_m", "mesh_acc_m",
+               "mesh_comp_m", "mesh_comp_ratio", "num_frames", "num_keyframes", "num_gaussians", "map_size_mb",
+               "runtime_s", "fps", "rejected_updates", "fusion_mode", "flow", "mono_prior")
+HELDOUT_EVERY = 5
+
+
+def load_map(run_dir: Path, mapping_cfg: dict):
+    """A Mapper holding the saved map (for rendering only)."""
+    from mapping.mapper import Mapper
+    from mapping.ply import load_ply
+
+    mapper = Mapper(mapping_cfg)
+    mapper.model = load_ply(run_dir / "gaussians.ply")
+    state = np.load(run_dir / "map_state.npz")
+    mapper.scene_scale = float(state["scene_scale"])
+    for k, exposure in zip(state["exposure_ids"].tolist(), state["exposures"]):
+        mapper.exposures.add(int(k), trainable=False)
+        mapper.exposures.params[int(k)] = torch.from_numpy(exposure)
+    return mapper
+
+
+class Evaluation:
+    def __init__(self, run_dir: Path, progress: bool):
+        from fgslam.pipeline import open_configured_dataset
+
+        self.run_dir, self.progress = run_dir, progress
+        self.cfg = yaml.safe_load((run_dir / "config.yaml").read_text())
+        self.info = json.loads((run_dir / "run_info.json").read_text())
+        self.dataset = open_configured_dataset(self.cfg)
+        self.metrics: dict = {key: None for key in METRIC_KEYS}
+        self.reasons: dict[str, str] = {}
+        self.kf_frames = self.info["keyframe_frames"]
+        self.scale: float | None = None
+
+    def null(self, keys, reason: str) -> None:
+        for key in keys:
+            self.reasons[key] = reason
+
+    def run(self) -> dict:
+        m = self.metrics
+        m.update(num_frames=self.info["frames_processed"], num_keyframes=len(self.kf_frames),
+                 runtime_s=self.info["runtime_s"], fps=self.info["fps"],
+                 rejected_updates=self.info["rejected_updates"], fusion_mode=self.cfg["fusion"]["mode"],
+                 flow=self.cfg["tracking"]["flow"],
+                 mono_prior=self.cfg["mono"]["kind"] + (" (SIMULATED from GT depth)"
+                                                         if self.info.get("mono_simulated") else ""))
+        self.trajectory()
+        self.proxy_depth()
+        if (self.run_dir / "gaussians.ply").exists():
+            self.rendering()
+            self.mesh()
+        else:
+            self.null(["psnr_kf", "ssim_kf", "lpips_kf", "psnr_heldout", "ssim_heldout", "lpips_heldout",
+                       "depth_l1_m", "mesh_acc_m", "mesh_comp_m", "mesh_comp_ratio", "num_gaussians",
+                       "map_size_mb"], "mapping was disabled (no gaussians.ply)")
+        m["null_reasons"] = {k: v for k, v in self.reasons.items() if m.get(k) is None}
+        if self.info.get("interrupted"):
+            m["partial"] = f"interrupted after {self.info['frames_processed']} of {self.info['frames_total']} frames"
+        return m
+
+    # ----------------------------------------------------------------------------- trajectory
+    def trajectory(self) -> None:
+        keys = ["ate_rmse_m", "ate_rmse_kf_m", "ate_static_m", "are_rmse_deg"]
+        if not self.dataset.has_gt_pose:
+            self.null(keys, "the dataset has no GT poses")
+            return
+        gt = self._gt_trajectory()
+        align, max_diff = self.cfg["eval"]["align"], self.cfg["eval"]["max_diff"]
+        est_file = self.run_dir / "trajectory.txt"
+        result = ate(str(est_file), gt, align=align, max_diff=max_diff)
+        self.metrics.update(ate_rmse_m=result["ate_rmse_m"], ate_static_m=result["ate_static_m"],
+                            are_rmse_deg=result["are_rmse_deg"])
+        self.scale = result["scale"]
+        self.alignment = align_trajectories(str(est_file), gt, align, max_diff).alignment
+        if len(self.kf_frames) >= 3:
+            self.metrics["ate_rmse_kf_m"] = ate(str(self.run_dir / "keyframes.txt"), gt, align=align,
+                                                max_diff=max_diff)["ate_rmse_m"]
+        else:
+            self.null(["ate_rmse_kf_m"], "fewer than 3 keyframes")
+
+    def _gt_trajectory(self):
+        poses = self.dataset.gt_poses()
+        known = np.isfinite(poses).all(axis=(1, 2))
+        return self.dataset.timestamps[known], poses[known]
+
+    # ---------------------------------------------------------------------------------- depth
+    def proxy_depth(self) -> None:
+        files = sorted((self.run_dir / "proxy_depth").glob("*.npy"))
+        if not files:
+            self.null(["proxy_depth_l1_m"], "no proxy depth was fused (mapping disabled)")
+            return
+        if not self.dataset.has_gt_depth or self.scale is None:
+            self.null(["proxy_depth_l1_m"], "needs GT depth and a Sim(3) scale from GT poses")
+            return
+        errors = []
+        for path in files:
+            frame = self.dataset[self.kf_frames[int(path.stem)]]
+            if frame.depth is not None:
+                errors.append(_masked_l1(np.load(path).astype(np.float32), frame.depth, self.scale))
+        self.metrics["proxy_depth_l1_m"] = float(np.mean(errors)) if errors else None
+
+    # ------------------------------------------------------------------------------ rendering
+    def rendering(self) -> None:
+        from plyfile import PlyData
+
+        mapper = load_map(self.run_dir, self.cfg["mapping"])
+        self.mapper = mapper
+        self.metrics["num_gaussians"] = int(PlyData.read(str(self.run_dir / "gaussians.ply"))["vertex"].count)
+        self.metrics["map_size_mb"] = (self.run_dir / "gaussians.ply").stat().st_size / 2 ** 20
+        kf_ts, kf_poses = read_tum_trajectory(self.run_dir / "keyframes.txt")
+        ts, poses = read_tum_trajectory(self.run_dir / "trajectory.txt")
+        kf_set = set(self.kf_frames)
+        heldout = [i for i in range(len(ts)) if i not in kf_set][::HELDOUT_EVERY]
+        kf_scores = self._score([(f, kf_poses[k], k) for k, f in enumerate(self.kf_frames)], "keyframes")
+        held_scores = self._score([(i, poses[i], None) for i in heldout], "held-out")
+        for suffix, scores in (("kf", kf_scores), ("heldout", held_scores)):
+            if not scores["psnr"]:
+                self.null([f"psnr_{suffix}", f"ssim_{suffix}", f"lpips_{suffix}"], "no frames to render")
+                continue
+            self.metrics[f"psnr_{suffix}"] = float(np.mean(scores["psnr"]))
+            self.metrics[f"ssim_{suffix}"] = float(np.mean(scores["ssim"]))
+            if scores["lpips_reason"]:
+                self.null([f"lpips_{suffix}"], scores["lpips_reason"])
+            else:
+                self.metrics[f"lpips_{suffix}"] = float(np.mean(scores["lpips"]))
+        if kf_scores["depth"]:
+            self.metrics["depth_l1_m"] = float(np.mean(kf_scores["depth"]))
+        else:
+            self.null(["depth_l1_m"], "needs GT depth and a Sim(3) scale from GT poses")
+
+    def _score(self, views, label: str) -> dict:
+        c = self.dataset.camera
+        scores = {"psnr": [], "ssim": [], "lpips": [], "depth": [], "lpips_reason": None}
+        for frame_index, pose, kf_id in tqdm(views, desc=f"eval {label}", disable=not self.progress):
+            frame = self.dataset[frame_index]
+            out = self.mapper.render(pose, c.intrinsics, c.width, c.height, kf_id=kf_id)
+            rendered = out.color.permute(1, 2, 0).numpy()
+            scores["psnr"].append(psnr(rendered, frame.image))
+            scores["ssim"].append(ssim(rendered, frame.image))
+            value, reason = lpips_or_none(rendered, frame.image, self.cfg["eval"]["lpips_net"])
+            scores["lpips_reason"] = scores["lpips_reason"] or reason
+            if value is not None:
+                scores["lpips"].append(value)
+            if kf_id is not None and frame.depth is not None and self.scale is not None:
+                scores["depth"].append(_masked_l1(out.depth.numpy(), frame.depth, self.scale))
+        return scores
+
+    # ----------------------------------------------------------------------------------- mesh
+    def mesh(self) -> None:
+        keys = ["mesh_acc_m", "mesh_comp_m", "mesh_comp_ratio"]
+        gt_mesh = getattr(self.dataset, "gt_mesh", None)
+        if gt_mesh is None or not (self.run_dir / "mesh.ply").exists():
+            self.null(keys, "the dataset ships no GT mesh" if gt_mesh is None else "no mesh.ply was written")
+            return
+        if self.scale is None:
+            self.null(keys, "needs a Sim(3) alignment from GT poses")
+            return
+        import open3d as o3d
+        from fgslam.eval.mesh import mesh_metrics
+
+        mesh = o3d.io.read_triangle_mesh(str(self.run_dir / "mesh.ply"))
+        if len(mesh.triangles) == 0:
+            self.null(keys, "the TSDF mesh is empty")
+            return
+        mesh.vertices = o3d.utility.Vector3dVector(self.alignment.apply_points(np.asarray(mesh.vertices)))
+        result = mesh_metrics(mesh, str(gt_mesh), threshold=self.cfg["eval"]["mesh_threshold"],
+                              num_samples=self.cfg["eval"]["mesh_samples"])
+        self.metrics.update(result)
+
+
+def _masked_l1(est: np.ndarray, gt: np.ndarray, scale: float) -> float:
+    """L1 of scale * est against GT on pixels where both are valid (holes are not charged here:
+    coverage is what completion and PSNR measure)."""
+    mask = (est > 0) & np.isfinite(est) & (gt > 0) & np.isfinite(gt)
+    if not mask.any():
+        return float("nan")
+    return depth_metrics.depth_l1(np.where(mask, est, 0), np.where(mask, gt, 0), scale)
+
+
+def evaluate_run_dir(run_dir: Path, progress: bool = True) -> dict:
+    """Recompute and write `metrics.json` and `report.md` of `run_dir`; returns the metrics."""
+    from fgslam.report import write_report
+
+    run_dir = Path(run_dir)
+    for name in ("config.yaml", "run_info.json", "trajectory.txt"):
+        if not (run_dir / name).exists():
+            raise FileNotFoundError(f"{run_dir / name}: missing, not a complete fgslam run directory")
+    evaluation = Evaluation(run_dir, progress)
+    metrics = evaluation.run()
+    write_json(run_dir / "metrics.json", metrics)
+    write_report(run_dir, metrics, evaluation)
+    return metrics

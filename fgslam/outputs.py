@@ -1,0 +1,107 @@
+"""Everything a session writes into its run directory (DESIGN "CLI and outputs").
+
+The trajectory and keyframes in TUM format, the Gaussian map as a standard 3DGS PLY plus the small
+`map_state.npz` (scene scale, per-keyframe exposure) that re-rendering it needs, a TSDF mesh, the
+proxy depths, sample renders, the rerun recording and `run_info.json` (timings and counters that
+`fgslam eval` cannot recompute). Each file is written atomically.
+"""
+from __future__ import annotations
+
+import time
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from fgslam.data.trajectory import write_tum_trajectory
+from fgslam.runio import atomic_path, save_npy, write_json
+
+SAMPLE_RENDERS = 6
+
+
+def write_outputs(session, result, interrupted: bool) -> None:
+    run_dir = session.run_dir
+    write_tum_trajectory(run_dir / "trajectory.txt", result.timestamps, result.poses)
+    write_tum_trajectory(run_dir / "keyframes.txt", session.dataset.timestamps[result.keyframe_indices],
+                         result.keyframe_poses)
+    for k, fused in session.fused.items():
+        save_npy(run_dir / "proxy_depth" / f"{k:05d}.npy", fused.depth.astype(np.float16))
+    if session.mapper is not None and session.mapper.num_gaussians:
+        write_map(session, run_dir)
+        write_renders(session, run_dir)
+    if session.cfg["viz"]["rerun"] != "off":
+        from fgslam.viz import log_session
+        session._timed("viz", log_session, session, result)
+    write_json(run_dir / "run_info.json", run_info(session, result, interrupted))
+
+
+def write_map(session, run_dir: Path) -> None:
+    from mapping.ply import save_ply
+    from mapping.tsdf import mapper_mesh, save_mesh
+
+    mapper = session.mapper
+    save_ply(run_dir / "gaussians.ply", mapper.model)
+    ids = sorted(mapper.exposures.params)
+    exposures = np.stack([mapper.exposures.params[k].detach().numpy() for k in ids]) if ids else np.zeros((0, 3, 4))
+    with atomic_path(run_dir / "map_state.npz") as tmp:
+        with open(tmp, "wb") as fh:
+            np.savez(fh, scene_scale=mapper.scene_scale, exposure_ids=np.array(ids), exposures=exposures)
+    c = session.camera
+    poses = [kf.T_wc for kf in mapper.keyframes.values()]
+    save_mesh(run_dir / "mesh.ply", mapper_mesh(mapper, poses, session.intrinsics, c.width, c.height))
+
+
+def colorize(values: np.ndarray, vmin: float, vmax: float) -> np.ndarray:
+    """uint8 BGR turbo colour map of `values` (0 stays black: invalid)."""
+    scaled = np.clip((values - vmin) / max(vmax - vmin, 1e-12), 0, 1)
+    image = cv2.applyColorMap((scaled * 255).astype(np.uint8), cv2.COLORMAP_TURBO)
+    image[values <= 0] = 0
+    return image
+
+
+def to_bgr8(rgb: np.ndarray) -> np.ndarray:
+    return cv2.cvtColor((np.clip(rgb, 0, 1) * 255 + 0.5).astype(np.uint8), cv2.COLOR_RGB2BGR)
+
+
+def write_image(path: Path, image: np.ndarray) -> None:
+    with atomic_path(path) as tmp:
+        if not cv2.imwrite(str(tmp), image):
+            raise OSError(f"could not write {path}")
+
+
+def write_renders(session, run_dir: Path) -> None:
+    """A few keyframes: render | input, proxy depth | multi-view weight (renders/kf_NNNNN_*.png)."""
+    mapper, c = session.mapper, session.camera
+    ids = sorted(mapper.keyframes)
+    picks = sorted(set(ids[int(i)] for i in np.linspace(0, len(ids) - 1, min(SAMPLE_RENDERS, len(ids)))))
+    for k in picks:
+        kf = mapper.keyframes[k]
+        out = mapper.render(kf.T_wc, kf.intrinsics, c.width, c.height, kf_id=k)
+        rendered = out.color.permute(1, 2, 0).numpy()
+        image = kf.image.permute(1, 2, 0).numpy()
+        write_image(run_dir / "renders" / f"kf_{k:05d}_render.png", np.hstack([to_bgr8(rendered), to_bgr8(image)]))
+        fused = session.fused.get(k)
+        if fused is not None:
+            valid = fused.depth[fused.depth > 0]
+            hi = float(np.percentile(valid, 98)) if valid.size else 1.0
+            depth_img = colorize(fused.depth, 0.0, hi)
+            weight_img = colorize(fused.w_mv + 1e-6, 0.0, 1.0)
+            write_image(run_dir / "renders" / f"kf_{k:05d}_proxy_wmv.png", np.hstack([depth_img, weight_img]))
+
+
+def run_info(session, result, interrupted: bool) -> dict:
+    runtime = time.perf_counter() - session.start
+    backend = session.backend.stats() if session.backend is not None else {}
+    return {
+        "interrupted": interrupted,
+        "frames_processed": session.frames_done,
+        "frames_total": len(session.dataset),
+        "keyframe_frames": result.keyframe_indices.tolist(),
+        "runtime_s": runtime,
+        "fps": session.frames_done / runtime if runtime > 0 else None,
+        "timings_s": dict(session.timings),
+        "rejected_updates": int(result.rejected) + int(backend.get("rejected", 0)),
+        "backend": backend,
+        "mono_simulated": bool(getattr(session.prior, "simulated", False)),
+        "fused_keyframes": sorted(session.fused),
+    }

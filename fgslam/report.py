@@ -1,0 +1,78 @@
+"""`report.md`: what a person reads first after a run — metrics, trajectory plot, renders, timings."""
+from __future__ import annotations
+
+from pathlib import Path
+
+
+from fgslam.runio import atomic_path, write_text
+
+
+def plot_trajectory(path: Path, aligned) -> None:
+    """Top and side views of the Sim(3)-aligned estimate against GT."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    est, gt = aligned.est_poses[:, :3, 3], aligned.gt_poses[:, :3, 3]
+    fig, axes = plt.subplots(1, 2, figsize=(10, 4.5))
+    for ax, (a, b), name in zip(axes, [(0, 1), (0, 2)], ["x-y", "x-z"]):
+        ax.plot(gt[:, a], gt[:, b], "k-", label="ground truth")
+        ax.plot(est[:, a], est[:, b], "r-", label="fgslam (aligned)")
+        ax.set_title(name)
+        ax.set_aspect("equal", adjustable="datalim")
+        ax.grid(alpha=0.3)
+    axes[0].legend()
+    fig.tight_layout()
+    with atomic_path(path) as tmp:
+        fig.savefig(tmp, format="png", dpi=100)
+    plt.close(fig)
+
+
+def _fmt(value) -> str:
+    if value is None:
+        return "null"
+    if isinstance(value, float):
+        return f"{value:.4g}"
+    return str(value)
+
+
+def write_report(run_dir: Path, metrics: dict, evaluation) -> Path:
+    lines = [f"# fgslam run: {run_dir.name}", ""]
+    if metrics.get("partial"):
+        lines += [f"**Partial run:** {metrics['partial']}.", ""]
+    if "SIMULATED" in str(metrics.get("mono_prior")):
+        lines += ["**The monocular prior is simulated from GT depth (benchmark mode).**", ""]
+    lines += ["## Metrics", "", "| key | value | note |", "| --- | --- | --- |"]
+    reasons = metrics.get("null_reasons", {})
+    for key, value in metrics.items():
+        if key in ("null_reasons", "partial"):
+            continue
+        lines.append(f"| `{key}` | {_fmt(value)} | {reasons.get(key, '')} |")
+    lines.append("")
+    if getattr(evaluation, "scale", None) is not None:
+        plot_trajectory(run_dir / "trajectory.png", _aligned(evaluation))
+        lines += ["## Trajectory", "", "![trajectory against aligned GT](trajectory.png)", ""]
+    renders = sorted((run_dir / "renders").glob("kf_*_render.png"))
+    if renders:
+        lines += ["## Keyframes", "", "Left: render, right: input. Below: proxy depth | multi-view weight w_mv.", ""]
+        for path in renders:
+            lines.append(f"![{path.stem}](renders/{path.name})")
+            proxy = path.with_name(path.name.replace("_render", "_proxy_wmv"))
+            if proxy.exists():
+                lines.append(f"![{proxy.stem}](renders/{proxy.name})")
+            lines.append("")
+    timings = evaluation.info.get("timings_s", {})
+    if timings:
+        total = evaluation.info.get("runtime_s") or sum(timings.values())
+        lines += ["## Time per stage", "", "| stage | seconds | share |", "| --- | --- | --- |"]
+        for stage, seconds in sorted(timings.items(), key=lambda kv: -kv[1]):
+            lines.append(f"| {stage} | {seconds:.1f} | {100 * seconds / max(total, 1e-9):.0f}% |")
+        lines.append("")
+    return write_text(run_dir / "report.md", "\n".join(lines))
+
+
+def _aligned(evaluation):
+    from fgslam.eval.trajectory import align_trajectories
+    cfg = evaluation.cfg["eval"]
+    return align_trajectories(str(evaluation.run_dir / "trajectory.txt"), evaluation._gt_trajectory(),
+                              cfg["align"], cfg["max_diff"])

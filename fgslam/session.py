@@ -1,0 +1,179 @@
+"""One SLAM session: the streaming state shared by tracking, backend, fusion and mapping.
+
+`Session.process_frames()` feeds every frame to the tracker. A keyframe is mapped once the
+keyframes its fusion neighbours need (the largest positive offset in `fusion.neighbours`) exist,
+or at the end. Before each mapping step, every mapped keyframe that the frontend window or the
+backend has moved is deformed in the map (`Mapper.update_keyframes`), so the map follows the
+geometry. `finish()` runs the final global BA, maps what is left, refines, and writes outputs.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+from tqdm import tqdm
+
+from fgslam.fusion import FusedDepth, disparity_to_depth, fit_scale_shift, fuse_keyframe, scale_mono, \
+    upsample_disparity
+from fgslam.runio import save_npy, write_json
+from fgslam.tracking.settings import TrackerSettings
+from fgslam.tracking.tracker import Tracker
+
+
+@dataclass
+class MappedKeyframe:
+    """What the map was built from for one keyframe: compared with the graph to detect updates."""
+
+    pose: np.ndarray
+    median_disparity: float
+
+
+class Session:
+    def __init__(self, cfg: dict, dataset, run_dir: Path, progress: bool = True):
+        from fgslam.flow import make_flow_from_config
+        from fgslam.priors import prior_from_config
+
+        self.cfg, self.dataset, self.run_dir, self.progress = cfg, dataset, Path(run_dir), progress
+        self.camera = dataset.camera
+        self.intrinsics = tuple(float(v) for v in self.camera.intrinsics)
+        t = cfg["tracking"]
+        self.prior = prior_from_config(cfg, run_dir)
+        self.flow = make_flow_from_config(t, device=cfg["device"])
+        self.tracker = Tracker(self.intrinsics, TrackerSettings.from_config(t), self.flow, prior=self.prior)
+        self.stride = t["stride"]
+        self.fusion_cfg = cfg["fusion"]
+        self.lag = max([0] + [o for o in self.fusion_cfg["neighbours"] if o > 0])
+        self.mapper = self._make_mapper(cfg) if cfg["mapping"]["enabled"] else None
+        self.backend = self._make_backend(cfg)
+        self.mapped: dict[int, MappedKeyframe] = {}
+        self.fused: dict[int, FusedDepth] = {}
+        self.timings: dict[str, float] = {}
+        self.frames_done = 0
+        self.start = time.perf_counter()
+
+    # ----------------------------------------------------------------------------------- set-up
+    def _make_mapper(self, cfg):
+        from mapping.mapper import Mapper
+        section = dict(cfg["mapping"])
+        if cfg["device"] == "cuda" and section["backend"] == "cpu":
+            section["backend"] = "gsplat"
+        return Mapper(section, seed=cfg["seed"])
+
+    def _make_backend(self, cfg):
+        b = cfg["backend"]
+        if not (b["loop"] or b["global_ba"]):
+            return None
+        from fgslam.backend import backend_from_config
+        return backend_from_config(cfg, self.tracker.graph, self.flow)
+
+    def _timed(self, stage: str, fn, *args):
+        since = time.perf_counter()
+        try:
+            return fn(*args)
+        finally:
+            self.timings[stage] = self.timings.get(stage, 0.0) + time.perf_counter() - since
+
+    # -------------------------------------------------------------------------------- streaming
+    def process_frames(self) -> None:
+        bar = tqdm(range(len(self.dataset)), unit="frame", desc="slam", disable=not self.progress)
+        for index in bar:
+            frame = self._timed("loading", self.dataset.__getitem__, index)
+            before = len(self.tracker.graph.keyframes)
+            self._timed("tracking", self.tracker.track, frame)
+            self.frames_done = index + 1
+            if len(self.tracker.graph.keyframes) > before:
+                self._on_new_keyframe()
+            bar.set_postfix(kf=len(self.tracker.graph.keyframes), gauss=self._num_gaussians(), refresh=False)
+
+    def _on_new_keyframe(self) -> None:
+        if self.backend is not None:
+            self._timed("backend", self.backend.maybe_run, len(self.tracker.graph.keyframes))
+        if self.mapper is None or not self.tracker.initialised:
+            return
+        count = len(self.tracker.graph.keyframes)
+        ready = [k for k in range(count) if k not in self.mapped and k + self.lag < count]
+        if ready:
+            self._map(ready)
+
+    def _map(self, kf_ids: list[int]) -> None:
+        self._timed("deformation", self._follow_geometry)
+        for k in kf_ids:
+            fused = self._timed("fusion", self._fuse, k)
+            kf = self.tracker.graph.keyframes[k]
+            image = torch.from_numpy(np.ascontiguousarray(kf.image.transpose(2, 0, 1)))
+            self._timed("mapping", self.mapper.add_keyframe, k, image, torch.from_numpy(fused.depth),
+                        kf.pose.copy(), self.intrinsics)
+            self.mapped[k] = MappedKeyframe(kf.pose.copy(), float(np.median(kf.disparity)))
+            self._timed("mapping", self.mapper.optimize)
+
+    def _follow_geometry(self) -> None:
+        """Deform the map for every mapped keyframe whose pose or depth scale has changed."""
+        poses, ratios = {}, {}
+        for k, state in self.mapped.items():
+            kf = self.tracker.graph.keyframes[k]
+            if not np.allclose(kf.pose, state.pose, atol=1e-7):
+                poses[k] = kf.pose.copy()
+            median = float(np.median(kf.disparity))
+            ratio = state.median_disparity / median if median > 0 else 1.0
+            if abs(ratio - 1.0) > 1e-6:
+                ratios[k] = ratio
+            self.mapped[k] = MappedKeyframe(kf.pose.copy(), median)
+        if poses or ratios:
+            self.mapper.update_keyframes(poses, ratios)
+
+    def _fuse(self, k: int) -> FusedDepth:
+        """Proxy depth of keyframe k from the current geometry (mapping resolution)."""
+        graph = self.tracker.graph
+        kfs = graph.keyframes
+        h, w = self.camera.height, self.camera.width
+        depth = lambda i: disparity_to_depth(upsample_disparity(kfs[i].disparity, self.stride, h, w))
+        neighbours = [k + o for o in self.fusion_cfg["neighbours"] if o != 0 and 0 <= k + o < len(kfs)]
+        mv = depth(k)
+        mono = self._scaled_mono(k, mv)
+        fused = fuse_keyframe(self.fusion_cfg["mode"], mv, kfs[k].pose, [depth(i) for i in neighbours],
+                              [kfs[i].pose for i in neighbours], self.intrinsics, mono, self.fusion_cfg["eta"])
+        self.fused[k] = fused
+        return fused
+
+    def _scaled_mono(self, k: int, mv_depth: np.ndarray) -> np.ndarray | None:
+        """The prior of keyframe k at mapping resolution, in the tracker's scale (DSPO's theta,
+        gamma when the tracker fitted them, else least squares against the multi-view depth)."""
+        if self.prior is None:
+            return None
+        kf = self.tracker.graph.keyframes[k]
+        mono = np.asarray(self.prior(kf.image, self.dataset[kf.frame]).depth(), dtype=np.float64)
+        if kf.scale_shift is not None and np.all(np.isfinite(kf.scale_shift)):
+            theta, gamma = (float(v) for v in kf.scale_shift)
+        else:
+            try:
+                theta, gamma = fit_scale_shift(mono, mv_depth, mv_depth > 0)
+            except ValueError:
+                return None
+        return scale_mono(mono, theta, gamma)
+
+    def _num_gaussians(self) -> int:
+        return 0 if self.mapper is None else self.mapper.num_gaussians
+
+    # ----------------------------------------------------------------------------------- ending
+    def finish(self, interrupted: bool = False) -> None:
+        """Final global BA, remaining keyframes, refinement (skipped when interrupted), outputs."""
+        from fgslam.outputs import write_outputs
+
+        if self.frames_done == 0:
+            raise RuntimeError("no frame was processed; nothing to write")
+        if not interrupted:
+            if self.backend is not None:
+                self._timed("backend", self.backend.finish)
+            if self.mapper is not None:
+                remaining = [k for k in range(len(self.tracker.graph.keyframes)) if k not in self.mapped]
+                if remaining:
+                    self._map(remaining)
+                self._timed("deformation", self._follow_geometry)
+                for k in self.mapped:
+                    self._timed("fusion", self._fuse, k)
+                self._timed("refinement", self.mapper.finalize)
+        result = self._timed("tracking", self.tracker.result)
+        self._timed("exports", write_outputs, self, result, interrupted)
