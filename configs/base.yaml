@@ -5,9 +5,9 @@ device: cpu            # cpu | cuda
 out: null              # run directory; default runs/<dataset>-<time>
 
 data:
-  kind: tum            # tum | replica | scannet | folder | synthetic
+  kind: null           # null: detect from the layout | tum | replica | scannet | folder | synthetic
   path: null
-  frames: null         # "A:B[:S]" selection
+  frames: null         # "A:B[:S]" selection (quote it: YAML reads 10:20 as a base-60 number)
   size: [320, 240]     # [W, H] after resize + centre crop; null keeps the native size
   intrinsics: null     # [fx, fy, cx, cy] of the native image (folder datasets, or to override)
   distortion: null     # [k1, k2, p1, p2, k3]; null: per-sequence table or none
@@ -18,16 +18,58 @@ tracking:
   trajectory_file: null
   flow: dis            # dis | spynet | raft
   weights: null        # flow weights (spynet folder, raft .pth); null: ../shared/weights or torch cache
+  flow_preset: medium  # dis: ultrafast | fast | medium
+  flow_levels: null    # spynet: pyramid levels to run, coarsest first (1-6); null: all the image supports
+  flow_model: small    # raft: small | large
+  flow_iters: 12       # raft: recurrent update iterations
+  flow_fb_check: true  # confidence from forward-backward consistency too (a second flow pass)
   stride: 8            # grid stride of the tracker's inverse depths
   motion_threshold: 2.0   # mean flow on the grid (grid pixels) that makes a keyframe
   warmup: 8
   window: 10
-  mode: dspo           # dba | dspo | joint
+  mode: dspo           # dba | dspo | joint (dspo/joint need a mono prior; without one they run dba)
+  min_confidence: 0.2  # mean flow confidence under which a frame cannot become a keyframe (black, blurred)
+  radius: 2            # temporal edges to this many previous keyframes, both directions
+  proximity_max_flow: 12.0  # proximity edge only if the predicted mean grid flow is below this (grid px)
+  proximity_nms: 2     # a chosen proximity keyframe suppresses its neighbours within this many ids
+  max_proximity_edges: 2    # proximity picks per new keyframe (each gives two directed edges)
+  refine_rounds: 2     # geometry-initialised flow + optimisation rounds per new keyframe
+  warmup_rounds: 3     # the same for the warm-up initialisation
+  iterations: 6        # Levenberg-Marquardt iterations per window stage
+  warmup_iterations: 15
+  dspo_rounds: 1       # stage 1 / stage 2 alternations per round (mode dspo)
+  fixed_keyframes: 2   # oldest window keyframes held (gauge: pose and scale)
+  robust: 0.5          # Huber threshold of the weighted flow residual (grid px)
+  alpha1: 0.01         # mono prior weight on high-error (multi-view inconsistent) pixels
+  alpha2: 1.0          # mono prior weight on low-error pixels
+  consistency_eta: 0.01     # multi-view agreement threshold, fraction of the mean depth
+  consistency_min: 2   # neighbours that must agree for a low-error pixel
+  consistency_neighbours: [-1, -2, -3, 1, 2, 3]
+  min_valid_fraction: 0.2   # an update leaving fewer constrained pixels in a keyframe is rejected
+  max_cost_ratio: 10.0      # an update multiplying the cost by more than this is rejected
+  nonkeyframes: refine # refine (motion-only against the previous keyframe) | interpolate
 
 mono:
   kind: none           # none | pydnet | dpt | depth_anything | files | simulated
-  weights: null
+  weights: null        # pydnet: .tflite (null: ../shared/weights/pydnet); dpt/depth_anything: dir or hub id
   path: null           # folder for kind=files
+  cache: true          # keep each frame's prior in <run>/mono_priors/NNNNN.npy
+  allow_download: false  # dpt/depth_anything: let transformers fetch a hub id (else local cache only)
+  output: null         # depth | disparity; null: the backend's own (files: depth; dpt/depth_anything: disparity)
+  metric: false        # files: the values are metres
+  png_scale: 1.0       # files: 16-bit PNG values are divided by this
+  simulated:           # SIMULATED prior from GT depth (benchmarks only); see fgslam/priors/simulated.py
+    seed: 0
+    scale_range: [0.2, 5.0]     # global inverse-depth scale, log-uniform
+    max_shift: 0.3              # global inverse-depth shift, up to this x median
+    warp: 0.08                  # low-frequency log warp std
+    warp_cells: 3
+    noise: 0.03                 # per-pixel log noise std
+    edge_blur: 0.005            # blur sigma, fraction of image width
+    planes: 2                   # wrong planar regions per frame
+    plane_size: [0.06, 0.15]    # their semi-axes, fraction of image width
+    plane_error: 0.3            # their inverse-depth error, up to this fraction
+    absrel_target: [0.04, 0.12] # abs-rel after alignment the defaults aim at (tested)
 
 fusion:
   mode: confidence     # confidence | splatslam | mv | mono
@@ -39,11 +81,36 @@ mapping:
   backend: cpu         # torch | cpu | gsplat
 
 backend:
-  loop: true
-  global_ba: true
+  loop: true             # geometric loop closure (candidates from predicted flow, flow edges, residual test)
+  global_ba: true        # LM global BA over all keyframes every `every` keyframes and at the end
+  incremental: true      # a loop found between scheduled BAs is absorbed by iSAM2 (false: LM)
+  every: 10              # keyframes between scheduled global BAs
+  iterations: 6          # LM iterations of a scheduled global BA
+  final_iterations: 10   # LM iterations of the final global BA
+  isam_iterations: 2     # extra iSAM2 update() calls after adding a loop
+  robust: 0.5            # Huber threshold of the weighted flow residual (grid px)
+  loop_min_gap: 8        # keyframe-id gap above which a pair may be a loop
+  loop_recent: 4         # loop sources: the newest this-many keyframes
+  loop_max_flow: 6.0     # candidate if the predicted mean grid flow (worse direction) is below this (grid px)
+  loop_nms: 2            # an accepted loop pair suppresses pairs within this many ids on both sides
+  max_loops: 2           # loop pairs added per detection (two directed edges each)
+  loop_min_confidence: 0.3   # appearance check: least mean pooled flow confidence of a loop edge
+  loop_inlier_px: 1.0    # residual test: inlier if the optimised reprojection error is below this (grid px)
+  loop_min_inliers: 0.5  # residual test: least inlier fraction of a loop edge's observed pixels
+  max_cost_ratio: 10.0   # an update multiplying the cost by more than this is rejected
+  min_valid_fraction: 0.2  # an update leaving fewer constrained pixels in a keyframe is rejected
 
 pipeline:
   mode: sequential     # sequential | async
 
 viz:
   rerun: save          # off | save | spawn | connect ADDR
+  image_stride: 2      # images logged at 1/stride resolution
+  max_points: 20000    # Gaussian centres logged per map update, at most
+
+eval:
+  align: sim3          # sim3 | se3 | none: trajectory alignment before ATE
+  max_diff: 0.02       # seconds: largest timestamp gap when associating estimate and GT poses
+  lpips_net: alex      # alex | vgg | squeeze: LPIPS backbone (null metric with a reason if weights are absent)
+  mesh_samples: 200000 # points sampled on each mesh for accuracy / completion
+  mesh_threshold: 0.05 # metres: completion-ratio threshold

@@ -1,4 +1,4 @@
 # The procedural scene written by `fgslam synth` (TUM layout with camera.yaml).
 data:
-  kind: tum
+  kind: synthetic
   size: null

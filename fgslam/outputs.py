@@ -29,9 +29,6 @@ def write_outputs(session, result, interrupted: bool) -> None:
     if session.mapper is not None and session.mapper.num_gaussians:
         write_map(session, run_dir)
         write_renders(session, run_dir)
-    if session.cfg["viz"]["rerun"] != "off":
-        from fgslam.viz import log_session
-        session._timed("viz", log_session, session, result)
     write_json(run_dir / "run_info.json", run_info(session, result, interrupted))
 
 

@@ -21,6 +21,7 @@ from fgslam.fusion import FusedDepth, disparity_to_depth, fit_scale_shift, fuse_
 from fgslam.runio import save_npy, write_json
 from fgslam.tracking.settings import TrackerSettings
 from fgslam.tracking.tracker import Tracker
+from fgslam.viz import make_logger
 
 
 @dataclass
@@ -51,6 +52,7 @@ class Session:
         self.mapped: dict[int, MappedKeyframe] = {}
         self.fused: dict[int, FusedDepth] = {}
         self.timings: dict[str, float] = {}
+        self.viz = make_logger(cfg, self.run_dir, self.camera)
         self.frames_done = 0
         self.start = time.perf_counter()
 
@@ -86,6 +88,8 @@ class Session:
             self.frames_done = index + 1
             if len(self.tracker.graph.keyframes) > before:
                 self._on_new_keyframe()
+                if self.viz is not None:
+                    self._timed("viz", self._log_keyframe_state, index, frame)
             bar.set_postfix(kf=len(self.tracker.graph.keyframes), gauss=self._num_gaussians(), refresh=False)
 
     def _on_new_keyframe(self) -> None:
@@ -108,6 +112,8 @@ class Session:
                         kf.pose.copy(), self.intrinsics)
             self.mapped[k] = MappedKeyframe(kf.pose.copy(), float(np.median(kf.disparity)))
             self._timed("mapping", self.mapper.optimize)
+            if self.viz is not None:
+                self._timed("viz", self.viz.keyframe, kf.frame, kf.image, fused, fused.mono_depth)
 
     def _follow_geometry(self) -> None:
         """Deform the map for every mapped keyframe whose pose or depth scale has changed."""
@@ -154,6 +160,19 @@ class Session:
                 return None
         return scale_mono(mono, theta, gamma)
 
+    def _log_keyframe_state(self, index: int, frame) -> None:
+        graph = self.tracker.graph
+        centres = graph.poses[:, :3, 3]
+        self.viz.frame(index, graph.keyframes[-1].pose, frame.image)
+        self.viz.trajectory(index, centres)
+        self.viz.graph(index, centres, sorted(graph.edges), getattr(self.backend, "loop_edges", ()))
+        self.viz.timings(index, self.timings)
+        if self.mapper is not None and self.mapper.num_gaussians:
+            with torch.no_grad():
+                means = self.mapper.model.activated().means.numpy()
+                colors = self.mapper.model.colors(torch.from_numpy(centres[-1]).float()).numpy()
+            self.viz.map(index, means, colors)
+
     def _num_gaussians(self) -> int:
         return 0 if self.mapper is None else self.mapper.num_gaussians
 
@@ -176,4 +195,25 @@ class Session:
                     self._timed("fusion", self._fuse, k)
                 self._timed("refinement", self.mapper.finalize)
         result = self._timed("tracking", self.tracker.result)
+        if self.viz is not None:
+            self._timed("viz", self._log_final, result)
         self._timed("exports", write_outputs, self, result, interrupted)
+
+    def _log_final(self, result) -> None:
+        """The whole trajectory (and GT, Sim(3)-aligned onto the estimate) at the last frame."""
+        last = self.frames_done - 1
+        gt = self.dataset.gt_poses()
+        gt_positions = None
+        if gt is not None:
+            from fgslam.eval.trajectory import align_trajectories
+            known = np.isfinite(gt[: self.frames_done]).all(axis=(1, 2))
+            if known.sum() >= 3:
+                try:
+                    aligned = align_trajectories((self.dataset.timestamps[: self.frames_done][known], gt[: self.frames_done][known]),
+                                                 (result.timestamps, result.poses))
+                    gt_positions = aligned.est_poses[:, :3, 3]
+                except ValueError:
+                    gt_positions = None
+        self.viz.trajectory(last, result.poses[:, :3, 3], gt_positions)
+        self.viz.timings(last, self.timings)
+        self.viz.close()

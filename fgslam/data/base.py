@@ -1,0 +1,326 @@
+"""The dataset contract every reader fulfils: a native camera, per-frame timestamps and optional GT,
+lazy frame loading, and one preprocessing chain (undistort -> resize -> centre crop) that keeps the
+intrinsics of the image the caller gets."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import cv2
+import numpy as np
+import yaml
+
+from fgslam.data.errors import DatasetError
+
+
+@dataclass(frozen=True)
+class Camera:
+    """Pinhole intrinsics of an image of ``width`` x ``height`` pixels (pixel centres at integers)."""
+
+    fx: float
+    fy: float
+    cx: float
+    cy: float
+    width: int
+    height: int
+
+    def __post_init__(self):
+        # Plain Python numbers, whether they came from YAML, JSON or OpenCV's numpy matrices.
+        for name in ("fx", "fy", "cx", "cy"):
+            object.__setattr__(self, name, float(getattr(self, name)))
+        for name in ("width", "height"):
+            object.__setattr__(self, name, int(getattr(self, name)))
+
+    @property
+    def K(self) -> np.ndarray:
+        return np.array([[self.fx, 0.0, self.cx], [0.0, self.fy, self.cy], [0.0, 0.0, 1.0]])
+
+    @property
+    def intrinsics(self) -> tuple[float, float, float, float]:
+        return (self.fx, self.fy, self.cx, self.cy)
+
+    def scaled(self, sx: float, sy: float) -> Camera:
+        """Camera of the image resized by ``(sx, sy)``. Pixel centres map as ``(u + 0.5) s - 0.5``, the
+        convention of cv2.resize and of average pooling (a stride-8 grid is ``scaled(1/8, 1/8)``)."""
+        return Camera(
+            self.fx * sx,
+            self.fy * sy,
+            (self.cx + 0.5) * sx - 0.5,
+            (self.cy + 0.5) * sy - 0.5,
+            int(round(self.width * sx)),
+            int(round(self.height * sy)),
+        )
+
+    def cropped(self, x0: int, y0: int, width: int, height: int) -> Camera:
+        """Camera of the ``width`` x ``height`` window whose top-left pixel is ``(x0, y0)``."""
+        return Camera(self.fx, self.fy, self.cx - x0, self.cy - y0, width, height)
+
+
+@dataclass
+class Frame:
+    """One preprocessed frame: RGB float32 HxWx3 in [0, 1], GT depth in metres (0 = invalid) and GT
+    pose ``T_wc`` when the dataset has them."""
+
+    index: int
+    timestamp: float
+    image: np.ndarray
+    depth: np.ndarray | None
+    pose: np.ndarray | None
+
+
+def parse_frame_range(spec: str | None, count: int, source: str | Path) -> np.ndarray:
+    """Indices selected by ``"A:B[:S]"`` (Python slice rules, A and B optional, no negatives)."""
+    if spec is None:
+        return np.arange(count)
+    parts = spec.split(":") if isinstance(spec, str) else []
+    try:
+        if not 2 <= len(parts) <= 3:
+            raise ValueError
+        start, stop, step = (int(p) if p.strip() else None for p in parts + [""] * (3 - len(parts)))
+    except ValueError:
+        raise DatasetError(
+            f"data.frames={spec!r}: expected a quoted string 'A:B' or 'A:B:S' of integers"
+        ) from None
+    if any(v is not None and v < 0 for v in (start, stop)) or (step is not None and step <= 0):
+        raise DatasetError(f"data.frames={spec!r}: A and B must be >= 0 and S > 0")
+    indices = np.arange(count)[slice(start, stop, step)]
+    if len(indices) == 0:
+        raise DatasetError(f"data.frames={spec!r} selects no frames of {source} ({count} frames)")
+    return indices
+
+
+def read_rgb(path: Path) -> np.ndarray:
+    """RGB uint8 HxWx3 of any format OpenCV reads (grey and 16-bit images are converted)."""
+    image = cv2.imread(str(path), cv2.IMREAD_COLOR)
+    if image is None:
+        raise DatasetError(f"{path}: cannot read image (missing or not an image)")
+    return cv2.cvtColor(image, cv2.COLOR_BGR2RGB)
+
+
+def read_depth_png(path: Path, scale: float) -> np.ndarray:
+    """Depth in metres (float32, 0 = invalid) from a 16-bit PNG storing ``depth * scale``."""
+    raw = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
+    if raw is None or raw.ndim != 2:
+        raise DatasetError(f"{path}: cannot read depth image (expected a single-channel 16-bit PNG)")
+    return raw.astype(np.float32) / np.float32(scale)
+
+
+CAMERA_YAML_KEYS = {"fx", "fy", "cx", "cy", "width", "height", "distortion"}
+
+
+def read_camera_yaml(path: Path) -> tuple[Camera, np.ndarray | None]:
+    """Camera and distortion from ``camera.yaml`` (keys fx fy cx cy width height [distortion])."""
+    try:
+        spec = yaml.safe_load(path.read_text())
+    except (OSError, yaml.YAMLError) as error:
+        raise DatasetError(f"{path}: cannot parse camera file ({type(error).__name__})") from None
+    if not isinstance(spec, dict):
+        raise DatasetError(f"{path}: expected a mapping with keys {sorted(CAMERA_YAML_KEYS)}")
+    unknown = sorted(set(spec) - CAMERA_YAML_KEYS)
+    missing = sorted(CAMERA_YAML_KEYS - {"distortion"} - set(spec))
+    if unknown or missing:
+        raise DatasetError(f"{path}: unknown keys {unknown} / missing keys {missing}")
+    try:
+        camera = Camera(*(float(spec[k]) for k in ("fx", "fy", "cx", "cy")), int(spec["width"]), int(spec["height"]))
+    except (TypeError, ValueError):
+        raise DatasetError(f"{path}: fx fy cx cy must be numbers and width height integers") from None
+    return camera, check_distortion(spec.get("distortion"), f"{path}: distortion")
+
+
+def check_intrinsics(values, width: int, height: int, key: str = "data.intrinsics") -> Camera:
+    """Camera from ``[fx, fy, cx, cy]`` given in a config or on the command line."""
+    try:
+        fx, fy, cx, cy = (float(v) for v in values)
+    except (TypeError, ValueError):
+        raise DatasetError(f"{key}={values!r}: expected [fx, fy, cx, cy]") from None
+    if fx <= 0 or fy <= 0:
+        raise DatasetError(f"{key}={values!r}: focal lengths must be positive")
+    return Camera(fx, fy, cx, cy, width, height)
+
+
+def check_distortion(values, key: str = "data.distortion") -> np.ndarray | None:
+    """OpenCV distortion coefficients (k1 k2 p1 p2 [k3 ...]); None when absent or all zero."""
+    if values is None:
+        return None
+    try:
+        coefficients = np.asarray([float(v) for v in values], dtype=np.float64)
+    except (TypeError, ValueError):
+        raise DatasetError(f"{key}={values!r}: expected a list of numbers [k1, k2, p1, p2, k3]") from None
+    if len(coefficients) not in (4, 5, 8, 12, 14):
+        raise DatasetError(f"{key}={values!r}: expected 4, 5, 8, 12 or 14 OpenCV coefficients")
+    return coefficients if np.any(coefficients) else None
+
+
+def check_size(size) -> tuple[int, int] | None:
+    """``data.size`` as ``(W, H)``, or None to keep the native size."""
+    if size is None:
+        return None
+    try:
+        width, height = (int(v) for v in size)
+    except (TypeError, ValueError):
+        raise DatasetError(f"data.size={size!r}: expected [W, H]") from None
+    if width <= 0 or height <= 0:
+        raise DatasetError(f"data.size={size!r}: W and H must be positive")
+    return width, height
+
+
+class Preprocessor:
+    """Undistort (distortion-free pinhole whose every pixel sees valid input), then resize so the image
+    covers ``size`` while keeping its aspect, then centre-crop; ``camera`` is the result's camera."""
+
+    def __init__(self, native: Camera, distortion: np.ndarray | None = None, size: tuple[int, int] | None = None):
+        self.native = native
+        camera = native
+        self._maps = None
+        if distortion is not None:
+            w, h = native.width, native.height
+            K_new, _ = cv2.getOptimalNewCameraMatrix(native.K, distortion, (w, h), 0.0, (w, h))
+            self._maps = cv2.initUndistortRectifyMap(native.K, distortion, None, K_new, (w, h), cv2.CV_32FC1)
+            camera = Camera(K_new[0, 0], K_new[1, 1], K_new[0, 2], K_new[1, 2], w, h)
+        self._resized = None
+        self._crop = (0, 0)
+        if size is not None and size != (camera.width, camera.height):
+            width, height = size
+            scale = max(width / camera.width, height / camera.height)
+            resized_w = max(width, int(round(camera.width * scale)))
+            resized_h = max(height, int(round(camera.height * scale)))
+            self._resized = (resized_w, resized_h)
+            self._crop = ((resized_w - width) // 2, (resized_h - height) // 2)
+            camera = camera.scaled(resized_w / camera.width, resized_h / camera.height).cropped(*self._crop, width, height)
+        self.camera = camera
+
+    def _apply(self, array: np.ndarray, remap_mode: int, resize_mode: int) -> np.ndarray:
+        if self._maps is not None:
+            array = cv2.remap(array, *self._maps, remap_mode, borderMode=cv2.BORDER_CONSTANT, borderValue=0)
+        if self._resized is not None:
+            array = cv2.resize(array, self._resized, interpolation=resize_mode)
+            x0, y0 = self._crop
+            array = array[y0 : y0 + self.camera.height, x0 : x0 + self.camera.width]
+        return np.ascontiguousarray(array)
+
+    def image(self, rgb: np.ndarray) -> np.ndarray:
+        """uint8 RGB native image -> float32 RGB in [0, 1]."""
+        shrinking = self._resized is not None and self._resized[0] < self.native.width
+        out = self._apply(rgb, cv2.INTER_LINEAR, cv2.INTER_AREA if shrinking else cv2.INTER_LINEAR)
+        return out.astype(np.float32) / np.float32(255.0)
+
+    def depth(self, depth: np.ndarray) -> np.ndarray:
+        """Depth in metres; nearest-neighbour so depth edges and invalid zeros never blend."""
+        return self._apply(depth, cv2.INTER_NEAREST, cv2.INTER_NEAREST_EXACT)
+
+
+class Dataset:
+    """Frames of one sequence, loaded lazily on ``ds[i]`` (a 3000-frame sequence never sits in memory).
+
+    Readers subclass it, find the frames, camera and GT, and implement ``_read_image`` (uint8 RGB of
+    the native camera's size) and ``_read_depth`` (metres) for a source index."""
+
+    kind = "base"
+    gt_mesh: Path | None = None
+    """The scene's GT mesh file where the dataset ships one (mesh metrics)."""
+
+    def __init__(
+        self,
+        path: Path,
+        camera: Camera,
+        timestamps: np.ndarray,
+        poses: list[np.ndarray | None],
+        depth_available: np.ndarray,
+        distortion: np.ndarray | None = None,
+        size=None,
+        frames: str | None = None,
+        name: str | None = None,
+    ):
+        self.path = Path(path)
+        self.name = name or self.path.name
+        self.native_camera = camera
+        self.distortion = distortion
+        self._source = parse_frame_range(frames, len(timestamps), self.path)
+        self._preprocess = Preprocessor(camera, distortion, check_size(size))
+        self.camera = self._preprocess.camera
+        self.timestamps = np.asarray(timestamps, dtype=np.float64)[self._source]
+        self._poses = [poses[i] for i in self._source]
+        self._depth_available = np.asarray(depth_available, dtype=bool)[self._source]
+
+    def __len__(self) -> int:
+        return len(self._source)
+
+    def __getitem__(self, index: int) -> Frame:
+        if not -len(self) <= index < len(self):
+            raise IndexError(f"frame {index} out of range for {len(self)} frames")
+        index %= len(self)
+        source = int(self._source[index])
+        rgb = self._read_image(source)
+        expected = (self.native_camera.height, self.native_camera.width)
+        if rgb.shape[:2] != expected:
+            raise DatasetError(
+                f"{self.path} frame {source}: image is {rgb.shape[1]}x{rgb.shape[0]}, "
+                f"expected {expected[1]}x{expected[0]} (the camera's size)"
+            )
+        depth = self._preprocess.depth(self._read_depth(source)) if self._depth_available[index] else None
+        pose = self._poses[index]
+        return Frame(index, float(self.timestamps[index]), self._preprocess.image(rgb), depth, None if pose is None else pose.copy())
+
+    def __iter__(self):
+        return (self[i] for i in range(len(self)))
+
+    @property
+    def frames_with_gt_pose(self) -> int:
+        return sum(pose is not None for pose in self._poses)
+
+    @property
+    def frames_with_gt_depth(self) -> int:
+        return int(self._depth_available.sum())
+
+    @property
+    def has_gt_pose(self) -> bool:
+        return self.frames_with_gt_pose > 0
+
+    @property
+    def has_gt_depth(self) -> bool:
+        return self.frames_with_gt_depth > 0
+
+    def gt_poses(self) -> np.ndarray | None:
+        """GT ``T_wc`` ``(N, 4, 4)`` of the selected frames (NaN where a frame has none), None if no GT."""
+        if not self.has_gt_pose:
+            return None
+        return np.stack([np.full((4, 4), np.nan) if pose is None else pose for pose in self._poses])
+
+    def _read_image(self, source: int) -> np.ndarray:
+        raise NotImplementedError
+
+    def _read_depth(self, source: int) -> np.ndarray:
+        raise NotImplementedError
+
+    def __repr__(self) -> str:
+        c = self.camera
+        return f"{type(self).__name__}({self.name!r}, {len(self)} frames, {c.width}x{c.height})"
+
+
+def resolve_camera(
+    source: Path,
+    width: int,
+    height: int,
+    default: tuple[Camera, np.ndarray | None] | None,
+    intrinsics=None,
+    distortion=None,
+) -> tuple[Camera, np.ndarray | None]:
+    """The native camera: ``data.intrinsics`` / ``data.distortion`` override ``default`` (a reader's
+    file or table). Without either, a clear error naming ``data.intrinsics``."""
+    if intrinsics is not None:
+        camera = check_intrinsics(intrinsics, width, height)
+        coefficients = check_distortion(distortion)
+    elif default is not None:
+        camera, coefficients = default
+        if (camera.width, camera.height) != (width, height):
+            raise DatasetError(
+                f"{source}: camera is {camera.width}x{camera.height} but images are {width}x{height}"
+            )
+        if distortion is not None:
+            coefficients = check_distortion(distortion)
+    else:
+        raise DatasetError(
+            f"{source}: no intrinsics: set data.intrinsics=[fx,fy,cx,cy] or add a camera.yaml beside the images"
+        )
+    return camera, coefficients

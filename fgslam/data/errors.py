@@ -1,0 +1,5 @@
+"""The one error type for bad dataset input, so the CLI can print it as a single line."""
+
+
+class DatasetError(ValueError):
+    """Bad or missing dataset input; the message is one line naming the path or config key."""

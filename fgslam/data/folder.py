@@ -1,0 +1,79 @@
+"""The user's own footage: a folder of images or a video file, with no ground truth. Intrinsics come
+from ``data.intrinsics`` or a ``camera.yaml`` in the folder (beside the video for a video file)."""
+
+from __future__ import annotations
+
+import re
+from pathlib import Path
+
+import cv2
+import numpy as np
+
+from fgslam.data.base import Dataset, read_camera_yaml, read_rgb, resolve_camera
+from fgslam.data.errors import DatasetError
+
+IMAGE_SUFFIXES = {".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".webp", ".ppm", ".pgm"}
+VIDEO_SUFFIXES = {".mp4", ".avi", ".mov", ".mkv", ".webm", ".m4v", ".mpg", ".mpeg"}
+
+
+def natural_key(path: Path) -> list:
+    """Sort key that puts ``frame2`` before ``frame10``."""
+    return [int(part) if part.isdigit() else part for part in re.split(r"(\d+)", path.name)]
+
+
+def list_images(folder: Path) -> list[Path]:
+    return sorted((p for p in folder.iterdir() if p.suffix.lower() in IMAGE_SUFFIXES), key=natural_key)
+
+
+def default_camera(folder: Path):
+    camera_file = folder / "camera.yaml"
+    return read_camera_yaml(camera_file) if camera_file.is_file() else None
+
+
+class ImageFolderDataset(Dataset):
+    """Images of a folder in natural name order; timestamps are the frame numbers."""
+
+    kind = "folder"
+
+    def __init__(self, path: Path, size=None, frames=None, intrinsics=None, distortion=None, depth_scale=None):
+        path = Path(path)
+        self._paths = list_images(path)
+        if not self._paths:
+            raise DatasetError(f"{path}: no images ({', '.join(sorted(IMAGE_SUFFIXES))})")
+        height, width = read_rgb(self._paths[0]).shape[:2]
+        camera, coefficients = resolve_camera(path, width, height, default_camera(path), intrinsics, distortion)
+        count = len(self._paths)
+        super().__init__(path, camera, np.arange(count, dtype=np.float64), [None] * count, np.zeros(count, bool), coefficients, size, frames)
+
+    def _read_image(self, source: int) -> np.ndarray:
+        return read_rgb(self._paths[source])
+
+
+class VideoDataset(Dataset):
+    """Frames of a video file (cv2.VideoCapture, sequential reads stay cheap); timestamps in seconds
+    from the container's frame rate (frame numbers if it reports none)."""
+
+    kind = "folder"
+
+    def __init__(self, path: Path, size=None, frames=None, intrinsics=None, distortion=None, depth_scale=None):
+        path = Path(path)
+        self._capture = cv2.VideoCapture(str(path))
+        count = int(self._capture.get(cv2.CAP_PROP_FRAME_COUNT)) if self._capture.isOpened() else 0
+        width = int(self._capture.get(cv2.CAP_PROP_FRAME_WIDTH))
+        height = int(self._capture.get(cv2.CAP_PROP_FRAME_HEIGHT))
+        if count <= 0 or width <= 0 or height <= 0:
+            raise DatasetError(f"{path}: cannot read video (no frames or unsupported codec)")
+        fps = self._capture.get(cv2.CAP_PROP_FPS)
+        self._next = 0
+        camera, coefficients = resolve_camera(path, width, height, default_camera(path.parent), intrinsics, distortion)
+        timestamps = np.arange(count, dtype=np.float64) / (fps if fps > 0 else 1.0)
+        super().__init__(path, camera, timestamps, [None] * count, np.zeros(count, bool), coefficients, size, frames)
+
+    def _read_image(self, source: int) -> np.ndarray:
+        if source != self._next:
+            self._capture.set(cv2.CAP_PROP_POS_FRAMES, source)
+        ok, bgr = self._capture.read()
+        if not ok:
+            raise DatasetError(f"{self.path}: cannot decode video frame {source}")
+        self._next = source + 1
+        return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
