@@ -1,0 +1,310 @@
+"""DenseFlowFactor: one GTSAM factor per source keyframe, with its per-pixel depths eliminated inside.
+
+Variable projection (DESIGN "The factor design"): for the poses and scale/shift that GTSAM hands in, the
+factor (1) solves every pixel's inverse depth by an independent, vectorised 1-D Gauss-Newton (IRLS when
+robust, prior terms included, d kept > 0), (2) linearises all residuals in one pass, (3) eliminates the
+depths with the Schur complement of the diagonal depth block, and (4) returns a pseudo-residual `[e; c]`
+with Jacobian `[R; 0]` where `R^T R` is the reduced Gauss-Newton matrix, `R^T e` the reduced gradient and
+`c` makes `||[e; c]||^2 / 2` the true depth-minimised cost. GTSAM's LM and iSAM2 then see exact costs and
+exact reduced Gauss-Newton steps on the poses and scale/shift only.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import gtsam
+import numpy as np
+from threadpoolctl import ThreadpoolController
+
+from .prior import MonoPrior
+from .reprojection import MIN_DISPARITY_RATIO, FlowBundle, FlowEdge
+from .robust import RobustKernel
+
+
+# The factor's BLAS products are small (at most ~32 x 6000): extra BLAS threads only contend for the
+# cores (measured 5-8x slower per call on the shared 2-core machine), so calls run single-threaded.
+_BLAS = ThreadpoolController()
+
+
+@dataclass
+class _Solution:
+    """Depths solved for one set of key values, and what the linearisation reuses from the solve."""
+
+    fingerprint: bytes
+    disparity: np.ndarray      # (P,)
+    information: np.ndarray    # (P,) H_dd
+    cost: float
+    rays_j: np.ndarray         # (E, 3, P) rotated rays
+    t: np.ndarray              # (E, 3)
+    adjoint: np.ndarray        # (E, 6, 6) Ad(T_ji)
+    prior_disparity: np.ndarray | None
+    linear: tuple[np.ndarray, np.ndarray] | None = None   # (residual, jacobian)
+
+
+def _relative_poses(poses: np.ndarray):
+    """R_ji (E,3,3), t_ji (E,3) and Ad(T_ji) (E,6,6) in GTSAM [omega, v] order, for slots [i, j...]."""
+    r_i, t_i = poses[0, :3, :3], poses[0, :3, 3]
+    r_jt = poses[1:, :3, :3].transpose(0, 2, 1)
+    rot = r_jt @ r_i
+    t = np.einsum("eab,eb->ea", r_jt, t_i - poses[1:, :3, 3])
+    skew = np.zeros(rot.shape)
+    skew[:, 0, 1], skew[:, 0, 2], skew[:, 1, 2] = -t[:, 2], t[:, 1], -t[:, 0]
+    skew -= skew.transpose(0, 2, 1)
+    adjoint = np.zeros((len(rot), 6, 6))
+    adjoint[:, :3, :3] = rot
+    adjoint[:, 3:, 3:] = rot
+    adjoint[:, 3:, :3] = skew @ rot
+    return rot, t, adjoint
+
+
+class DenseFlowFactor:
+    """Dense flow reprojection (+ optional DSPO mono prior) of keyframe `pose_key_i` against `edges`.
+
+    `f.factor` is the `gtsam.CustomFactor` to add to a graph; its keys are `[pose_key_i, edge j keys...,
+    prior.scale_key]` minus the keys of `fixed_poses` (poses held constant, e.g. DSPO's second stage) and
+    minus the scale key when there is none. Keys of `fixed_poses` that the factor does not use are
+    ignored, so a window-wide dict can be passed. `disparity` is the initial inverse depth (warm start).
+
+    Each solve warm-starts from the depths of the last linearisation (not from rejected LM trials).
+    """
+
+    def __init__(self, pose_key_i: int, edges: list[FlowEdge], intrinsics, disparity: np.ndarray,
+                 prior: MonoPrior | None = None, robust: RobustKernel | None = None,
+                 fixed_poses: dict[int, gtsam.Pose3] | None = None, *, depth_iterations: int = 30,
+                 depth_tolerance: float = 1e-10, near_ratio: float = 1e-2, eigen_tolerance: float = 1e-11):
+        disparity = np.asarray(disparity, dtype=np.float64)
+        if disparity.ndim != 2 or not np.all(np.isfinite(disparity)) or np.any(disparity <= 0):
+            raise ValueError(f"DenseFlowFactor(pose_key_i={pose_key_i}): disparity must be (H, W), finite "
+                             f"and > 0, got shape {disparity.shape}")
+        if not edges:
+            raise ValueError(f"DenseFlowFactor(pose_key_i={pose_key_i}): needs at least one FlowEdge")
+        j_keys = [e.j_key for e in edges]
+        if len(set(j_keys)) != len(j_keys) or pose_key_i in j_keys:
+            raise ValueError(f"DenseFlowFactor(pose_key_i={pose_key_i}): edge keys must be distinct and differ "
+                             f"from pose_key_i, got {j_keys}")
+        for item in list(edges) + ([prior] if prior is not None else []):
+            if item.shape != disparity.shape:
+                raise ValueError(f"DenseFlowFactor(pose_key_i={pose_key_i}): {type(item).__name__} has grid "
+                                 f"{item.shape}, disparity has {disparity.shape}")
+        self.pose_key_i = pose_key_i
+        self.shape = disparity.shape
+        self.prior = prior
+        self.robust = robust
+        self._iterations = depth_iterations
+        self._tolerance = depth_tolerance
+        self._eigen_tolerance = eigen_tolerance
+        median_disparity = float(np.median(disparity))
+        self._min_disparity = MIN_DISPARITY_RATIO * median_disparity
+        self._flow = FlowBundle(edges, intrinsics, self.shape, near_ratio / median_disparity)
+        if prior is not None:
+            self._alpha = prior.alpha().ravel()
+            self._inverse_mono = prior.inverse_mono().ravel()
+
+        self._pose_keys = [pose_key_i] + j_keys
+        fixed_poses = fixed_poses or {}
+        self._fixed = {k: fixed_poses[k].matrix() for k in self._pose_keys if k in fixed_poses}
+        variable_slots = [s for s, k in enumerate(self._pose_keys) if k not in self._fixed]
+        self._scale_key = prior.scale_key if prior is not None else None
+        keys = [self._pose_keys[s] for s in variable_slots]
+        columns = [np.arange(6 * s, 6 * s + 6) for s in variable_slots]
+        self._key_dims = [6] * len(keys)
+        if self._scale_key is not None:
+            keys.append(self._scale_key)
+            columns.append(6 * len(self._pose_keys) + np.arange(2))
+            self._key_dims.append(2)
+        if not keys:
+            raise ValueError(f"DenseFlowFactor(pose_key_i={pose_key_i}): every pose is fixed and there is no "
+                             f"scale key: the factor would have no variables")
+        self._columns = np.concatenate(columns)
+        self.keys = keys
+        self._anchor = disparity.ravel().copy()
+        self._last: _Solution | None = None
+        self.factor = gtsam.CustomFactor(gtsam.noiseModel.Unit.Create(len(self._columns) + 1), keys,
+                                         self._error_function)
+
+    # ---- public accessors -------------------------------------------------------------------------
+    @property
+    def disparity(self) -> np.ndarray:
+        """(H, W) inverse depths solved at the last error/linearisation call (the initial ones before)."""
+        d = self._anchor if self._last is None else self._last.disparity
+        return d.reshape(self.shape).copy()
+
+    @property
+    def information(self) -> np.ndarray:
+        """(H, W) per-pixel depth information H_dd of the last solve (0 before any solve)."""
+        if self._last is None:
+            return np.zeros(self.shape)
+        return self._last.information.reshape(self.shape).copy()
+
+    def depths_at(self, values: gtsam.Values) -> tuple[np.ndarray, np.ndarray]:
+        """(disparity, information), both (H, W), solved for the key values in `values`."""
+        with _BLAS.limit(limits=1, user_api="blas"):
+            solution = self._solution(values)
+        return solution.disparity.reshape(self.shape).copy(), solution.information.reshape(self.shape).copy()
+
+    def set_disparity(self, disparity: np.ndarray):
+        """Replace the warm-start depths (e.g. after the tracker re-initialised them)."""
+        disparity = np.asarray(disparity, dtype=np.float64)
+        if disparity.shape != self.shape or not np.all(np.isfinite(disparity)) or np.any(disparity <= 0):
+            raise ValueError(f"set_disparity: expected finite positive {self.shape}, got {disparity.shape}")
+        self._anchor = disparity.ravel().copy()
+        self._last = None
+
+    def update_fixed_poses(self, fixed_poses: dict[int, gtsam.Pose3]):
+        """New values for the poses that were fixed at construction (keys the factor does not hold fixed
+        raise, since a factor's keys cannot change)."""
+        unknown = [k for k in fixed_poses if k not in self._fixed]
+        if unknown:
+            raise KeyError(f"update_fixed_poses: keys {unknown} are not fixed in this factor "
+                           f"(fixed: {sorted(self._fixed)})")
+        self._fixed.update({k: p.matrix() for k, p in fixed_poses.items()})
+        self._last = None
+
+    def cost(self, values: gtsam.Values) -> float:
+        """The depth-minimised cost min_d C(x, d) at `values` (equals `f.factor.error(values)`)."""
+        with _BLAS.limit(limits=1, user_api="blas"):
+            return self._solution(values).cost
+
+    # ---- evaluation -------------------------------------------------------------------------------
+    def _error_function(self, _factor, values: gtsam.Values, jacobians):
+        with _BLAS.limit(limits=1, user_api="blas"):
+            return self._evaluate(values, jacobians)
+
+    def _evaluate(self, values: gtsam.Values, jacobians):
+        solution = self._solution(values)
+        if jacobians is None:
+            residual = np.zeros(len(self._columns) + 1)
+            residual[-1] = np.sqrt(2.0 * solution.cost)
+            return residual
+        if solution.linear is None:
+            solution.linear = self._linearise(solution)
+        self._anchor = solution.disparity
+        residual, jacobian = solution.linear
+        start = 0
+        for index, dim in enumerate(self._key_dims):
+            jacobians[index] = jacobian[:, start:start + dim]
+            start += dim
+        return residual
+
+    def _read(self, values: gtsam.Values):
+        poses = np.stack([self._fixed[k] if k in self._fixed else values.atPose3(k).matrix()
+                          for k in self._pose_keys])
+        if self._scale_key is not None:
+            scale = np.asarray(values.atVector(self._scale_key), dtype=np.float64)
+            if scale.shape != (2,):
+                raise ValueError(f"scale/shift variable {self._scale_key} must be a 2-vector, got {scale.shape}")
+        elif self.prior is not None:
+            scale = np.array(self.prior.theta_gamma)
+        else:
+            scale = np.zeros(0)
+        return poses, scale
+
+    def _solution(self, values: gtsam.Values) -> _Solution:
+        poses, scale = self._read(values)
+        fingerprint = poses.tobytes() + scale.tobytes()
+        if self._last is None or self._last.fingerprint != fingerprint:
+            self._last = self._solve(fingerprint, poses, scale)
+        return self._last
+
+    def _robust_weights(self, r: np.ndarray) -> np.ndarray | None:
+        if self.robust is None:
+            return None
+        return self.robust.weight(np.hypot(r[:, 0], r[:, 1]))
+
+    def _solve(self, fingerprint: bytes, poses: np.ndarray, scale: np.ndarray) -> _Solution:
+        """Per-pixel 1-D Gauss-Newton on the inverse depths, all pixels at once."""
+        rot, t, adjoint = _relative_poses(poses)
+        rays_j = self._flow.rotate_rays(rot)
+        prior_d = None
+        if self.prior is not None:
+            prior_d = scale[0] * self._inverse_mono + scale[1]
+            alpha2 = self._alpha ** 2
+        d = self._anchor.copy()
+        for iteration in range(self._iterations):
+            r, jd = self._flow.terms(rays_j, t, d, pose_jacobians=False)
+            hdd_e = jd[:, 0] * jd[:, 0] + jd[:, 1] * jd[:, 1]
+            gd_e = jd[:, 0] * r[:, 0] + jd[:, 1] * r[:, 1]
+            weights = self._robust_weights(r)
+            if weights is not None:     # IRLS: monotone for Huber and Cauchy, linear convergence
+                hdd_e *= weights
+                gd_e *= weights
+            hdd, gd = hdd_e.sum(axis=0), gd_e.sum(axis=0)
+            if prior_d is not None:
+                hdd = hdd + alpha2
+                gd = gd + alpha2 * (d - prior_d)
+            step = np.divide(-gd, hdd, out=np.zeros_like(gd), where=hdd > 0)
+            new_d = np.clip(d + step, np.maximum(0.5 * d, self._min_disparity), 2.0 * d)
+            if iteration == self._iterations - 1 or np.all(np.abs(new_d - d) <= self._tolerance * d):
+                break
+            d = new_d
+        cost = self._flow_cost(r)
+        if prior_d is not None:
+            cost += 0.5 * float(np.sum(alpha2 * (d - prior_d) ** 2))
+        return _Solution(fingerprint, d, hdd, cost, rays_j, t, adjoint, prior_d)
+
+    def _flow_cost(self, r: np.ndarray) -> float:
+        if self.robust is None:
+            return 0.5 * float(np.sum(r * r))
+        return float(np.sum(self.robust.loss(np.hypot(r[:, 0], r[:, 1]))))
+
+    def _linearise(self, s: _Solution):
+        """Reduced Gauss-Newton system at the solved depths, returned as pseudo residual and Jacobian."""
+        d = s.disparity
+        r, jd, jj = self._flow.terms(s.rays_j, s.t, d, pose_jacobians=True)
+        weights = self._robust_weights(r)
+        if weights is not None:
+            root = np.sqrt(weights)[:, None]
+            r, jd, jj = r * root, jd * root, jj * root[:, None]
+        num_edges, num_pixels = r.shape[0], r.shape[2]
+        jr = jj.reshape(num_edges, 6, 2 * num_pixels)
+        h_jj = jr @ jr.transpose(0, 2, 1)
+        g_j = (jr @ r.reshape(num_edges, 2 * num_pixels, 1))[..., 0]
+        b_j = jj[:, :, 0] * jd[:, None, 0] + jj[:, :, 1] * jd[:, None, 1]
+        hdd = np.sum(jd[:, 0] * jd[:, 0] + jd[:, 1] * jd[:, 1], axis=0)
+        gd = np.sum(jd[:, 0] * r[:, 0] + jd[:, 1] * r[:, 1], axis=0)
+
+        n = 6 * (num_edges + 1) + (2 if self._scale_key is not None else 0)
+        h = np.zeros((n, n))
+        g = np.zeros(n)
+        m = np.zeros((n, num_pixels))
+        adjoint_t = s.adjoint.transpose(0, 2, 1)
+        a = -adjoint_t @ h_jj                     # H_ij blocks (pose i rows, pose j columns)
+        h[:6, :6] = np.sum(-a @ s.adjoint, axis=0)
+        for e in range(num_edges):
+            block = slice(6 * e + 6, 6 * e + 12)
+            h[block, block] = h_jj[e]
+            h[:6, block] = a[e]
+            h[block, :6] = a[e].T
+        g[:6] = -np.einsum("eab,eb->a", adjoint_t, g_j)
+        g[6:6 * (num_edges + 1)] = g_j.ravel()
+        m[:6] = -adjoint_t.transpose(1, 0, 2).reshape(6, 6 * num_edges) @ b_j.reshape(6 * num_edges, num_pixels)
+        m[6:6 * (num_edges + 1)] = b_j.reshape(6 * num_edges, num_pixels)
+        if s.prior_disparity is not None:
+            rp = self._alpha * (d - s.prior_disparity)
+            hdd = hdd + self._alpha ** 2
+            gd = gd + self._alpha * rp
+            if self._scale_key is not None:
+                j_scale = np.stack([-self._alpha * self._inverse_mono, -self._alpha])
+                h[-2:, -2:] = j_scale @ j_scale.T
+                g[-2:] = j_scale @ rp
+                m[-2:] = j_scale * self._alpha
+
+        cols = self._columns
+        h, g, m = h[np.ix_(cols, cols)], g[cols], m[cols]
+        # a depth held at its lower bound (the fit wants it beyond infinity) stays fixed to first order:
+        # it is not eliminated, and the reduced gradient is then the true one of the depth-minimised cost
+        at_bound = (d <= self._min_disparity * (1 + 1e-9)) & (gd > 0)
+        eliminated = (hdd > 1e-12 * hdd.max()) & ~at_bound
+        h_inv = np.divide(1.0, hdd, out=np.zeros_like(hdd), where=eliminated)
+        reduced = h - (m * h_inv) @ m.T
+        reduced = 0.5 * (reduced + reduced.T)
+        gradient = g - m @ (h_inv * gd)
+        eigenvalues, vectors = np.linalg.eigh(reduced)
+        keep = eigenvalues > self._eigen_tolerance * max(eigenvalues[-1], 0.0)
+        root = np.sqrt(eigenvalues[keep])
+        jacobian = np.zeros((len(cols) + 1, len(cols)))
+        jacobian[:len(cols)][keep] = root[:, None] * vectors[:, keep].T
+        residual = np.zeros(len(cols) + 1)
+        residual[:len(cols)][keep] = (vectors[:, keep].T @ gradient) / root
+        residual[-1] = np.sqrt(max(0.0, 2.0 * s.cost - float(residual @ residual)))
+        return residual, jacobian
