@@ -11,12 +11,15 @@ EXTRAS  ?= dev,models
 
 install: $(STAMP)
 
-# torch is pinned to the CPU build before anything else can pull a CUDA build of several GB.
+# torch is pinned to the CPU build before anything else can pull a CUDA build of several GB;
+# torchvision only for RAFT's Python model code, --no-deps so it cannot replace that torch (its
+# compiled ops do not load beside it: fgslam/flow/torchvision_raft.py explains the import shim).
 $(STAMP): pyproject.toml Makefile
 	@ldconfig -p | grep -q 'libusb-1.0.so.0' || { $(SUDO) apt-get update -qq && $(SUDO) apt-get install -y -qq libusb-1.0-0; }
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PIP) install -q --upgrade pip
 	$(PIP) install -q torch==2.13.0
+	$(PIP) install -q --no-deps torchvision==0.28.0
 	$(PIP) install -q -e '.[$(EXTRAS)]'
 	@touch $(STAMP)
 
