@@ -17,7 +17,6 @@ install: $(STAMP)
 $(STAMP): pyproject.toml Makefile
 	@ldconfig -p | grep -q 'libusb-1.0.so.0' || { $(SUDO) apt-get update -qq && $(SUDO) apt-get install -y -qq libusb-1.0-0; }
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
-	$(PIP) install -q --upgrade pip
 	$(PIP) install -q torch==2.13.0
 	$(PIP) install -q --no-deps torchvision==0.28.0
 	$(PIP) install -q -e '.[$(EXTRAS)]'

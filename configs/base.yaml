@@ -91,7 +91,7 @@ backend:
   robust: 0.5            # Huber threshold of the weighted flow residual (grid px)
   loop_min_gap: 8        # keyframe-id gap above which a pair may be a loop
   loop_recent: 4         # loop sources: the newest this-many keyframes
-  loop_max_flow: 6.0     # candidate if the predicted mean grid flow (worse direction) is below this (grid px)
+  loop_max_flow: 12.0    # candidate if the predicted mean grid flow (worse direction) is below this (grid px)
   loop_nms: 2            # an accepted loop pair suppresses pairs within this many ids on both sides
   max_loops: 2           # loop pairs added per detection (two directed edges each)
   loop_min_confidence: 0.3   # appearance check: least mean pooled flow confidence of a loop edge

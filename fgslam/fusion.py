@@ -37,13 +37,15 @@ class FusedDepth:
 def upsample_disparity(disparity: np.ndarray, stride: int, height: int, width: int) -> np.ndarray:
     """Bilinear upsampling of a 1/stride grid disparity to (height, width).
 
-    The grid's intrinsics are the image's divided by `stride` (DROID's convention), so image pixel x
-    sits at grid coordinate x / stride; disparity (not depth) is interpolated because it is linear
-    in the image along planar surfaces and stays finite at far points.
+    The tracker's grid pixel u is the block of image pixels [stride*u, stride*u + stride), centred at
+    image x = stride*u + (stride-1)/2 (`fgslam.tracking.geometry.grid_intrinsics`), so image pixel x
+    sits at grid coordinate (x - (stride-1)/2) / stride; disparity (not depth) is interpolated because
+    it is linear in the image along planar surfaces and stays finite at far points.
     """
     h, w = disparity.shape
-    xs = np.arange(width, dtype=np.float32) / stride
-    ys = np.arange(height, dtype=np.float32) / stride
+    half = (stride - 1) / 2.0
+    xs = (np.arange(width, dtype=np.float32) - half) / stride
+    ys = (np.arange(height, dtype=np.float32) - half) / stride
     map_x, map_y = np.meshgrid(np.clip(xs, 0, w - 1), np.clip(ys, 0, h - 1))
     return cv2.remap(disparity.astype(np.float32), map_x, map_y, cv2.INTER_LINEAR)
 
@@ -128,6 +130,27 @@ def blend(mode: str, mv_depth: np.ndarray, mono_depth: np.ndarray | None, count:
     return depth.astype(np.float32), w
 
 
+def count_agreement(mv_depth: np.ndarray, pose: np.ndarray, neighbour_depths: list[np.ndarray],
+                    neighbour_poses: list[np.ndarray], intrinsics, eta: float) -> tuple[np.ndarray, int]:
+    """n_i(p) and N_key for numpy inputs (see `fgslam.consistency.consistency_count`)."""
+    if not neighbour_depths:
+        return np.zeros(mv_depth.shape, np.int64), 0
+    count, n_key = consistency_count(
+        torch.from_numpy(pose), torch.from_numpy(mv_depth),
+        torch.from_numpy(np.stack(neighbour_poses)), torch.from_numpy(np.stack(neighbour_depths)),
+        intrinsics, eta)
+    return count.numpy(), n_key
+
+
+def fuse_counted(mode: str, mv_depth: np.ndarray, mono_depth: np.ndarray | None, count: np.ndarray,
+                 n_key: int, cleanup: bool = True) -> FusedDepth:
+    """Proxy depth of one mode once the count is known (the ablation shares one count)."""
+    depth, w_mv = blend(mode, mv_depth, mono_depth, count, n_key)
+    if cleanup:
+        depth = clean_depth(depth)
+    return FusedDepth(depth=depth, count=count, n_key=n_key, w_mv=w_mv, mv_depth=mv_depth, mono_depth=mono_depth)
+
+
 def fuse_keyframe(mode: str, mv_depth: np.ndarray, pose: np.ndarray, neighbour_depths: list[np.ndarray],
                   neighbour_poses: list[np.ndarray], intrinsics, mono_depth: np.ndarray | None,
                   eta: float = 0.01, cleanup: bool = True) -> FusedDepth:
@@ -136,16 +159,42 @@ def fuse_keyframe(mode: str, mv_depth: np.ndarray, pose: np.ndarray, neighbour_d
     All depths are (H, W) at mapping resolution with `intrinsics` of that resolution; poses are
     camera-to-world 4x4. `mono_depth` is already scale-aligned (see `scale_mono`).
     """
-    if neighbour_depths:
-        count_t, n_key = consistency_count(
-            torch.from_numpy(pose), torch.from_numpy(mv_depth),
-            torch.from_numpy(np.stack(neighbour_poses)), torch.from_numpy(np.stack(neighbour_depths)),
-            intrinsics, eta)
-        count = count_t.numpy()
+    count, n_key = count_agreement(mv_depth, pose, neighbour_depths, neighbour_poses, intrinsics, eta)
+    return fuse_counted(mode, mv_depth, mono_depth, count, n_key, cleanup)
+
+
+def aligned_prior(prior_depth: np.ndarray | None, scale_shift, mv_depth: np.ndarray) -> np.ndarray | None:
+    """The prior in the tracker's scale: DSPO's (theta, gamma) when the tracker fitted them, else a
+    least-squares fit against the multi-view depth; None without a prior or a usable fit."""
+    if prior_depth is None:
+        return None
+    if scale_shift is not None and np.all(np.isfinite(scale_shift)):
+        theta, gamma = (float(v) for v in scale_shift)
     else:
-        count, n_key = np.zeros(mv_depth.shape, np.int64), 0
-    depth, w_mv = blend(mode, mv_depth, mono_depth, count, n_key)
-    if cleanup:
-        depth = clean_depth(depth)
-    return FusedDepth(depth=depth, count=count, n_key=n_key, w_mv=w_mv, mv_depth=mv_depth, mono_depth=mono_depth)
+        try:
+            theta, gamma = fit_scale_shift(prior_depth, mv_depth, mv_depth > 0)
+        except ValueError:
+            return None
+    return scale_mono(prior_depth, theta, gamma)
+
+
+def proxy_depths(graph, k: int, fusion_cfg: dict, stride: int, camera, prior, frame,
+                 modes=None) -> dict[str, FusedDepth]:
+    """Proxy depth of keyframe k of a tracking `graph` for each of `modes` (default: `fusion_cfg['mode']`).
+
+    What the pipeline maps and the ablation benchmark scores: the grid disparities of k and of its
+    `fusion.neighbours` upsampled to the `camera`'s resolution, one consistency count, the prior
+    (`prior(image, frame)`, None for no prior) aligned to the tracker's scale, then one blend per mode.
+    """
+    kfs = graph.keyframes
+    h, w = camera.height, camera.width
+    intrinsics = tuple(float(v) for v in camera.intrinsics)
+    depth = lambda i: disparity_to_depth(upsample_disparity(kfs[i].disparity, stride, h, w))
+    neighbours = [k + o for o in fusion_cfg["neighbours"] if o != 0 and 0 <= k + o < len(kfs)]
+    kf, mv = kfs[k], depth(k)
+    prior_depth = None if prior is None else np.asarray(prior(kf.image, frame).depth(), np.float64)
+    mono = aligned_prior(prior_depth, kf.scale_shift, mv)
+    count, n_key = count_agreement(mv, kf.pose, [depth(i) for i in neighbours], [kfs[i].pose for i in neighbours],
+                                   intrinsics, fusion_cfg["eta"])
+    return {mode: fuse_counted(mode, mv, mono, count, n_key) for mode in (modes or (fusion_cfg["mode"],))}
 

@@ -8,6 +8,8 @@ geometry. `finish()` runs the final global BA, maps what is left, refines, and w
 """
 from __future__ import annotations
 
+import queue
+import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -30,6 +32,40 @@ class MappedKeyframe:
 
     pose: np.ndarray
     median_disparity: float
+
+
+class MappingWorker:
+    """Runs `fn(kf_ids)` on one background thread, in submission order (`pipeline.mode: async`).
+
+    Tracking goes on while the map is optimised, as in the paper's two threads; an exception in
+    the worker is re-raised in the caller at the next `submit` or at `close`.
+    """
+
+    def __init__(self, fn):
+        self.fn, self.jobs, self.error = fn, queue.Queue(), None
+        self.thread = threading.Thread(target=self._loop, name="mapping", daemon=True)
+        self.thread.start()
+
+    def _loop(self) -> None:
+        while (ids := self.jobs.get()) is not None:
+            if self.error is None:
+                try:
+                    self.fn(ids)
+                except BaseException as exc:  # surfaced in the caller's thread
+                    self.error = exc
+
+    def _raise(self) -> None:
+        if self.error is not None:
+            raise RuntimeError("the mapping thread failed") from self.error
+
+    def submit(self, ids: list[int]) -> None:
+        self._raise()
+        self.jobs.put(ids)
+
+    def close(self) -> None:
+        self.jobs.put(None)
+        self.thread.join()
+        self._raise()
 
 
 class Session:
@@ -55,6 +91,12 @@ class Session:
         self.viz = make_logger(cfg, self.run_dir, self.camera)
         self.frames_done = 0
         self.start = time.perf_counter()
+        self.lock = threading.RLock()   # the tracker's geometry, shared with the mapping thread
+        self.submitted: set[int] = set()
+        mode = cfg["pipeline"]["mode"]
+        if mode not in ("sequential", "async"):
+            raise ValueError(f"pipeline.mode must be sequential or async, got {mode!r}")
+        self.worker = MappingWorker(self._map) if mode == "async" and self.mapper is not None else None
 
     # ----------------------------------------------------------------------------------- set-up
     def _make_mapper(self, cfg):
@@ -76,7 +118,8 @@ class Session:
         try:
             return fn(*args)
         finally:
-            self.timings[stage] = self.timings.get(stage, 0.0) + time.perf_counter() - since
+            with self.lock:
+                self.timings[stage] = self.timings.get(stage, 0.0) + time.perf_counter() - since
 
     # -------------------------------------------------------------------------------- streaming
     def process_frames(self) -> None:
@@ -84,7 +127,8 @@ class Session:
         for index in bar:
             frame = self._timed("loading", self.dataset.__getitem__, index)
             before = len(self.tracker.graph.keyframes)
-            self._timed("tracking", self.tracker.track, frame)
+            with self.lock:
+                self._timed("tracking", self.tracker.track, frame)
             self.frames_done = index + 1
             if len(self.tracker.graph.keyframes) > before:
                 self._on_new_keyframe()
@@ -98,27 +142,44 @@ class Session:
         if self.mapper is None or not self.tracker.initialised:
             return
         count = len(self.tracker.graph.keyframes)
-        ready = [k for k in range(count) if k not in self.mapped and k + self.lag < count]
+        ready = [k for k in range(count) if k not in self.submitted and k + self.lag < count]
         if ready:
-            self._map(ready)
+            self._submit(ready)
+
+    def _submit(self, kf_ids: list[int]) -> None:
+        self.submitted.update(kf_ids)
+        if self.worker is not None:
+            self.worker.submit(kf_ids)
+        else:
+            self._map(kf_ids)
 
     def _map(self, kf_ids: list[int]) -> None:
+        """Deform for moved keyframes, then add and optimise each new one (either thread)."""
         self._timed("deformation", self._follow_geometry)
         for k in kf_ids:
-            fused = self._timed("fusion", self._fuse, k)
-            kf = self.tracker.graph.keyframes[k]
-            image = torch.from_numpy(np.ascontiguousarray(kf.image.transpose(2, 0, 1)))
+            with self.lock:
+                fused = self._timed("fusion", self._fuse, k)
+                kf = self.tracker.graph.keyframes[k]
+                image = torch.from_numpy(np.ascontiguousarray(kf.image.transpose(2, 0, 1)))
+                pose, median = kf.pose.copy(), float(np.median(kf.disparity))
             self._timed("mapping", self.mapper.add_keyframe, k, image, torch.from_numpy(fused.depth),
-                        kf.pose.copy(), self.intrinsics)
-            self.mapped[k] = MappedKeyframe(kf.pose.copy(), float(np.median(kf.disparity)))
+                        pose, self.intrinsics)
+            self.mapped[k] = MappedKeyframe(pose, median)
             self._timed("mapping", self.mapper.optimize)
             if self.viz is not None:
                 self._timed("viz", self.viz.keyframe, kf.frame, kf.image, fused, fused.mono_depth)
+                self._timed("viz", self._log_map, kf.frame, pose)
 
     def _follow_geometry(self) -> None:
         """Deform the map for every mapped keyframe whose pose or depth scale has changed."""
         poses, ratios = {}, {}
-        for k, state in self.mapped.items():
+        with self.lock:
+            self._collect_changes(poses, ratios)
+        if poses or ratios:
+            self.mapper.update_keyframes(poses, ratios)
+
+    def _collect_changes(self, poses: dict, ratios: dict) -> None:
+        for k, state in list(self.mapped.items()):
             kf = self.tracker.graph.keyframes[k]
             if not np.allclose(kf.pose, state.pose, atol=1e-7):
                 poses[k] = kf.pose.copy()
@@ -127,8 +188,6 @@ class Session:
             if abs(ratio - 1.0) > 1e-6:
                 ratios[k] = ratio
             self.mapped[k] = MappedKeyframe(kf.pose.copy(), median)
-        if poses or ratios:
-            self.mapper.update_keyframes(poses, ratios)
 
     def _fuse(self, k: int) -> FusedDepth:
         """Proxy depth of keyframe k from the current geometry (mapping resolution)."""
@@ -167,11 +226,13 @@ class Session:
         self.viz.trajectory(index, centres)
         self.viz.graph(index, centres, sorted(graph.edges), getattr(self.backend, "loop_edges", ()))
         self.viz.timings(index, self.timings)
-        if self.mapper is not None and self.mapper.num_gaussians:
-            with torch.no_grad():
-                means = self.mapper.model.activated().means.numpy()
-                colors = self.mapper.model.colors(torch.from_numpy(centres[-1]).float()).numpy()
-            self.viz.map(index, means, colors)
+
+    def _log_map(self, frame_index: int, pose: np.ndarray) -> None:
+        """The Gaussian centres after a mapping step (called from the thread that owns the mapper)."""
+        with torch.no_grad():
+            means = self.mapper.model.activated().means.numpy()
+            colors = self.mapper.model.colors(torch.from_numpy(pose[:3, 3]).float()).numpy()
+        self.viz.map(frame_index, means, colors)
 
     def _num_gaussians(self) -> int:
         return 0 if self.mapper is None else self.mapper.num_gaussians
@@ -183,12 +244,15 @@ class Session:
 
         if self.frames_done == 0:
             raise RuntimeError("no frame was processed; nothing to write")
+        if self.worker is not None:
+            self.worker.close()
         if not interrupted:
             if self.backend is not None:
                 self._timed("backend", self.backend.finish)
             if self.mapper is not None:
-                remaining = [k for k in range(len(self.tracker.graph.keyframes)) if k not in self.mapped]
+                remaining = [k for k in range(len(self.tracker.graph.keyframes)) if k not in self.submitted]
                 if remaining:
+                    self.submitted.update(remaining)
                     self._map(remaining)
                 self._timed("deformation", self._follow_geometry)
                 for k in self.mapped:

@@ -6,13 +6,15 @@ from fgslam.fusion import (blend, clean_depth, fit_scale_shift, fuse_keyframe, s
 
 
 def test_upsample_reproduces_a_planar_disparity():
-    # Disparity of a plane is affine in pixel coordinates; the grid samples image pixel x = stride * u.
+    # Disparity of a plane is affine in pixel coordinates; grid pixel u is the block centred at
+    # image pixel stride * u + (stride - 1) / 2 (the tracker's grid_intrinsics).
     stride, h, w = 8, 6, 8
+    half = (stride - 1) / 2
     u, v = np.meshgrid(np.arange(w), np.arange(h))
-    grid = 0.5 + 0.01 * (stride * u) + 0.02 * (stride * v)
+    grid = 0.5 + 0.01 * (stride * u + half) + 0.02 * (stride * v + half)
     full = upsample_disparity(grid.astype(np.float32), stride, h * stride, w * stride)
     x, y = np.meshgrid(np.arange(w * stride), np.arange(h * stride))
-    inner = (x <= (w - 1) * stride) & (y <= (h - 1) * stride)
+    inner = (x >= half) & (x <= (w - 1) * stride + half) & (y >= half) & (y <= (h - 1) * stride + half)
     expected = 0.5 + 0.01 * x + 0.02 * y
     np.testing.assert_allclose(full[inner], expected[inner], rtol=1e-5)
 
