@@ -79,6 +79,36 @@ fusion:
 mapping:
   enabled: true
   backend: cpu         # torch | cpu | gsplat
+  # CPU budget (mapping/config.py explains every key). Lengths are fractions of the scene scale
+  # (median depth of the first keyframe), never metres.
+  sh_degree: 0         # 0..3; 0 = view-independent colour
+  exposure: true       # per-keyframe affine colour correction (3x3 + 3)
+  iters_per_keyframe: 40
+  window: 5            # most recent keyframes in each window ...
+  random_older: 2      # ... plus this many random older ones
+  final_iters: 200     # closing colour refinement over all keyframes
+  lr_means: 1.6e-4     # times the scene scale
+  lr_log_scales: 5.0e-3
+  lr_quats: 1.0e-3
+  lr_opacity: 5.0e-2
+  lr_sh_dc: 5.0e-3
+  lr_sh_rest: 2.5e-4
+  lr_exposure: 1.0e-3
+  lambda_ssim: 0.2
+  lambda_depth: 0.2
+  lambda_iso: 10.0
+  init_stride: 4       # one seed candidate per stride x stride pixels
+  init_opacity: 0.5
+  init_alpha_threshold: 0.5
+  init_depth_tolerance: 0.1
+  densify_every: 20    # steps; 0 = never
+  densify_grad_threshold: 2.0e-3
+  split_scale: 0.01
+  prune_opacity: 0.005
+  prune_scale: 0.5
+  opacity_reset_every: 500   # global steps; 0 = never
+  opacity_reset_value: 0.01
+  near: 0.01
 
 backend:
   loop: true             # geometric loop closure (candidates from predicted flow, flow edges, residual test)

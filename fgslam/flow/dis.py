@@ -1,0 +1,44 @@
+"""OpenCV's DIS optical flow (Kroeger et al., ECCV 2016): fast, CPU-only, needs no weights."""
+
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+from fgslam.flow.base import FlowEstimator
+
+PRESETS = {
+    "ultrafast": cv2.DISOPTICAL_FLOW_PRESET_ULTRAFAST,
+    "fast": cv2.DISOPTICAL_FLOW_PRESET_FAST,
+    "medium": cv2.DISOPTICAL_FLOW_PRESET_MEDIUM,
+}
+
+
+def _gray_u8(image: np.ndarray) -> np.ndarray:
+    """DIS works on 8-bit grayscale."""
+    rgb = np.clip(image * 255.0 + 0.5, 0, 255).astype(np.uint8)
+    return cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY)
+
+
+class DISFlow(FlowEstimator):
+    """DIS with an OpenCV preset.
+
+    An initial flow seeds DIS's coarse-to-fine search, which is what lets it follow motions far
+    beyond its pyramid's reach. OpenCV's ``DISOpticalFlow.calc`` takes a flow argument of the
+    image's size and type CV_32FC2 as its initial flow (there is no separate switch in the Python
+    API), and allocates a fresh one when given None.
+    """
+
+    name = "dis"
+
+    def __init__(self, preset: str = "medium", fb_check: bool = True):
+        super().__init__(fb_check)
+        if preset not in PRESETS:
+            raise ValueError(f"dis flow: unknown preset {preset!r} (tracking.flow_preset); "
+                             f"expected one of {sorted(PRESETS)}")
+        self.preset = preset
+        self._dis = cv2.DISOpticalFlow_create(PRESETS[preset])
+
+    def _estimate(self, img1, img2, init_flow):
+        flow = None if init_flow is None else init_flow.copy()
+        return self._dis.calc(_gray_u8(img1), _gray_u8(img2), flow).astype(np.float32)
