@@ -1,0 +1,79 @@
+"""EWA projection of 3D Gaussians to screen-space ellipses (torch, differentiable by autograd).
+
+Both compositing backends (`torch` and `cpu`) share this step: it is cheap and vectorised, so autograd
+handles its backward, while the expensive per-pixel work lives in the compositors.
+
+Conventions: pinhole camera, pixel (u, v) has its centre at (u + 0.5, v + 0.5), a camera point (x, y, z)
+projects to (fx x / z + cx, fy y / z + cy). The 2D covariance is J W Sigma W^T J^T + 0.3 I (the 3DGS
+low-pass dilation, no opacity compensation), with the Jacobian evaluated at x/z and y/z clamped to 1.3x the
+image's half-extent on each side (as 3DGS and gsplat do, so that far off-screen Gaussians do not blow up).
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import torch
+
+LOW_PASS_DILATION = 0.3   # pixels^2 added to the 2D covariance
+JACOBIAN_CLAMP = 1.3      # x/z, y/z are clamped to this multiple of the image's half-extent
+SIGMA_EXTENT = 3.0        # screen-space radius used for tile binning, in standard deviations
+
+
+@dataclass
+class Projection:
+    """Screen-space Gaussians, only those strictly between the near and far planes.
+
+    indices (M,) long: rows of the input arrays; means2d (M,2) pixels; conics (M,3) = (a, b, c) of the
+    inverse 2D covariance [[a, b], [b, c]]; depths (M,) camera z; radii (M,) 3-sigma radius in pixels
+    (detached: binning is not differentiable).
+    """
+    indices: torch.Tensor
+    means2d: torch.Tensor
+    conics: torch.Tensor
+    depths: torch.Tensor
+    radii: torch.Tensor
+
+
+def quat_to_rotmat(quats: torch.Tensor) -> torch.Tensor:
+    """(N,4) wxyz quaternions (normalised here) -> (N,3,3) rotation matrices."""
+    w, x, y, z = torch.nn.functional.normalize(quats, dim=-1).unbind(-1)
+    return torch.stack([
+        1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
+        2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
+        2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y),
+    ], dim=-1).reshape(-1, 3, 3)
+
+
+def project_gaussians(means, quats, scales, viewmat, intrinsics, width, height, near, far) -> Projection:
+    fx, fy, cx, cy = (float(v) for v in intrinsics)
+    rot_cw = viewmat[:3, :3].to(means.dtype)
+    t_cw = viewmat[:3, 3].to(means.dtype)
+    points_cam = means @ rot_cw.T + t_cw
+    z_all = points_cam[:, 2]
+    indices = torch.nonzero((z_all > near) & (z_all < far)).squeeze(1)
+    x, y, z = points_cam[indices].unbind(-1)
+
+    rs = quat_to_rotmat(quats[indices]) * scales[indices][:, None, :]          # R S
+    cov_cam = rot_cw @ (rs @ rs.transpose(1, 2)) @ rot_cw.T
+
+    lim_x_neg, lim_x_pos = JACOBIAN_CLAMP * cx / fx, JACOBIAN_CLAMP * (width - cx) / fx
+    lim_y_neg, lim_y_pos = JACOBIAN_CLAMP * cy / fy, JACOBIAN_CLAMP * (height - cy) / fy
+    tx = z * torch.clamp(x / z, -lim_x_neg, lim_x_pos)
+    ty = z * torch.clamp(y / z, -lim_y_neg, lim_y_pos)
+    zeros = torch.zeros_like(z)
+    jac = torch.stack([fx / z, zeros, -fx * tx / (z * z),
+                       zeros, fy / z, -fy * ty / (z * z)], dim=-1).reshape(-1, 2, 3)
+    cov2d = jac @ cov_cam @ jac.transpose(1, 2)
+    a = cov2d[:, 0, 0] + LOW_PASS_DILATION
+    b = cov2d[:, 0, 1]
+    c = cov2d[:, 1, 1] + LOW_PASS_DILATION
+    det = a * c - b * b
+    conics = torch.stack([c / det, -b / det, a / det], dim=-1)
+
+    with torch.no_grad():
+        mid = 0.5 * (a + c)
+        lambda_max = mid + torch.sqrt(torch.clamp(mid * mid - det, min=0.0))
+        radii = SIGMA_EXTENT * torch.sqrt(lambda_max)
+
+    means2d = torch.stack([fx * x / z + cx, fy * y / z + cy], dim=-1)
+    return Projection(indices=indices, means2d=means2d, conics=conics, depths=z, radii=radii)
