@@ -24,7 +24,7 @@ tracking:
   flow_iters: 12       # raft: recurrent update iterations
   flow_fb_check: true  # confidence from forward-backward consistency too (a second flow pass)
   stride: 8            # grid stride of the tracker's inverse depths
-  motion_threshold: 2.0   # mean flow on the grid (grid pixels) that makes a keyframe
+  motion_threshold: 1.0   # mean flow on the grid (grid pixels) that makes a keyframe (synthetic: 2.0 -> 1.3 cm ATE, 1.0 -> 1.0 cm)
   warmup: 8
   window: 10
   mode: dspo           # dba | dspo | joint (dspo/joint need a mono prior; without one they run dba)
@@ -73,6 +73,7 @@ mono:
 
 fusion:
   mode: confidence     # confidence | splatslam | mv | mono
+  weights: linear      # confidence's w_mv: linear (the paper's n / N_key, default) | calibrated (inverse-variance per count, fgslam/fusion.py)
   eta: 0.01
   neighbours: [-1, -2, -3, 3, 4, 5]
 

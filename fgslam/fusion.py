@@ -7,6 +7,11 @@ agree with D_mv: w_mv = n_i / N_key, D = w_mv * D_mv + (1 - w_mv) * D_mono. The 
 
 Modes (config `fusion.mode`): `confidence` (the paper), `splatslam` (hard switch: multi-view where
 n >= 2, else mono), `mv` (multi-view where n >= 2, the rest masked), `mono` (scaled prior only).
+
+Weights of `confidence` (config `fusion.weights`): `linear` is the paper's w_mv = n / N_key;
+`calibrated` keeps the count as the confidence but turns it into an inverse-variance weight measured
+on the keyframe itself (see `calibrated_weights`), because the linear rule hands the prior most of
+the weight at low counts even where the prior is the worse of the two (bench/fusion.py).
 """
 from __future__ import annotations
 
@@ -19,7 +24,9 @@ import torch
 from fgslam.consistency import consistency_count
 
 MODES = ("confidence", "splatslam", "mv", "mono")
+WEIGHTS = ("linear", "calibrated")
 SPLATSLAM_MIN_COUNT = 2
+CALIBRATION_MIN_PIXELS = 50   # pixels a count level needs for its disagreement to be measured
 
 
 @dataclass
@@ -104,11 +111,43 @@ def clean_depth(depth: np.ndarray, far_factor: float = 3.0, erode_px: int = 1,
     return out
 
 
+def calibrated_weights(mv_depth: np.ndarray, mono_depth: np.ndarray, count: np.ndarray, n_key: int) -> np.ndarray:
+    """w_mv for each count level n = 0..N_key: inverse-variance weights measured on this keyframe.
+
+    For two independent estimates the best linear blend gives the multi-view depth the weight
+    s_mono^2 / (s_mono^2 + s_mv(n)^2). Their disagreement on the pixels of count n measures that
+    denominator, E_n = mean(log(D_mv / D_mono)^2) = s_mv(n)^2 + s_mono^2 (bias included), and at the
+    highest measured count the multi-view error is the smallest, so E_top ~ s_mono^2 and
+    w_n = min(1, E_top / E_n). No GT is involved. Weights are made non-decreasing in n (more
+    agreeing views never mean less trust); a level with under CALIBRATION_MIN_PIXELS pixels keeps
+    the paper's n / N_key.
+    """
+    levels = np.arange(n_key + 1)
+    weights = levels / max(n_key, 1)
+    both = (mv_depth > 0) & (mono_depth > 0)
+    log_ratio = np.zeros(mv_depth.shape)
+    log_ratio[both] = np.log(mv_depth[both] / mono_depth[both])
+    disagreement = np.full(n_key + 1, np.nan)
+    for n in levels:
+        pixels = both & (count == n)
+        if pixels.sum() >= CALIBRATION_MIN_PIXELS:
+            disagreement[n] = np.mean(log_ratio[pixels] ** 2)
+    measured = np.flatnonzero(np.isfinite(disagreement) & (disagreement > 0))
+    if measured.size:
+        top = disagreement[measured[-1]]
+        weights[measured] = np.minimum(1.0, top / disagreement[measured])
+    return np.maximum.accumulate(weights)
+
+
 def blend(mode: str, mv_depth: np.ndarray, mono_depth: np.ndarray | None, count: np.ndarray,
-          n_key: int) -> tuple[np.ndarray, np.ndarray]:
-    """Proxy depth and the multi-view weight used, for one fusion mode (0 marks invalid)."""
+          n_key: int, weights: str = "linear") -> tuple[np.ndarray, np.ndarray]:
+    """Proxy depth and the multi-view weight used, for one fusion mode (0 marks invalid).
+
+    `weights` (mode confidence only): `linear` (the paper) or `calibrated` (`calibrated_weights`)."""
     if mode not in MODES:
         raise ValueError(f"fusion.mode must be one of {', '.join(MODES)}, got '{mode}'")
+    if weights not in WEIGHTS:
+        raise ValueError(f"fusion.weights must be one of {', '.join(WEIGHTS)}, got '{weights}'")
     mv_ok = mv_depth > 0
     if mono_depth is None:
         if mode == "mono":
@@ -123,6 +162,8 @@ def blend(mode: str, mv_depth: np.ndarray, mono_depth: np.ndarray | None, count:
     if mode == "splatslam":
         use_mv = mv_ok & (count >= SPLATSLAM_MIN_COUNT)
         w = use_mv.astype(np.float32)
+    elif weights == "calibrated":
+        w = calibrated_weights(mv_depth, mono_depth, count, n_key)[count].astype(np.float32) * mv_ok
     else:
         w = (count / max(n_key, 1)).astype(np.float32) * mv_ok
     w = np.where(mono_ok, w, mv_ok.astype(np.float32) * (count > 0))
@@ -143,9 +184,9 @@ def count_agreement(mv_depth: np.ndarray, pose: np.ndarray, neighbour_depths: li
 
 
 def fuse_counted(mode: str, mv_depth: np.ndarray, mono_depth: np.ndarray | None, count: np.ndarray,
-                 n_key: int, cleanup: bool = True) -> FusedDepth:
+                 n_key: int, cleanup: bool = True, weights: str = "linear") -> FusedDepth:
     """Proxy depth of one mode once the count is known (the ablation shares one count)."""
-    depth, w_mv = blend(mode, mv_depth, mono_depth, count, n_key)
+    depth, w_mv = blend(mode, mv_depth, mono_depth, count, n_key, weights)
     if cleanup:
         depth = clean_depth(depth)
     return FusedDepth(depth=depth, count=count, n_key=n_key, w_mv=w_mv, mv_depth=mv_depth, mono_depth=mono_depth)
@@ -153,14 +194,14 @@ def fuse_counted(mode: str, mv_depth: np.ndarray, mono_depth: np.ndarray | None,
 
 def fuse_keyframe(mode: str, mv_depth: np.ndarray, pose: np.ndarray, neighbour_depths: list[np.ndarray],
                   neighbour_poses: list[np.ndarray], intrinsics, mono_depth: np.ndarray | None,
-                  eta: float = 0.01, cleanup: bool = True) -> FusedDepth:
+                  eta: float = 0.01, cleanup: bool = True, weights: str = "linear") -> FusedDepth:
     """Fuse one keyframe's proxy depth from its multi-view depth, neighbours and scaled prior.
 
     All depths are (H, W) at mapping resolution with `intrinsics` of that resolution; poses are
     camera-to-world 4x4. `mono_depth` is already scale-aligned (see `scale_mono`).
     """
     count, n_key = count_agreement(mv_depth, pose, neighbour_depths, neighbour_poses, intrinsics, eta)
-    return fuse_counted(mode, mv_depth, mono_depth, count, n_key, cleanup)
+    return fuse_counted(mode, mv_depth, mono_depth, count, n_key, cleanup, weights)
 
 
 def aligned_prior(prior_depth: np.ndarray | None, scale_shift, mv_depth: np.ndarray) -> np.ndarray | None:
@@ -196,5 +237,6 @@ def proxy_depths(graph, k: int, fusion_cfg: dict, stride: int, camera, prior, fr
     mono = aligned_prior(prior_depth, kf.scale_shift, mv)
     count, n_key = count_agreement(mv, kf.pose, [depth(i) for i in neighbours], [kfs[i].pose for i in neighbours],
                                    intrinsics, fusion_cfg["eta"])
-    return {mode: fuse_counted(mode, mv, mono, count, n_key) for mode in (modes or (fusion_cfg["mode"],))}
+    return {mode: fuse_counted(mode, mv, mono, count, n_key, weights=fusion_cfg["weights"])
+            for mode in (modes or (fusion_cfg["mode"],))}
 

@@ -9,6 +9,8 @@ colour refinement, exports, evaluation. Every file in the run directory is writt
 from __future__ import annotations
 
 import random
+import signal
+import threading
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -63,6 +65,8 @@ def run(cfg: dict, tracking_only: bool = False, progress: bool = True) -> Path:
 
     session = Session(cfg, dataset, run_dir, progress=progress)
     interrupted = False
+    if threading.current_thread() is threading.main_thread():
+        signal.signal(signal.SIGTERM, _interrupt)
     try:
         session.process_frames()
     except KeyboardInterrupt:
@@ -74,6 +78,11 @@ def run(cfg: dict, tracking_only: bool = False, progress: bool = True) -> Path:
     if interrupted:
         raise SystemExit(130)
     return run_dir
+
+
+def _interrupt(signum, frame):
+    """SIGTERM (a job scheduler's stop) ends a run like Ctrl-C: with a valid partial run directory."""
+    raise KeyboardInterrupt
 
 
 def summary_line(run_dir: Path, metrics: dict, interrupted: bool = False) -> str:

@@ -18,8 +18,7 @@ import numpy as np
 import torch
 from tqdm import tqdm
 
-from fgslam.fusion import FusedDepth, disparity_to_depth, fit_scale_shift, fuse_keyframe, scale_mono, \
-    upsample_disparity
+from fgslam.fusion import FusedDepth, proxy_depths
 from fgslam.runio import save_npy, write_json
 from fgslam.tracking.settings import TrackerSettings
 from fgslam.tracking.tracker import Tracker
@@ -191,33 +190,12 @@ class Session:
 
     def _fuse(self, k: int) -> FusedDepth:
         """Proxy depth of keyframe k from the current geometry (mapping resolution)."""
-        graph = self.tracker.graph
-        kfs = graph.keyframes
-        h, w = self.camera.height, self.camera.width
-        depth = lambda i: disparity_to_depth(upsample_disparity(kfs[i].disparity, self.stride, h, w))
-        neighbours = [k + o for o in self.fusion_cfg["neighbours"] if o != 0 and 0 <= k + o < len(kfs)]
-        mv = depth(k)
-        mono = self._scaled_mono(k, mv)
-        fused = fuse_keyframe(self.fusion_cfg["mode"], mv, kfs[k].pose, [depth(i) for i in neighbours],
-                              [kfs[i].pose for i in neighbours], self.intrinsics, mono, self.fusion_cfg["eta"])
+        kf = self.tracker.graph.keyframes[k]
+        frame = self.dataset[kf.frame] if self.prior is not None else None
+        fused = proxy_depths(self.tracker.graph, k, self.fusion_cfg, self.stride, self.camera, self.prior,
+                             frame)[self.fusion_cfg["mode"]]
         self.fused[k] = fused
         return fused
-
-    def _scaled_mono(self, k: int, mv_depth: np.ndarray) -> np.ndarray | None:
-        """The prior of keyframe k at mapping resolution, in the tracker's scale (DSPO's theta,
-        gamma when the tracker fitted them, else least squares against the multi-view depth)."""
-        if self.prior is None:
-            return None
-        kf = self.tracker.graph.keyframes[k]
-        mono = np.asarray(self.prior(kf.image, self.dataset[kf.frame]).depth(), dtype=np.float64)
-        if kf.scale_shift is not None and np.all(np.isfinite(kf.scale_shift)):
-            theta, gamma = (float(v) for v in kf.scale_shift)
-        else:
-            try:
-                theta, gamma = fit_scale_shift(mono, mv_depth, mv_depth > 0)
-            except ValueError:
-                return None
-        return scale_mono(mono, theta, gamma)
 
     def _log_keyframe_state(self, index: int, frame) -> None:
         graph = self.tracker.graph

@@ -6,7 +6,7 @@ from fgslam.config import CONFIG_DIR, ConfigError, load_config
 def test_dataset_configs_fit_the_schema():
     for name in ["tum", "replica", "scannet", "synthetic", "folder"]:
         cfg = load_config(CONFIG_DIR / f"{name}.yaml")
-        assert cfg["data"]["kind"] in {"tum", "replica", "scannet", "folder"}
+        assert cfg["data"]["kind"] == name
 
 
 def test_overrides_are_typed():

@@ -1,7 +1,8 @@
 import numpy as np
 import pytest
 
-from fgslam.fusion import (blend, clean_depth, fit_scale_shift, fuse_keyframe, scale_mono,
+from fgslam.fusion import (CALIBRATION_MIN_PIXELS, blend, calibrated_weights, clean_depth, fit_scale_shift,
+                           fuse_keyframe, scale_mono,
                            upsample_disparity)
 
 
@@ -76,3 +77,40 @@ def test_fusion_prefers_consistent_multiview_depth():
     assert (left == 2).all() and (right == 1).all()
     np.testing.assert_allclose(fused.depth[:, 2:8], 2.0, rtol=1e-6)
     np.testing.assert_allclose(fused.depth[:, w // 2 + 4: w - 4], 0.5 * 2.0 + 0.5 * 2.2, rtol=1e-6)
+
+
+def _disagreeing(log_ratios, pixels=100):
+    """mv / mono pairs whose log-ratio on count level n is +-log_ratios[n] (mean square = its square)."""
+    count = np.repeat(np.arange(len(log_ratios)), pixels)[None]
+    signs = np.where(np.arange(count.size) % 2 == 0, 1.0, -1.0)[None]
+    mono = np.full(count.shape, 2.0)
+    mv = mono * np.exp(signs * np.asarray(log_ratios)[count])
+    return mv, mono, count
+
+
+def test_calibrated_weights_are_the_inverse_disagreement_ratio():
+    mv, mono, count = _disagreeing([0.4, 0.2, 0.1])
+    np.testing.assert_allclose(calibrated_weights(mv, mono, count, 2), [0.0625, 0.25, 1.0], rtol=1e-9)
+
+
+def test_calibrated_weights_never_drop_with_more_agreeing_views():
+    mv, mono, count = _disagreeing([0.1, 0.2, 0.1])
+    np.testing.assert_allclose(calibrated_weights(mv, mono, count, 2), [1.0, 1.0, 1.0])
+
+
+def test_calibrated_weights_keep_the_paper_rule_on_unmeasured_levels():
+    mv, mono, count = _disagreeing([0.4, 0.2, 0.1])
+    mv[0, CALIBRATION_MIN_PIXELS // 2:100] = 0.0       # level 0 keeps too few valid pixels to be measured
+    np.testing.assert_allclose(calibrated_weights(mv, mono, count, 3), [0.0, 0.25, 1.0, 1.0], rtol=1e-9)
+
+
+def test_calibrated_confidence_prefers_the_better_estimate():
+    # mv is right on every pixel but only half its neighbours agree; the prior is 20% off.
+    mv, mono = np.full((1, 400), 2.0, np.float32), np.full((1, 400), 2.4, np.float32)
+    count = np.tile([1, 2], 200)[None]
+    linear, _ = blend("confidence", mv, mono, count, 4)
+    calibrated, w = blend("confidence", mv, mono, count, 4, weights="calibrated")
+    np.testing.assert_allclose(w, 1.0)                   # equal disagreement on both levels
+    assert np.abs(calibrated - 2.0).max() < 1e-6 < np.abs(linear - 2.0).min()
+    with pytest.raises(ValueError, match="fusion.weights"):
+        blend("confidence", mv, mono, count, 4, weights="median")

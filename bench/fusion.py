@@ -1,0 +1,176 @@
+"""Proxy-depth fusion ablation: L1 of the four fusion modes against GT depth, split by the count n.
+
+    .venv/bin/python bench/fusion.py --data PATH --config CONFIG [--cache FILE] [--json] [k=v ...]
+
+Tracking runs once (or is read back from `--cache`, a pickle written on the first run, so fusion can
+be iterated on without re-tracking); then, per keyframe, the proxy depth of every mode is computed
+from the final graph exactly as the pipeline's fusion does (`fgslam.fusion.proxy_depths`), scaled by
+the global Sim(3) scale of the keyframe trajectory against GT, and compared with GT depth.
+
+Reported per mode (metres, over all keyframes' pixels pooled):
+  proxy_depth_l1_m   mean |s D - D_gt| over the pixels with GT and a proxy value (coverage says how many)
+  n=0 / 0<n<N / n=N  the same, split by the consistency count of the pixel
+  mv pixels          `confidence`, `splatslam` and `mono` on exactly the pixels `mv` covers
+With `fusion.weights=calibrated` (the default) the paper's linear weights are scored too, as
+`confidence_linear`.
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import pickle
+import sys
+import time
+from pathlib import Path
+
+# Run as a script, bench/ leads sys.path and bench/factors.py would shadow the `factors` package.
+sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__).resolve().parent]
+
+import numpy as np
+
+from fgslam.config import load_config
+from fgslam.data import open_dataset
+from fgslam.eval.trajectory import ate
+from fgslam.fusion import MODES, fuse_counted, proxy_depths
+from fgslam.priors import prior_from_config
+from fgslam.tracking import run_tracking
+
+SPLITS = ("n0", "partial", "full")
+PAPER = "confidence_linear"   # the paper's w_mv = n / N_key, scored beside fusion.weights=calibrated
+
+
+def tracked(dataset, cfg: dict, prior, cache: Path | None):
+    """The tracking result of `dataset`, read from / written to the pickle `cache` when given.
+
+    The cache stores the config it was made with; a different tracking or mono section is an error
+    rather than a silently stale result."""
+    key = {"data": dataset.name, "frames": len(dataset), "tracking": cfg["tracking"], "mono": cfg["mono"]}
+    if cache is not None and cache.is_file():
+        with cache.open("rb") as f:
+            stored = pickle.load(f)
+        if stored["key"] != key:
+            raise ValueError(f"--cache {cache}: made with another dataset/tracking/mono config; delete it")
+        return stored["result"], stored["runtime_s"]
+    start = time.perf_counter()
+    result = run_tracking(dataset, cfg["tracking"], progress=False, device=cfg["device"], prior=prior)
+    runtime = time.perf_counter() - start
+    if cache is not None:
+        tmp = cache.with_suffix(".tmp")
+        with tmp.open("wb") as f:
+            pickle.dump({"key": key, "result": result, "runtime_s": runtime}, f)
+        tmp.replace(cache)
+    return result, runtime
+
+
+def trajectory_scale(dataset, result) -> float:
+    """Global Sim(3) scale of the keyframe trajectory onto GT (DESIGN: depth L1 after this scale)."""
+    kf = result.keyframe_indices
+    gt = dataset.gt_poses()
+    if gt is None:
+        raise ValueError(f"{dataset.name}: no GT poses, the proxy depth cannot be scaled to metres")
+    stats = ate((np.asarray(dataset.timestamps)[kf], result.keyframe_poses), (np.asarray(dataset.timestamps)[kf], gt[kf]))
+    if stats["scale"] is None:
+        raise ValueError("the keyframe trajectory never moves: no Sim(3) scale")
+    return float(stats["scale"])
+
+
+class Accumulator:
+    """Sums of |error| and pixel counts per (mode, subset), pooled over keyframes."""
+
+    def __init__(self):
+        self.err: dict[tuple[str, str], float] = {}
+        self.num: dict[tuple[str, str], int] = {}
+
+    def add(self, mode: str, subset: str, error: np.ndarray, mask: np.ndarray) -> None:
+        k = (mode, subset)
+        self.err[k] = self.err.get(k, 0.0) + float(error[mask].sum())
+        self.num[k] = self.num.get(k, 0) + int(mask.sum())
+
+    def mean(self, mode: str, subset: str) -> float | None:
+        n = self.num.get((mode, subset), 0)
+        return self.err[(mode, subset)] / n if n else None
+
+
+def evaluate(dataset, cfg: dict, result, prior, scale: float) -> tuple[dict, dict]:
+    """Per-mode L1 statistics over every keyframe with GT depth; also pixel totals per split."""
+    acc = Accumulator()
+    totals = {"gt": 0, **{s: 0 for s in SPLITS}}
+    kfs = result.graph.keyframes
+    for k, kf in enumerate(kfs):
+        gt = dataset[kf.frame].depth
+        if gt is None:
+            continue
+        has_gt = np.isfinite(gt) & (gt > 0)
+        fused = proxy_depths(result.graph, k, cfg["fusion"], cfg["tracking"]["stride"], dataset.camera,
+                             prior, dataset[kf.frame], MODES)
+        conf = fused["confidence"]
+        count, n_key = conf.count, conf.n_key
+        if cfg["fusion"]["weights"] != "linear":
+            fused[PAPER] = fuse_counted("confidence", conf.mv_depth, conf.mono_depth, count, n_key, weights="linear")
+        splits = {"n0": count == 0, "partial": (count > 0) & (count < n_key), "full": (count == n_key) & (n_key > 0)}
+        totals["gt"] += int(has_gt.sum())
+        for s in SPLITS:
+            totals[s] += int((has_gt & splits[s]).sum())
+        mv_mask = has_gt & (fused["mv"].depth > 0)
+        for mode, f in fused.items():
+            covered = has_gt & (f.depth > 0)
+            error = np.abs(scale * f.depth.astype(np.float64) - gt)
+            acc.add(mode, "all", error, covered)
+            acc.add(mode, "gt", np.zeros_like(error), has_gt)
+            for s in SPLITS:
+                acc.add(mode, s, error, covered & splits[s])
+            acc.add(mode, "mv_pixels", error, covered & mv_mask)
+    return acc, totals
+
+
+def table(acc: Accumulator, totals: dict) -> tuple[list[str], dict]:
+    summary = {}
+    for mode in [m for m in (*MODES, PAPER) if (m, "all") in acc.num]:
+        summary[mode] = {
+            "proxy_depth_l1_m": acc.mean(mode, "all"),
+            "coverage": acc.num.get((mode, "all"), 0) / max(totals["gt"], 1),
+            **{f"l1_{s}_m": acc.mean(mode, s) for s in SPLITS},
+            "l1_on_mv_pixels_m": acc.mean(mode, "mv_pixels"),
+        }
+    fmt = lambda v: "-" if v is None else f"{v:.4f}"
+    share = " ".join(f"{s}={totals[s] / max(totals['gt'], 1):.1%}" for s in SPLITS)
+    lines = [f"pixels with GT: {totals['gt']}  ({share})",
+             "mode              | L1 all (m) | coverage | L1 n=0  | L1 0<n<N | L1 n=N  | L1 on mv pixels"]
+    for mode, row in summary.items():
+        lines.append(f"{mode:<17} | {fmt(row['proxy_depth_l1_m']):>10} | {row['coverage']:>8.1%} | "
+                     f"{fmt(row['l1_n0_m']):>7} | {fmt(row['l1_partial_m']):>8} | {fmt(row['l1_full_m']):>7} | "
+                     f"{fmt(row['l1_on_mv_pixels_m']):>8}")
+    return lines, summary
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--data", required=True, help="dataset folder with GT depth and poses")
+    ap.add_argument("--config", default=None, help="dataset config (configs/*.yaml)")
+    ap.add_argument("--cache", default=None, help="pickle of the tracking result (written if absent)")
+    ap.add_argument("--json", action="store_true", help="print a JSON summary as the last line")
+    ap.add_argument("overrides", nargs="*", help="config key=value overrides")
+    args = ap.parse_args(argv)
+
+    cfg = load_config(args.config, args.overrides)
+    d = cfg["data"]
+    dataset = open_dataset(args.data, kind=d["kind"], size=d["size"], frames=d["frames"],
+                           intrinsics=d["intrinsics"], distortion=d["distortion"], depth_scale=d["depth_scale"])
+    cache = Path(args.cache) if args.cache else None
+    # Beside a tracking cache, the prior's per-frame outputs are cached too (<cache>.priors/mono_priors).
+    prior = prior_from_config(cfg, None if cache is None else cache.with_suffix(".priors"))
+    result, runtime = tracked(dataset, cfg, prior, cache)
+    scale = trajectory_scale(dataset, result)
+    acc, totals = evaluate(dataset, cfg, result, prior, scale)
+    lines, summary = table(acc, totals)
+    print(f"{dataset.name}: {len(result.graph.keyframes)} keyframes, tracking {runtime:.0f} s, "
+          f"Sim(3) scale {scale:.4f}, prior {cfg['mono']['kind']}, neighbours {cfg['fusion']['neighbours']}")
+    print("\n".join(lines))
+    if args.json:
+        print(json.dumps({"modes": summary, "scale": scale, "keyframes": len(result.graph.keyframes),
+                          "pixel_shares": {s: totals[s] / max(totals["gt"], 1) for s in SPLITS}}))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
