@@ -1,0 +1,69 @@
+"""Grid geometry of the tracker: flow pooling, flow prediction from poses + inverse depth.
+
+The tracker works on a grid at 1/stride of the tracking image. Grid pixel (u, v) covers image
+pixels [stride*u, stride*u + stride), so its centre is image pixel stride*u + (stride-1)/2; grid
+intrinsics follow from that (cx_g = (cx - (stride-1)/2) / stride), and a flow target pooled from an
+image-resolution flow lands in the same coordinates the factors project into.
+"""
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+from fgslam.geometry import pixel_grid, project, unproject_inverse_depth
+
+
+def grid_intrinsics(intrinsics, stride: int) -> tuple[float, float, float, float]:
+    """(fx, fy, cx, cy) of the 1/stride grid whose pixel centres are block centres of the image."""
+    fx, fy, cx, cy = (float(v) for v in intrinsics)
+    half = (stride - 1) / 2.0
+    return fx / stride, fy / stride, (cx - half) / stride, (cy - half) / stride
+
+
+def pool_flow(flow: np.ndarray, confidence: np.ndarray, stride: int) -> tuple[np.ndarray, np.ndarray]:
+    """Image-resolution flow -> (grid targets (h,w,2) in the grid coords of the other frame, weight (h,w)).
+
+    Flow is averaged over each stride x stride block weighted by confidence, so a block's few
+    trustworthy pixels dominate; the weight is the block's mean confidence.
+    """
+    height, width = flow.shape[:2]
+    h, w = height // stride, width // stride
+    flow = flow[:h * stride, :w * stride].astype(np.float64).reshape(h, stride, w, stride, 2)
+    conf = np.clip(confidence[:h * stride, :w * stride].astype(np.float64), 0, 1).reshape(h, stride, w, stride)
+    mass = conf.sum(axis=(1, 3))
+    mean_flow = np.where(mass[..., None] > 1e-9,
+                         (flow * conf[..., None]).sum(axis=(1, 3)) / np.maximum(mass, 1e-9)[..., None],
+                         flow.mean(axis=(1, 3)))
+    return pixel_grid(h, w) + mean_flow / stride, mass / (stride * stride)
+
+
+def predict_targets(pose_i: np.ndarray, pose_j: np.ndarray, disparity_i: np.ndarray,
+                    intrinsics) -> tuple[np.ndarray, np.ndarray]:
+    """Where keyframe i's grid pixels land in j under the current geometry: ((h,w,2), valid (h,w))."""
+    rel = np.linalg.inv(pose_j) @ pose_i
+    pixels = pixel_grid(*disparity_i.shape)
+    points = unproject_inverse_depth(pixels, np.maximum(disparity_i, 1e-6), intrinsics)
+    targets, z = project(points @ rel[:3, :3].T + rel[:3, 3], intrinsics)
+    valid = (z > 1e-6) & (disparity_i > 0)
+    return np.where(valid[..., None], targets, pixels), valid
+
+
+def mean_flow_magnitude(targets: np.ndarray, valid: np.ndarray | None = None) -> float:
+    """Mean displacement (grid pixels) of targets from their source pixels; inf when nothing is valid."""
+    magnitude = np.linalg.norm(targets - pixel_grid(*targets.shape[:2]), axis=-1)
+    if valid is not None:
+        if not valid.any():
+            return float("inf")
+        magnitude = magnitude[valid]
+    return float(magnitude.mean())
+
+
+def targets_to_image_flow(targets: np.ndarray, stride: int, image_size: tuple[int, int]) -> np.ndarray:
+    """Grid targets -> an image-resolution flow field (H, W, 2) float32 to seed a flow method."""
+    width, height = image_size
+    grid_flow = ((targets - pixel_grid(*targets.shape[:2])) * stride).astype(np.float32)
+    h, w = targets.shape[:2]
+    flow = cv2.resize(grid_flow, (w * stride, h * stride), interpolation=cv2.INTER_LINEAR)
+    if flow.shape[:2] != (height, width):
+        flow = cv2.copyMakeBorder(flow, 0, height - flow.shape[0], 0, width - flow.shape[1], cv2.BORDER_REPLICATE)
+    return flow

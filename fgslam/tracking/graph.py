@@ -1,0 +1,96 @@
+"""Keyframe graph: keyframes with their geometry and flow edges, kept whole for the backend.
+
+The frontend optimises a sliding window of it; loop closure / global BA consume all of it. An edge
+(i, j) says where keyframe i's grid pixels land in keyframe j (`target`, grid coords of j) and how
+much to trust that (`weight`). Edges stay when their keyframes leave the window.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from fgslam.tracking.geometry import mean_flow_magnitude, predict_targets
+
+
+@dataclass
+class Keyframe:
+    id: int                       # position in the graph (0, 1, ...)
+    frame: int                    # index of the input frame
+    timestamp: float
+    image: np.ndarray             # HxWx3 float32 tracking image
+    pose: np.ndarray              # 4x4 T_wc
+    disparity: np.ndarray         # (h, w) inverse depth on the grid
+    mono: np.ndarray | None = None          # (h, w) mono-prior depth on the grid
+    scale_shift: np.ndarray | None = None   # [theta, gamma] of the mono prior
+
+
+@dataclass
+class Edge:
+    i: int
+    j: int
+    target: np.ndarray            # (h, w, 2) grid coords in keyframe j
+    weight: np.ndarray            # (h, w) in [0, 1]
+
+
+@dataclass
+class KeyframeGraph:
+    intrinsics: tuple[float, float, float, float]     # of the grid
+    keyframes: list[Keyframe] = field(default_factory=list)
+    edges: dict[tuple[int, int], Edge] = field(default_factory=dict)
+
+    def add_keyframe(self, **fields) -> Keyframe:
+        kf = Keyframe(id=len(self.keyframes), **fields)
+        self.keyframes.append(kf)
+        return kf
+
+    def set_edge(self, edge: Edge) -> None:
+        self.edges[(edge.i, edge.j)] = edge
+
+    @property
+    def poses(self) -> np.ndarray:
+        return np.stack([kf.pose for kf in self.keyframes])
+
+    @property
+    def disparities(self) -> np.ndarray:
+        return np.stack([kf.disparity for kf in self.keyframes])
+
+    def out_edges(self, i: int) -> list[Edge]:
+        return [e for (a, _), e in sorted(self.edges.items()) if a == i]
+
+    def temporal_pairs(self, new: int, radius: int) -> list[tuple[int, int]]:
+        """Both directions between `new` and the `radius` keyframes before it."""
+        pairs = []
+        for k in range(max(0, new - radius), new):
+            pairs += [(k, new), (new, k)]
+        return pairs
+
+    def predicted_flow(self, i: int, j: int) -> float:
+        """Mean grid flow that the current geometry predicts for edge (i, j); inf if i sees nothing of j."""
+        a, b = self.keyframes[i], self.keyframes[j]
+        targets, valid = predict_targets(a.pose, b.pose, a.disparity, self.intrinsics)
+        h, w = a.disparity.shape
+        inside = valid & (targets[..., 0] >= 0) & (targets[..., 0] <= w - 1) \
+            & (targets[..., 1] >= 0) & (targets[..., 1] <= h - 1)
+        if inside.mean() < 0.5:
+            return float("inf")
+        return mean_flow_magnitude(targets, inside)
+
+    def proximity_pairs(self, new: int, radius: int, max_flow: float, nms: int, max_edges: int) -> list[tuple[int, int]]:
+        """Older keyframes beyond the temporal radius that `new` should see, closest predicted flow first.
+
+        Non-maximum suppression: once keyframe k is chosen, k-nms..k+nms are not, so the few edges
+        spread over distinct revisits instead of piling onto one. Returns both directions per pick.
+        """
+        candidates = []
+        for k in range(0, new - radius):
+            flow = max(self.predicted_flow(new, k), self.predicted_flow(k, new))
+            if flow < max_flow:
+                candidates.append((flow, k))
+        chosen: list[int] = []
+        for _, k in sorted(candidates):
+            if len(chosen) >= max_edges:
+                break
+            if all(abs(k - c) > nms for c in chosen) and (new, k) not in self.edges:
+                chosen.append(k)
+        return [pair for k in sorted(chosen) for pair in ((k, new), (new, k))]

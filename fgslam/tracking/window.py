@@ -1,0 +1,125 @@
+"""DSPO on a window of the keyframe graph with GTSAM Levenberg-Marquardt.
+
+One DenseFlowFactor per source keyframe in the window (variable projection: the factor owns and
+solves that keyframe's inverse depths, GTSAM sees poses and scale/shift only). Stages:
+  "poses"  - stage 1 (DBA): poses + depths from flow alone;
+  "scales" - stage 2: depths + mono scale/shift, every pose held;
+  "joint"  - poses + depths + scale/shift with the mono prior in one problem.
+An update that diverges (non-finite cost, cost explosion, too few pixels with information) is
+rejected: the graph keeps its previous state and the caller counts the event.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import gtsam
+import numpy as np
+from factors import DenseFlowFactor, FlowEdge, MonoPrior, RobustKernel
+
+from fgslam.geometry import matrix_to_pose3, pose3_to_matrix
+from fgslam.tracking.graph import KeyframeGraph
+
+STAGES = ("poses", "scales", "joint")
+
+
+def pose_key(i: int) -> int:
+    return gtsam.symbol("x", i)
+
+
+def scale_key(i: int) -> int:
+    return gtsam.symbol("s", i)
+
+
+@dataclass
+class WindowSettings:
+    alpha1: float
+    alpha2: float
+    robust: float                 # Huber threshold of the flow residual (grid pixels)
+    min_valid_fraction: float
+    max_cost_ratio: float
+
+
+@dataclass
+class StageReport:
+    accepted: bool
+    reason: str
+    cost_before: float
+    cost_after: float
+
+
+class WindowOptimizer:
+    def __init__(self, settings: WindowSettings):
+        self.settings = settings
+
+    def optimize(self, graph: KeyframeGraph, window: list[int], fixed: set[int], stage: str, iterations: int,
+                 low_error: dict[int, np.ndarray] | None = None) -> StageReport:
+        """Run `iterations` of LM for one stage on keyframes `window` (ids), holding the poses of `fixed`
+        and of everything outside.
+
+        `low_error` maps a keyframe id to its multi-view consistent pixels (strong mono prior there).
+        """
+        if stage not in STAGES:
+            raise ValueError(f"window stage must be one of {STAGES}, got {stage!r}")
+        use_prior = stage in ("scales", "joint")
+        free_poses = [] if stage == "scales" else [i for i in window if i not in fixed]
+        factors, values = self._build(graph, window, set(free_poses), use_prior, low_error or {})
+        if not factors:
+            return StageReport(False, "no edges", 0.0, 0.0)
+        nonlinear = gtsam.NonlinearFactorGraph()
+        for f in factors.values():
+            nonlinear.add(f.factor)
+        cost_before = nonlinear.error(values)
+        params = gtsam.LevenbergMarquardtParams()
+        params.setMaxIterations(iterations)
+        result = gtsam.LevenbergMarquardtOptimizer(nonlinear, values, params).optimize()
+        cost_after = nonlinear.error(result)    # also leaves every factor's depths solved at `result`
+        reason = self._check(factors, cost_before, cost_after)
+        if reason:
+            return StageReport(False, reason, cost_before, cost_after)
+        for i, f in factors.items():
+            kf = graph.keyframes[i]
+            kf.disparity = np.asarray(f.disparity, dtype=np.float64).copy()
+            if result.exists(pose_key(i)):
+                kf.pose = pose3_to_matrix(result.atPose3(pose_key(i)))
+            if result.exists(scale_key(i)):
+                kf.scale_shift = np.asarray(result.atVector(scale_key(i)), dtype=np.float64).copy()
+        return StageReport(True, "", cost_before, cost_after)
+
+    def _build(self, graph, window, free_poses, use_prior, low_error):
+        s = self.settings
+        values = gtsam.Values()
+        for i in free_poses:
+            values.insert(pose_key(i), matrix_to_pose3(graph.keyframes[i].pose))
+        factors = {}
+        for i in window:
+            edges = graph.out_edges(i)
+            if not edges:
+                continue
+            kf = graph.keyframes[i]
+            involved = {i} | {e.j for e in edges}
+            fixed_poses = {pose_key(k): matrix_to_pose3(graph.keyframes[k].pose)
+                           for k in involved if k not in free_poses}
+            prior = None
+            if use_prior and kf.mono is not None and kf.scale_shift is not None:
+                mask = low_error.get(i, np.zeros(kf.disparity.shape, dtype=bool))
+                prior = MonoPrior(scale_key(i), kf.mono, mask, alpha1=s.alpha1, alpha2=s.alpha2,
+                                  theta_gamma=tuple(kf.scale_shift))
+                values.insert(scale_key(i), np.asarray(kf.scale_shift, dtype=np.float64))
+            flow_edges = [FlowEdge(pose_key(e.j), e.target, e.weight) for e in edges]
+            factors[i] = DenseFlowFactor(pose_key(i), flow_edges, graph.intrinsics, kf.disparity, prior=prior,
+                                         robust=RobustKernel("huber", s.robust), fixed_poses=fixed_poses or None)
+        return factors, values
+
+    def _check(self, factors, cost_before: float, cost_after: float) -> str:
+        """Why an update must be rejected ('' if it is sound)."""
+        if not (np.isfinite(cost_before) and np.isfinite(cost_after)):
+            return "non-finite cost"
+        if cost_after > self.settings.max_cost_ratio * max(cost_before, 1e-12):
+            return f"cost exploded ({cost_before:.3g} -> {cost_after:.3g})"
+        for i, f in factors.items():
+            disparity, information = np.asarray(f.disparity), np.asarray(f.information)
+            if not np.all(np.isfinite(disparity)):
+                return f"non-finite depths in keyframe {i}"
+            if (information > 0).mean() < self.settings.min_valid_fraction:
+                return f"too few valid pixels in keyframe {i}"
+        return ""

@@ -1,0 +1,207 @@
+"""The Tracker end to end on a rendered slanted textured plane (exact GT), with and without a black frame."""
+import math
+
+import cv2
+import numpy as np
+import pytest
+
+from fgslam.config import load_config
+from fgslam.data.base import Frame
+from fgslam.eval.trajectory import ate
+from fgslam.flow.dis import DISFlow
+from fgslam.tracking import Tracker, TrackerSettings
+
+W, H = 160, 120
+K = (120.0, 120.0, 79.5, 59.5)
+
+
+def _texture(seed=0, size=1024):
+    rng = np.random.default_rng(seed)
+    tex = np.zeros((size, size, 3), np.float32)
+    for cells, amp in ((16, 0.5), (64, 0.3), (256, 0.2)):
+        noise = rng.random((cells, cells, 3)).astype(np.float32)
+        tex += amp * cv2.resize(noise, (size, size), interpolation=cv2.INTER_CUBIC)
+    return cv2.GaussianBlur(tex, (0, 0), 1.5).clip(0, 1)
+
+
+def _pose(k):
+    yaw, pitch = 0.04 * math.sin(k / 6.0), 0.02 * math.sin(k / 9.0)
+    cy, sy, cp, sp = math.cos(yaw), math.sin(yaw), math.cos(pitch), math.sin(pitch)
+    T = np.eye(4)
+    T[:3, :3] = np.array([[cy, 0, sy], [0, 1, 0], [-sy, 0, cy]]) @ np.array([[1, 0, 0], [0, cp, -sp], [0, sp, cp]])
+    T[:3, 3] = (0.04 * k, 0.1 * math.sin(k / 8.0), 0.01 * k)
+    return T
+
+
+def _render(T, texture):
+    """Camera T (camera-to-world) looking at the plane z = 2 + 0.3 x, textured over x, y in [-3, 3]."""
+    fx, fy, cx, cy = K
+    v, u = np.mgrid[0:H, 0:W].astype(np.float64)
+    rays = np.stack([(u - cx) / fx, (v - cy) / fy, np.ones_like(u)], -1) @ T[:3, :3].T
+    t = T[:3, 3]
+    s = (2.0 + 0.3 * t[0] - t[2]) / (rays[..., 2] - 0.3 * rays[..., 0])
+    x, y = t[0] + s * rays[..., 0], t[1] + s * rays[..., 1]
+    n = texture.shape[0]
+    map_x = ((x + 3.0) / 6.0 * (n - 1)).astype(np.float32)
+    map_y = ((y + 3.0) / 6.0 * (n - 1)).astype(np.float32)
+    image = cv2.remap(texture, map_x, map_y, cv2.INTER_LINEAR, borderMode=cv2.BORDER_REFLECT)
+    return image, s.astype(np.float32)       # camera rays have z = 1, so s is the depth
+
+
+def _sequence(n=30, black=None):
+    texture = _texture()
+    frames = []
+    for k in range(n):
+        image, depth = _render(_pose(k), texture)
+        if k == black:
+            image = np.zeros_like(image)
+        frames.append(Frame(index=k, timestamp=k / 30.0, image=image, depth=depth, pose=_pose(k)))
+    return frames
+
+
+def _settings(**changes):
+    section = load_config()["tracking"]
+    section.update(motion_threshold=1.0, warmup=4, window=6, radius=2, iterations=4, warmup_iterations=8,
+                   refine_rounds=1, warmup_rounds=2)
+    section.update(changes)
+    return TrackerSettings.from_config(section)
+
+
+def _track(frames, settings, prior=None):
+    tracker = Tracker(K, settings, DISFlow(), prior=prior)
+    for frame in frames:
+        tracker.track(frame)
+    return tracker.result()
+
+
+def _ate(result, frames):
+    gt = np.stack([f.pose for f in frames])
+    return ate((result.timestamps, result.poses), (result.timestamps, gt), align="sim3")
+
+
+@pytest.fixture(scope="module")
+def clean_run():
+    frames = _sequence()
+    return frames, _track(frames, _settings())
+
+
+def test_every_frame_gets_a_pose_and_the_trajectory_matches_gt(clean_run):
+    frames, result = clean_run
+    assert result.poses.shape == (len(frames), 4, 4) and np.all(np.isfinite(result.poses))
+    np.testing.assert_array_equal(result.timestamps, [f.timestamp for f in frames])
+    stats = _ate(result, frames)
+    # The camera travels ~1.2 m; a static camera would score ate_static_m (~0.35 m).
+    assert stats["ate_rmse_m"] < 0.01, stats
+    # Orientation relative to the first frame is gauge-free (a Sim(3) fit to near-straight positions is not).
+    gt = np.stack([f.pose for f in frames])
+    rel_gt = np.linalg.inv(gt[0])[:3, :3] @ gt[:, :3, :3]
+    rel_est = np.linalg.inv(result.poses[0])[:3, :3] @ result.poses[:, :3, :3]
+    cos = (np.einsum("nij,nij->n", rel_gt, rel_est) - 1) / 2
+    assert np.degrees(np.arccos(np.clip(cos, -1, 1))).max() < 0.3
+    assert result.rejected == 0
+
+
+def test_keyframes_and_graph_are_exposed_for_the_backend(clean_run):
+    frames, result = clean_run
+    kf = result.keyframe_indices
+    assert kf[0] == 0 and np.all(np.diff(kf) > 0) and 6 <= len(kf) <= 15
+    np.testing.assert_array_equal(result.keyframe_poses, result.poses[kf])
+    assert result.keyframe_disparities.shape == (len(kf), H // 8, W // 8)
+    assert np.all(result.keyframe_disparities > 0)
+    graph = result.graph
+    assert [k.frame for k in graph.keyframes] == list(kf)
+    for n in range(1, len(kf)):                       # temporal edges both ways to the previous keyframe
+        assert (n - 1, n) in graph.edges and (n, n - 1) in graph.edges
+    edge = graph.edges[(0, 1)]
+    assert edge.target.shape == (H // 8, W // 8, 2) and edge.weight.shape == (H // 8, W // 8)
+    assert np.isnan(result.scale_shift).all()        # no mono prior configured
+
+
+def test_black_frame_is_skipped_counted_and_tracking_goes_on():
+    frames = _sequence(black=15)
+    result = _track(frames, _settings())
+    assert 15 not in result.keyframe_indices
+    assert result.rejected >= 1
+    assert np.all(np.isfinite(result.poses))
+    clean = [f for f in frames if f.index != 15]
+    keep = np.array([i for i in range(len(frames)) if i != 15])
+    gt = np.stack([f.pose for f in clean])
+    stats = ate((result.timestamps[keep], result.poses[keep]), (result.timestamps[keep], gt), align="sim3")
+    assert stats["ate_rmse_m"] < 0.02, stats
+
+
+class _AffinePrior:
+    """A mono prior that is GT up to an affine map in inverse depth (what DSPO's scale/shift absorbs)."""
+
+    class _Output:
+        def __init__(self, depth):
+            self._depth = depth
+
+        def depth(self):
+            return self._depth
+
+    def __call__(self, image, frame):
+        return self._Output(1.0 / (0.5 / frame.depth + 0.1))
+
+
+@pytest.mark.parametrize("mode", ["dspo", "joint"])
+def test_mono_prior_modes_fit_scale_shift_and_track(mode):
+    frames = _sequence(n=20)
+    result = _track(frames, _settings(mode=mode), prior=_AffinePrior())
+    assert np.all(np.isfinite(result.scale_shift)) and np.all(result.scale_shift[:, 0] > 0)
+    # Tracker disparity = theta / mono + gamma with mono = 1 / (0.5 / z + 0.1): theta * (0.5 / z + 0.1) + gamma
+    # must be proportional to 1/z, i.e. gamma = -0.1 theta, for every keyframe.
+    theta, gamma = result.scale_shift[:, 0], result.scale_shift[:, 1]
+    np.testing.assert_allclose(gamma, -0.1 * theta, rtol=0.2, atol=0.02 * theta.max())
+    stats = _ate(result, frames)
+    assert stats["ate_rmse_m"] < 0.01, stats
+
+
+def test_settings_name_missing_and_bad_keys():
+    section = load_config()["tracking"]
+    del section["radius"]
+    with pytest.raises(KeyError, match="tracking.radius"):
+        TrackerSettings.from_config(section)
+    with pytest.raises(ValueError, match="tracking.mode"):
+        _settings(mode="bogus")
+
+
+def _two_keyframe_graph(weight):
+    from fgslam.tracking.geometry import grid_intrinsics, predict_targets
+    from fgslam.tracking.graph import Edge, KeyframeGraph
+    graph = KeyframeGraph(grid_intrinsics(K, 8))
+    disparity = np.full((H // 8, W // 8), 0.5)
+    truth = _pose(3)
+    for k, pose in enumerate((np.eye(4), truth)):
+        graph.add_keyframe(frame=k, timestamp=float(k), image=np.zeros((H, W, 3), np.float32), pose=pose,
+                           disparity=disparity.copy())
+    for i, j in ((0, 1), (1, 0)):
+        target, _ = predict_targets(graph.keyframes[i].pose, graph.keyframes[j].pose, disparity, graph.intrinsics)
+        graph.set_edge(Edge(i, j, target, np.full(disparity.shape, weight)))
+    return graph, truth
+
+
+def _window_optimizer():
+    from fgslam.tracking.window import WindowOptimizer, WindowSettings
+    return WindowOptimizer(WindowSettings(alpha1=0.01, alpha2=1.0, robust=0.5, min_valid_fraction=0.2,
+                                          max_cost_ratio=10.0))
+
+
+def test_window_recovers_a_perturbed_pose():
+    graph, truth = _two_keyframe_graph(1.0)
+    perturbed = truth.copy()
+    perturbed[:3, :3] = perturbed[:3, :3] @ cv2.Rodrigues(np.array([0.01, -0.02, 0.005]))[0]
+    graph.keyframes[1].pose = perturbed
+    report = _window_optimizer().optimize(graph, [0, 1], {0}, "poses", iterations=20)
+    assert report.accepted and report.cost_after < 1e-6 * report.cost_before
+    # Depth and translation share the monocular scale; the rotation is fully determined.
+    np.testing.assert_allclose(graph.keyframes[1].pose[:3, :3], truth[:3, :3], atol=1e-5)
+    np.testing.assert_array_equal(graph.keyframes[0].pose, np.eye(4))
+
+
+def test_window_rejects_an_update_without_constrained_pixels():
+    graph, truth = _two_keyframe_graph(0.0)
+    before = graph.keyframes[1].disparity.copy()
+    report = _window_optimizer().optimize(graph, [0, 1], {0}, "poses", iterations=5)
+    assert not report.accepted and "too few valid pixels" in report.reason
+    np.testing.assert_array_equal(graph.keyframes[1].disparity, before)

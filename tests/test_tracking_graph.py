@@ -1,0 +1,143 @@
+"""Tracking building blocks on synthetic motion: grid geometry, keyframe selection, edge construction,
+motion-only pose refinement."""
+import math
+
+import cv2
+import numpy as np
+import pytest
+
+from fgslam.flow.dis import DISFlow
+from fgslam.geometry import pixel_grid
+from fgslam.tracking.geometry import grid_intrinsics, pool_flow, predict_targets, targets_to_image_flow
+from fgslam.tracking.graph import Edge, KeyframeGraph
+from fgslam.tracking.motion_filter import MotionFilter
+from fgslam.tracking.motion_only import refine_pose
+
+K_IMAGE = (160.0, 160.0, 159.5, 119.5)     # a 320x240 camera
+K_GRID = grid_intrinsics(K_IMAGE, 8)       # its 40x30 grid
+
+
+def _pose(t=(0.0, 0.0, 0.0), yaw=0.0, pitch=0.0):
+    cy, sy, cp, sp = math.cos(yaw), math.sin(yaw), math.cos(pitch), math.sin(pitch)
+    R_yaw = np.array([[cy, 0, sy], [0, 1, 0], [-sy, 0, cy]])
+    R_pitch = np.array([[1, 0, 0], [0, cp, -sp], [0, sp, cp]])
+    T = np.eye(4)
+    T[:3, :3] = R_yaw @ R_pitch
+    T[:3, 3] = t
+    return T
+
+
+def _texture(seed=0, size=(240, 320)):
+    rng = np.random.default_rng(seed)
+    noise = rng.random((size[0] // 8, size[1] // 8, 3)).astype(np.float32)
+    return cv2.GaussianBlur(cv2.resize(noise, size[::-1], interpolation=cv2.INTER_CUBIC), (0, 0), 2.0).clip(0, 1)
+
+
+def test_grid_intrinsics_put_grid_pixels_on_block_centres():
+    fx, fy, cx, cy = K_GRID
+    assert (fx, fy) == (20.0, 20.0)
+    # Image pixel centre 8u + 3.5 and grid pixel u describe the same ray.
+    u = 7
+    assert math.isclose(((8 * u + 3.5) - K_IMAGE[2]) / K_IMAGE[0], (u - cx) / fx)
+
+
+def test_pool_flow_averages_blocks_by_confidence():
+    flow = np.zeros((16, 24, 2), np.float32)
+    flow[...] = (8.0, -4.0)
+    confidence = np.ones((16, 24), np.float32)
+    flow[:8, :8] = (100.0, 100.0)
+    confidence[:8, :8] = 0.0                  # untrusted block: plain mean, zero weight
+    flow[8:, 8:16][0, 0] = (80.0, 80.0)        # one outlier pixel with no confidence
+    confidence[8:, 8:16][0, 0] = 0.0
+    targets, weight = pool_flow(flow, confidence, 8)
+    assert targets.shape == (2, 3, 2)
+    np.testing.assert_allclose(targets[1, 1], (1 + 1.0, 1 - 0.5))
+    np.testing.assert_allclose(weight[1, 1], 63 / 64)
+    np.testing.assert_allclose(targets[0, 0], (12.5, 12.5))
+    assert weight[0, 0] == 0.0
+
+
+def test_predicted_targets_match_a_translation_over_a_plane_and_seed_image_flow():
+    disparity = np.full((30, 40), 0.5)               # plane at depth 2
+    T_j = _pose(t=(0.2, 0.0, 0.0))
+    targets, valid = predict_targets(np.eye(4), T_j, disparity, K_GRID)
+    assert valid.all()
+    np.testing.assert_allclose(targets - pixel_grid(30, 40), np.broadcast_to([-2.0, 0.0], (30, 40, 2)), atol=1e-12)
+    flow = targets_to_image_flow(targets, 8, (320, 240))
+    assert flow.shape == (240, 320, 2)
+    np.testing.assert_allclose(flow, np.broadcast_to([-16.0, 0.0], (240, 320, 2)), atol=1e-5)
+
+
+def test_motion_filter_selects_keyframes_by_grid_flow_and_skips_black_frames():
+    base = _texture(size=(240, 360))
+    # Camera panning right 3 image px per frame = 0.375 grid px: threshold 2 grid px -> every 6th frame.
+    frames = [np.ascontiguousarray(base[:, 3 * k:3 * k + 320]) for k in range(13)]
+    frames[9] = np.zeros_like(frames[9])
+    mf = MotionFilter(DISFlow(), stride=8, threshold=2.0, min_confidence=0.2)
+    keyframes, reference = [0], frames[0]
+    for k in range(1, len(frames)):
+        m = mf.measure(reference, frames[k])
+        if mf.is_keyframe(m):
+            keyframes.append(k)
+            reference = frames[k]
+        if k == 9:
+            assert m.confidence < 0.2 and not mf.is_keyframe(m)
+    assert keyframes == [0, 6, 12]
+
+
+def _graph_on_circle(n=24, radius=0.5):
+    """Keyframes on a circle around a scene at depth ~2 that comes back to its start."""
+    graph = KeyframeGraph(K_GRID)
+    for k in range(n):
+        angle = 2 * math.pi * k / n
+        pose = _pose(t=(radius * math.sin(angle), 0.0, radius * (1 - math.cos(angle))))
+        graph.add_keyframe(frame=k, timestamp=float(k), image=np.zeros((240, 320, 3), np.float32), pose=pose,
+                           disparity=np.full((30, 40), 0.5))
+    return graph
+
+
+def test_temporal_edges_go_both_ways_within_the_radius():
+    graph = _graph_on_circle()
+    assert graph.temporal_pairs(5, 2) == [(3, 5), (5, 3), (4, 5), (5, 4)]
+    assert graph.temporal_pairs(1, 3) == [(0, 1), (1, 0)]
+
+
+def test_proximity_edges_find_the_revisit_with_nms_and_a_cap():
+    graph = _graph_on_circle()
+    new = 23                                            # next to keyframe 0 on the circle
+    pairs = graph.proximity_pairs(new, radius=2, max_flow=6.0, nms=2, max_edges=2)
+    picked = sorted({i for i, j in pairs if j == new})
+    assert 0 in picked and len(picked) <= 2
+    assert all(abs(a - b) > 2 for a in picked for b in picked if a != b)
+    assert all(k < new - 2 for k in picked)
+    assert set(pairs) == {(k, new) for k in picked} | {(new, k) for k in picked}
+    # Far-away keyframes (the other side of the circle) predict large flow and are never chosen.
+    assert not ({10, 11, 12, 13} & set(picked))
+    # An existing edge is not re-added.
+    graph.set_edge(Edge(new, 0, np.zeros((30, 40, 2)), np.ones((30, 40))))
+    assert 0 not in {i for i, _ in graph.proximity_pairs(new, 2, 6.0, 2, 2)}
+
+
+def test_motion_only_refinement_recovers_a_pose_from_exact_flow():
+    rng = np.random.default_rng(1)
+    disparity = 1.0 / rng.uniform(1.5, 3.0, size=(30, 40))
+    T_ref = _pose(t=(0.1, -0.05, 0.0), yaw=0.02)
+    T_true = _pose(t=(0.25, 0.0, 0.1), yaw=0.08, pitch=-0.03)
+    targets, _ = predict_targets(T_ref, T_true, disparity, K_GRID)
+    weight = np.ones((30, 40))
+    weight[:5] = 0.0                                       # unobserved rows
+    exact = refine_pose(T_ref, disparity, targets, weight, K_GRID, pose_init=T_ref, iterations=30)
+    assert exact.converged and exact.rms < 1e-9
+    np.testing.assert_allclose(exact.pose, T_true, atol=1e-9)
+    targets[10:12] += 30.0                                 # gross outliers: the Cauchy weights mute them
+    robust = refine_pose(T_ref, disparity, targets, weight, K_GRID, pose_init=T_ref, iterations=30)
+    assert robust.converged
+    np.testing.assert_allclose(robust.pose, T_true, atol=1e-3)
+    assert robust.inliers == 30 * 40 - 5 * 40 - 2 * 40
+
+
+def test_motion_only_refinement_fails_soft_without_observations():
+    result = refine_pose(np.eye(4), np.ones((30, 40)), np.zeros((30, 40, 2)), np.zeros((30, 40)), K_GRID,
+                         pose_init=np.eye(4))
+    assert not result.converged
+    np.testing.assert_array_equal(result.pose, np.eye(4))
