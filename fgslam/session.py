@@ -16,6 +16,7 @@ from pathlib import Path
 
 import numpy as np
 import torch
+from threadpoolctl import threadpool_limits
 from tqdm import tqdm
 
 from fgslam.fusion import FusedDepth, proxy_depths
@@ -126,7 +127,8 @@ class Session:
         for index in bar:
             frame = self._timed("loading", self.dataset.__getitem__, index)
             before = len(self.tracker.graph.keyframes)
-            with self.lock:
+            # Tracking's linear algebra is many tiny problems: one BLAS thread is faster (run.py).
+            with self.lock, threadpool_limits(limits=1, user_api="blas"):
                 self._timed("tracking", self.tracker.track, frame)
             self.frames_done = index + 1
             if len(self.tracker.graph.keyframes) > before:
