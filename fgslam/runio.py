@@ -2,33 +2,17 @@
 
 A run directory must never hold a half-written file: a crash or Ctrl-C during a write leaves the
 previous version in place. Everything is written to a temporary file in the same folder and renamed
-over the target (rename is atomic on POSIX within one filesystem).
+over the target (rename is atomic on POSIX within one filesystem); `atomic_path` itself lives in
+`mapping.atomic` because `mapping/` cannot import `fgslam`.
 """
 from __future__ import annotations
 
-import contextlib
 import json
-import os
-import tempfile
 from pathlib import Path
-from typing import Iterator
 
 import numpy as np
 
-
-@contextlib.contextmanager
-def atomic_path(path: str | Path) -> Iterator[Path]:
-    """Yield a temporary path beside `path`; rename it onto `path` if the block succeeds."""
-    path = Path(path)
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(prefix=f".{path.name}.", suffix=path.suffix or ".tmp", dir=path.parent)
-    os.close(fd)
-    try:
-        yield Path(tmp)
-        os.replace(tmp, path)
-    finally:
-        if os.path.exists(tmp):
-            os.unlink(tmp)
+from mapping.atomic import atomic_path
 
 
 def write_text(path: str | Path, text: str) -> Path:

@@ -22,7 +22,8 @@ import numpy as np
 import open3d as o3d
 import yaml
 
-from fgslam.data.trajectory import atomic_write_text, write_tum_trajectory
+from fgslam.data.trajectory import write_tum_trajectory
+from fgslam.runio import write_text
 
 FPS = 30.0
 DEPTH_SCALE = 5000.0
@@ -346,11 +347,11 @@ def generate(out_dir, frames: int = 120, size=(320, 240), loop: bool = False, se
         cv2.imwrite(str(out / "depth" / name), np.clip(np.round(depth * DEPTH_SCALE), 0, 65535).astype(np.uint16))
         rgb_lines.append(f"{t:.6f} rgb/{name}\n")
         depth_lines.append(f"{t:.6f} depth/{name}\n")
-    atomic_write_text(out / "rgb.txt", "".join(rgb_lines))
-    atomic_write_text(out / "depth.txt", "".join(depth_lines))
+    write_text(out / "rgb.txt", "".join(rgb_lines))
+    write_text(out / "depth.txt", "".join(depth_lines))
     write_tum_trajectory(out / "groundtruth.txt", timestamps, poses)
     fx, fy, cx, cy = intrinsics
     camera = dict(fx=fx, fy=fy, cx=cx, cy=cy, width=width, height=height)
-    atomic_write_text(out / "camera.yaml", yaml.safe_dump(camera, sort_keys=False))
+    write_text(out / "camera.yaml", yaml.safe_dump(camera, sort_keys=False))
     o3d.io.write_triangle_mesh(str(out / "mesh.ply"), scene_mesh(scene), write_ascii=False)
     return out

@@ -3,14 +3,13 @@ trajectory this project reads or writes (ground truth, estimates, evo)."""
 
 from __future__ import annotations
 
-import os
-import tempfile
 from pathlib import Path
 
 import numpy as np
 
 from fgslam.data.errors import DatasetError
 from fgslam.geometry import matrix_to_tum, tum_to_matrix
+from fgslam.runio import write_text
 
 
 def read_tum_trajectory(path: str | Path) -> tuple[np.ndarray, np.ndarray]:
@@ -48,18 +47,5 @@ def write_tum_trajectory(path: str | Path, timestamps: np.ndarray, poses: np.nda
         raise ValueError(f"{path}: {len(timestamps)} timestamps but poses of shape {poses.shape}")
     table = np.concatenate([timestamps[:, None], matrix_to_tum(poses)], axis=1)
     lines = "".join(f"{row[0]:.6f} " + " ".join(f"{v:.9f}" for v in row[1:]) + "\n" for row in table)
-    atomic_write_text(path, "# timestamp tx ty tz qx qy qz qw\n" + lines)
+    write_text(path, "# timestamp tx ty tz qx qy qz qw\n" + lines)
     return path
-
-
-def atomic_write_text(path: Path, text: str) -> None:
-    """Readers never see a half-written file: write a sibling temporary file, then rename over."""
-    path.parent.mkdir(parents=True, exist_ok=True)
-    fd, tmp = tempfile.mkstemp(dir=path.parent, prefix=f".{path.name}.", suffix=".tmp")
-    try:
-        with os.fdopen(fd, "w") as f:
-            f.write(text)
-        os.replace(tmp, path)
-    except BaseException:
-        Path(tmp).unlink(missing_ok=True)
-        raise
