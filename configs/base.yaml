@@ -89,16 +89,16 @@ mapping:
   random_older: 2      # ... plus this many random older ones
   final_iters: 200     # closing colour refinement over all keyframes
   lr_means: 1.6e-4     # times the scene scale
-  lr_log_scales: 5.0e-3
+  lr_log_scales: 2.0e-2
   lr_quats: 1.0e-3
   lr_opacity: 5.0e-2
-  lr_sh_dc: 5.0e-3
+  lr_sh_dc: 2.0e-2
   lr_sh_rest: 2.5e-4
   lr_exposure: 1.0e-3
   lambda_ssim: 0.2
   lambda_depth: 0.2
   lambda_iso: 10.0
-  init_stride: 4       # one seed candidate per stride x stride pixels
+  init_stride: 2       # one seed candidate per stride x stride pixels
   init_opacity: 0.5
   init_alpha_threshold: 0.5
   init_depth_tolerance: 0.1
@@ -107,7 +107,7 @@ mapping:
   split_scale: 0.01
   prune_opacity: 0.005
   prune_scale: 0.5
-  opacity_reset_every: 500   # global steps; 0 = never
+  opacity_reset_every: 0     # global steps; 0 = never (CPU default, see mapping/config.py)
   opacity_reset_value: 0.01
   near: 0.01
 

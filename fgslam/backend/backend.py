@@ -1,0 +1,202 @@
+"""The backend the pipeline calls: loop closure + global BA on a schedule, emitting map updates.
+
+    backend = Backend(graph, flow, settings)          # the tracker's KeyframeGraph, its flow method
+    update = backend.maybe_run(num_keyframes)         # after each new keyframe; None when nothing ran
+    final = backend.finish()                          # final global BA
+    backend.metrics()                                 # counters + settings for metrics.json
+
+Per call: loop candidates among the newest `loop_recent` keyframes are measured and added as edges
+(appearance-checked); every `every` keyframes a normalised LM global BA runs over everything, and
+between those a loop is absorbed by an iSAM2 update (or LM with `incremental: false`). After the
+optimisation each new loop edge must pass the residual test: failing edges are removed, the previous
+estimate is restored and the optimisation re-runs once with the survivors. The result is written into
+the tracker's graph (tracking continues from it) and returned as a `BackendUpdate`.
+"""
+from __future__ import annotations
+
+import time
+from dataclasses import asdict, dataclass
+
+from fgslam.backend.incremental import IncrementalSolver
+from fgslam.backend.loops import loop_candidates, measure_edge, reprojection_inliers
+from fgslam.backend.problem import (build_problem, check_solution, choose_gauge, normalise_scale, solve_lm,
+                                    write_back)
+from fgslam.backend.settings import BackendSettings
+from fgslam.backend.update import BackendUpdate, GraphState, diff_update
+from fgslam.tracking.graph import KeyframeGraph
+
+
+@dataclass
+class BackendCounters:
+    loops_detected: int = 0          # geometric candidates measured
+    loops_accepted: int = 0          # kept after the residual test
+    loops_rejected: int = 0          # failed the appearance check or the residual test
+    ba_runs: int = 0                 # LM global BAs (scheduled + final)
+    isam_updates: int = 0
+    lm_iterations: int = 0
+    rejected_updates: int = 0        # optimisations discarded by the sanity check
+    seconds: float = 0.0
+
+
+class Backend:
+    def __init__(self, graph: KeyframeGraph, flow, settings: BackendSettings):
+        self.graph, self.flow, self.s = graph, flow, settings
+        self.counters = BackendCounters()
+        self.loop_pairs: list[tuple[int, int]] = []       # accepted (recent, old) pairs
+        self._rejected_pairs: set[tuple[int, int]] = set()
+        self._isam = IncrementalSolver()
+        self._last_ba = 0
+        self._gauge = None                 # iSAM2's gauge, chosen when it starts
+
+    # ------------------------------------------------------------------------------------ public
+
+    def maybe_run(self, num_keyframes: int | None = None) -> BackendUpdate | None:
+        """Run what the schedule asks for at `num_keyframes` (default: the graph's count)."""
+        n = len(self.graph.keyframes) if num_keyframes is None else int(num_keyframes)
+        if n < 2:
+            return None
+        start, before = time.perf_counter(), GraphState.of(self.graph)
+        loops = self._measure_loops(range(max(0, n - self.s.loop_recent), n)) if self.s.loop else []
+        if self.s.global_ba and n - self._last_ba >= self.s.every:
+            self._last_ba = n
+            kept = self._optimise(loops, self._global_ba, self.s.iterations, scheduled=True)
+            kind = "global_ba"
+        elif loops:
+            kept = self._optimise(loops, self._loop_solver(), self.s.iterations, scheduled=False)
+            kind = "loop"
+        else:
+            return None
+        return self._finish_update(kind, before, kept, start)
+
+    def finish(self) -> BackendUpdate:
+        """Final global BA over every keyframe (loops first, when enabled); an empty update if disabled."""
+        start, before = time.perf_counter(), GraphState.of(self.graph)
+        n = len(self.graph.keyframes)
+        loops = self._measure_loops(range(max(0, n - self.s.loop_recent), n)) if self.s.loop and n >= 2 else []
+        kept = []
+        if self.s.global_ba and n >= 2:
+            kept = self._optimise(loops, self._global_ba, self.s.final_iterations, scheduled=True)
+        elif loops:
+            kept = self._optimise(loops, self._loop_solver(), self.s.iterations, scheduled=False)
+        return self._finish_update("final", before, kept, start)
+
+    def force_loop(self, i: int, j: int, edges=None) -> BackendUpdate:
+        """Add the loop pair (i, j) whatever the geometry says, measured by the flow method or given as
+        its two `edges` (i->j, j->i), then optimise as for a detected loop. For diagnostics and the
+        wrong-loop test: the appearance check and the residual test must still keep a bad pair out."""
+        start, before = time.perf_counter(), GraphState.of(self.graph)
+        loops = self._measure_pairs([(i, j)], edges)
+        kept = self._optimise(loops, self._loop_solver(), self.s.iterations, scheduled=False) if loops else []
+        return self._finish_update("loop", before, kept, start)
+
+    def metrics(self) -> dict:
+        """Counters, accepted loop pairs and the settings used, for metrics.json."""
+        return {**asdict(self.counters), "loop_pairs": [list(p) for p in self.loop_pairs],
+                "settings": self.s.as_dict()}
+
+    # -------------------------------------------------------------------------------------- loops
+
+    def _measure_loops(self, sources) -> list[tuple[int, int]]:
+        pairs = loop_candidates(self.graph, sources, self.s.loop_min_gap, self.s.loop_max_flow, self.s.loop_nms,
+                                self.s.max_loops, exclude=self._rejected_pairs)
+        return self._measure_pairs(pairs)
+
+    def _measure_pairs(self, pairs, given_edges=None) -> list[tuple[int, int]]:
+        """Flow edges both ways for each pair; pairs failing the appearance check are not added."""
+        added = []
+        for i, j in pairs:
+            self.counters.loops_detected += 1
+            edges = given_edges or [measure_edge(self.graph, self.flow, a, b) for a, b in ((i, j), (j, i))]
+            if min(float(e.weight.mean()) for e in edges) < self.s.loop_min_confidence:
+                self._reject(i, j)
+                continue
+            for e in edges:
+                self.graph.set_edge(e)
+            added.append((i, j))
+        return added
+
+    def _reject(self, i: int, j: int) -> None:
+        self.counters.loops_rejected += 1
+        self._rejected_pairs.add((i, j))
+        for key in ((i, j), (j, i)):
+            self.graph.edges.pop(key, None)
+
+    def _failing_loops(self, loops) -> list[tuple[int, int]]:
+        """Residual test on the optimised graph: both directions must have enough inliers."""
+        return [(i, j) for i, j in loops
+                if min(reprojection_inliers(self.graph, self.graph.edges[p], self.s.loop_inlier_px)
+                       for p in ((i, j), (j, i))) < self.s.loop_min_inliers]
+
+    # ------------------------------------------------------------------------------- optimisation
+
+    def _optimise(self, loops, solve, iterations: int, scheduled: bool) -> list[tuple[int, int]]:
+        """`solve` with the new `loops` in, then the residual test; returns the loops kept. Failing loops
+        are removed, the previous estimate restored and `solve` re-run with the survivors (also with none
+        when the run is `scheduled`: the global BA is due anyway)."""
+        state = GraphState.of(self.graph)
+        while True:
+            if not solve(iterations):
+                state.restore(self.graph)
+                for i, j in loops:
+                    self._reject(i, j)
+                return []
+            failing = self._failing_loops(loops)
+            if not failing:
+                self.counters.loops_accepted += len(loops)
+                self.loop_pairs += loops
+                return loops
+            state.restore(self.graph)
+            self._isam.reset()
+            for i, j in failing:
+                self._reject(i, j)
+            loops = [p for p in loops if p not in failing]
+            if not loops and not scheduled:
+                return []
+
+    def _loop_solver(self):
+        return self._incremental if self.s.incremental else self._global_ba
+
+    def _global_ba(self, iterations: int) -> bool:
+        """Normalised LM over every keyframe; False (graph untouched) if the result is not sound."""
+        state = GraphState.of(self.graph)
+        normalise_scale(self.graph)
+        problem = build_problem(self.graph, choose_gauge(self.graph), self.s.robust)
+        result, cost_before, cost_after, done = solve_lm(problem, iterations)
+        self.counters.ba_runs += 1
+        self.counters.lm_iterations += done
+        self._isam.reset()                 # its linearisation points belong to the old scale
+        if check_solution(problem.factors, cost_before, cost_after, self.s.max_cost_ratio,
+                          self.s.min_valid_fraction):
+            self.counters.rejected_updates += 1
+            state.restore(self.graph)
+            return False
+        write_back(self.graph, problem.factors, result)
+        return True
+
+    def _incremental(self, _iterations: int) -> bool:
+        """iSAM2 update with the graph's current factors; False (graph untouched) if it fails."""
+        if not self._isam.started:
+            normalise_scale(self.graph)
+            self._gauge = choose_gauge(self.graph)
+        problem = build_problem(self.graph, self._gauge, self.s.robust)
+        cost_before = problem.graph().error(problem.values)
+        try:
+            result = self._isam.update(problem, self.s.isam_iterations)
+        except RuntimeError:                  # e.g. an indeterminate linear system
+            self._isam.reset()
+            self.counters.rejected_updates += 1
+            return False
+        self.counters.isam_updates += 1
+        cost_after = problem.graph().error(result)
+        if check_solution(problem.factors, cost_before, cost_after, self.s.max_cost_ratio,
+                          self.s.min_valid_fraction):
+            self._isam.reset()
+            self.counters.rejected_updates += 1
+            return False
+        write_back(self.graph, problem.factors, result)
+        return True
+
+    def _finish_update(self, kind: str, before: GraphState, loops, start: float) -> BackendUpdate:
+        seconds = time.perf_counter() - start
+        self.counters.seconds += seconds
+        return diff_update(kind, before, self.graph, loops, seconds)

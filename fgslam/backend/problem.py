@@ -1,0 +1,151 @@
+"""The global bundle-adjustment problem: every keyframe of the graph, every flow edge, one gauge.
+
+One `DenseFlowFactor` per source keyframe with all of its out-edges (variable projection: the factor
+solves and eliminates that keyframe's inverse depths, GTSAM sees only poses). Flow only, no mono
+prior: the global BA corrects poses and depths from multi-view geometry; the frontend's DSPO stage
+refits each keyframe's prior scale/shift when the keyframe is next in its window.
+
+Gauge (a monocular flow problem is invariant to a rigid motion and a global scale of the world):
+keyframe 0's pose is held by a tight prior and the scale by a tight range factor holding the distance
+of keyframe 0 to an anchor keyframe (the first one at least half a median keyframe step away, so the
+distance is well measured) at its value after normalisation. Both are ordinary factors, so the same
+problem runs in LM and iSAM2 (whose linear systems must be fully determined).
+"""
+from __future__ import annotations
+
+import hashlib
+from dataclasses import dataclass
+
+import gtsam
+import numpy as np
+from factors import DenseFlowFactor, FlowEdge, RobustKernel
+
+from fgslam.geometry import matrix_to_pose3, pose3_to_matrix
+from fgslam.tracking.graph import Edge, KeyframeGraph
+from fgslam.tracking.window import pose_key
+
+GAUGE_SIGMA = 1e-4          # of the pose-0 prior (rad, translation units) and of the scale range
+
+
+@dataclass(frozen=True)
+class Gauge:
+    anchor: int             # keyframe whose distance to keyframe 0 fixes the scale
+    distance: float
+    pose0: np.ndarray
+
+
+@dataclass
+class GlobalProblem:
+    factors: dict[int, DenseFlowFactor]     # source keyframe -> its factor
+    signatures: dict[int, bytes]            # source keyframe -> digest of its out-edges (iSAM2 replaces changed ones)
+    gauge_graph: gtsam.NonlinearFactorGraph
+    values: gtsam.Values                    # current poses of all keyframes
+
+    def graph(self) -> gtsam.NonlinearFactorGraph:
+        nonlinear = gtsam.NonlinearFactorGraph()
+        nonlinear.push_back(self.gauge_graph)
+        for factor in self.factors.values():
+            nonlinear.add(factor.factor)
+        return nonlinear
+
+
+def normalise_scale(graph: KeyframeGraph) -> float:
+    """GlORIE-SLAM's normalisation: mean inverse depth 1 over all keyframes, translations and the mono
+    prior's scale/shift rescaled to match (the flow cost is unchanged). Returns the factor applied to
+    the translations (= the mean inverse depth before)."""
+    scale = float(np.mean([kf.disparity.mean() for kf in graph.keyframes]))
+    if not (np.isfinite(scale) and scale > 0):
+        raise ValueError(f"normalise_scale: mean inverse depth must be finite and > 0, got {scale}")
+    for kf in graph.keyframes:
+        kf.disparity = kf.disparity / scale
+        kf.pose = kf.pose.copy()
+        kf.pose[:3, 3] *= scale
+        if kf.scale_shift is not None:
+            kf.scale_shift = kf.scale_shift / scale
+    return scale
+
+
+def choose_gauge(graph: KeyframeGraph) -> Gauge:
+    """Keyframe 0's pose and the scale anchor (module docstring)."""
+    if len(graph.keyframes) < 2:
+        raise ValueError("global BA needs at least 2 keyframes")
+    centres = graph.poses[:, :3, 3]
+    step = float(np.median(np.linalg.norm(np.diff(centres, axis=0), axis=1)))
+    distances = np.linalg.norm(centres - centres[0], axis=1)
+    far = np.flatnonzero(distances[1:] >= 0.5 * step) + 1
+    anchor = int(far[0]) if len(far) else int(np.argmax(distances))
+    if distances[anchor] <= 0:
+        raise ValueError("global BA: every keyframe sits at keyframe 0's position, the scale has no anchor")
+    return Gauge(anchor, float(distances[anchor]), graph.keyframes[0].pose.copy())
+
+
+def gauge_factors(gauge: Gauge) -> gtsam.NonlinearFactorGraph:
+    factors = gtsam.NonlinearFactorGraph()
+    factors.add(gtsam.PriorFactorPose3(pose_key(0), matrix_to_pose3(gauge.pose0),
+                                       gtsam.noiseModel.Isotropic.Sigma(6, GAUGE_SIGMA)))
+    factors.add(gtsam.RangeFactorPose3(pose_key(0), pose_key(gauge.anchor), gauge.distance,
+                                       gtsam.noiseModel.Isotropic.Sigma(1, GAUGE_SIGMA)))
+    return factors
+
+
+def edge_signature(edges: list[Edge]) -> bytes:
+    """Digest of a keyframe's out-edges (targets and weights): equal digests mean the same factor."""
+    digest = hashlib.blake2b(digest_size=16)
+    for e in edges:
+        digest.update(np.int64(e.j).tobytes())
+        digest.update(np.ascontiguousarray(e.target).tobytes())
+        digest.update(np.ascontiguousarray(e.weight).tobytes())
+    return digest.digest()
+
+
+def build_problem(graph: KeyframeGraph, gauge: Gauge, robust: float) -> GlobalProblem:
+    """Factors and initial values for every keyframe of `graph` at its current poses and depths."""
+    values = gtsam.Values()
+    for kf in graph.keyframes:
+        values.insert(pose_key(kf.id), matrix_to_pose3(kf.pose))
+    kernel = RobustKernel("huber", robust)
+    factors, signatures = {}, {}
+    for kf in graph.keyframes:
+        edges = graph.out_edges(kf.id)
+        if not edges:
+            continue
+        flow_edges = [FlowEdge(pose_key(e.j), e.target, e.weight) for e in edges]
+        factors[kf.id] = DenseFlowFactor(pose_key(kf.id), flow_edges, graph.intrinsics, kf.disparity, robust=kernel)
+        signatures[kf.id] = edge_signature(edges)
+    return GlobalProblem(factors, signatures, gauge_factors(gauge), values)
+
+
+def check_solution(factors: dict[int, DenseFlowFactor], cost_before: float, cost_after: float,
+                   max_cost_ratio: float, min_valid_fraction: float) -> str:
+    """Why a solution must be rejected ('' if it is sound); the factors' depths are those solved at it."""
+    if not (np.isfinite(cost_before) and np.isfinite(cost_after)):
+        return "non-finite cost"
+    if cost_after > max_cost_ratio * max(cost_before, 1e-12):
+        return f"cost exploded ({cost_before:.3g} -> {cost_after:.3g})"
+    for i, f in factors.items():
+        if not np.all(np.isfinite(f.disparity)):
+            return f"non-finite depths in keyframe {i}"
+        if (f.information > 0).mean() < min_valid_fraction:
+            return f"too few valid pixels in keyframe {i}"
+    return ""
+
+
+def solve_lm(problem: GlobalProblem, iterations: int) -> tuple[gtsam.Values, float, float, int]:
+    """GTSAM Levenberg-Marquardt; returns (result, cost before, cost after, iterations run).
+    The final error evaluation leaves every factor's depths solved at the result."""
+    nonlinear = problem.graph()
+    cost_before = nonlinear.error(problem.values)
+    params = gtsam.LevenbergMarquardtParams()
+    params.setMaxIterations(int(iterations))
+    optimizer = gtsam.LevenbergMarquardtOptimizer(nonlinear, problem.values, params)
+    result = optimizer.optimize()
+    return result, cost_before, nonlinear.error(result), int(optimizer.iterations())
+
+
+def write_back(graph: KeyframeGraph, factors: dict[int, DenseFlowFactor], result: gtsam.Values) -> None:
+    """Poses from `result` and each factor's depths solved at `result` into the keyframe graph."""
+    for kf in graph.keyframes:
+        kf.pose = pose3_to_matrix(result.atPose3(pose_key(kf.id)))
+        if kf.id in factors:
+            disparity, _ = factors[kf.id].depths_at(result)
+            kf.disparity = np.asarray(disparity, dtype=np.float64)

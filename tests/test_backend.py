@@ -1,0 +1,179 @@
+"""Backend on a drifted keyframe graph of the synthetic loop scene.
+
+The graph is what a drifting tracker leaves: keyframes on the synthetic loop path, rendered images and
+true grid depths, but poses that accumulated a small rotation/translation bias per step, and temporal
+flow edges that agree with the drifted poses (so without a loop nothing can undo the drift). Loop
+edges are measured by DIS on the rendered images, i.e. they carry the true geometry.
+"""
+import cv2
+import numpy as np
+import pytest
+
+from fgslam.backend import Backend, BackendSettings, BackendUpdate
+from fgslam.backend.loops import loop_candidates
+from fgslam.backend.problem import build_problem, choose_gauge, normalise_scale
+from fgslam.backend.update import GraphState, diff_update
+from fgslam.config import load_config
+from fgslam.eval.trajectory import ate
+from fgslam.flow.dis import DISFlow
+from fgslam.geometry import pixel_grid
+from fgslam.synth import Renderer, build_scene, camera_path, default_intrinsics
+from fgslam.tracking.geometry import grid_intrinsics, predict_targets
+from fgslam.tracking.graph import Edge, KeyframeGraph
+
+NUM_KF, SIZE, STRIDE = 32, (320, 240), 8
+
+
+def _settings(**overrides) -> BackendSettings:
+    section = dict(load_config()["backend"])
+    section.update(overrides)
+    return BackendSettings.from_config(section)
+
+
+@pytest.fixture(scope="module")
+def scene():
+    """True poses, images and grid inverse depths of NUM_KF keyframes around the loop (the last few
+    revisit the first)."""
+    poses = camera_path(NUM_KF + 1, loop=True)[:NUM_KF]
+    intrinsics = default_intrinsics(*SIZE)
+    renderer = Renderer(build_scene(0), intrinsics, *SIZE)
+    images, disparities = [], []
+    h, w = SIZE[1] // STRIDE, SIZE[0] // STRIDE
+    for T in poses:
+        image, depth = renderer.render(T)
+        images.append(image.astype(np.float32) / 255.0)
+        disparities.append(cv2.resize(1.0 / np.maximum(depth, 0.1), (w, h), interpolation=cv2.INTER_AREA))
+    return poses, images, disparities, grid_intrinsics(intrinsics, STRIDE)
+
+
+def _drifted_graph(scene, seed=0) -> KeyframeGraph:
+    poses, images, disparities, intrinsics = scene
+    rng = np.random.default_rng(seed)
+    bias = np.eye(4)
+    bias[:3, :3] = cv2.Rodrigues(np.array([0.0, 0.003, 0.001]))[0]
+    bias[:3, 3] = [0.004, 0.0, 0.002]
+    drifted = [poses[0]]
+    for k in range(1, len(poses)):
+        drifted.append(drifted[-1] @ np.linalg.inv(poses[k - 1]) @ poses[k] @ bias)
+    graph = KeyframeGraph(intrinsics)
+    for k in range(len(poses)):
+        graph.add_keyframe(frame=k, timestamp=float(k), image=images[k], pose=drifted[k].copy(),
+                           disparity=disparities[k].copy())
+    for k in range(len(poses)):
+        for j in range(max(0, k - 2), min(len(poses), k + 3)):
+            if j != k:
+                target, valid = predict_targets(drifted[k], drifted[j], disparities[k], intrinsics)
+                inside = valid & (target[..., 0] > 0) & (target[..., 0] < target.shape[1] - 1) \
+                    & (target[..., 1] > 0) & (target[..., 1] < target.shape[0] - 1)
+                target = target + 0.05 * rng.standard_normal(target.shape)
+                graph.set_edge(Edge(k, j, target, inside.astype(np.float64)))
+    return graph
+
+
+def _ate(graph, scene) -> float:
+    stamps = np.arange(len(graph.keyframes), dtype=np.float64)
+    return ate((stamps, graph.poses), (stamps, np.asarray(scene[0])))["ate_rmse_m"]
+
+
+def test_normalisation_keeps_the_cost_and_sets_mean_inverse_depth_to_one(scene):
+    graph = _drifted_graph(scene)
+    problem = build_problem(graph, choose_gauge(graph), robust=0.5)
+    cost = sum(f.cost(problem.values) for f in problem.factors.values())
+    scale = normalise_scale(graph)
+    assert scale == pytest.approx(np.mean([d.mean() for d in scene[2]]))
+    assert np.mean([kf.disparity.mean() for kf in graph.keyframes]) == pytest.approx(1.0)
+    problem = build_problem(graph, choose_gauge(graph), robust=0.5)
+    assert sum(f.cost(problem.values) for f in problem.factors.values()) == pytest.approx(cost, rel=1e-6)
+
+
+def test_loop_candidates_are_the_revisit_and_spread_by_nms(scene):
+    graph = _drifted_graph(scene)
+    recent = range(NUM_KF - 4, NUM_KF)
+    dense = loop_candidates(graph, recent, min_gap=12, max_flow=12.0, nms=0, max_loops=4)
+    assert len(dense) >= 3, "the revisit of the start must give loop candidates"
+    assert all(i >= NUM_KF - 4 and j <= 3 for i, j in dense)
+    flows = [max(graph.predicted_flow(i, j), graph.predicted_flow(j, i)) for i, j in dense]
+    assert flows == sorted(flows) and flows[-1] < 12.0
+    spread = loop_candidates(graph, recent, min_gap=12, max_flow=12.0, nms=2, max_loops=4)
+    assert spread[0] == dense[0]
+    assert all(abs(a[0] - b[0]) > 2 or abs(a[1] - b[1]) > 2 for a in spread for b in spread if a != b)
+    assert loop_candidates(graph, range(12, 16), min_gap=12, max_flow=12.0, nms=2, max_loops=4) == []
+    assert loop_candidates(graph, recent, min_gap=12, max_flow=12.0, nms=0, max_loops=4,
+                           exclude={dense[0]})[0] == dense[1]
+
+
+def test_loop_closure_cuts_the_drift(scene):
+    graph = _drifted_graph(scene)
+    drifted_ate = _ate(graph, scene)
+    backend = Backend(graph, DISFlow(), _settings())
+    update = backend.maybe_run(NUM_KF)
+    assert update is not None and update.kind == "global_ba"
+    assert update.loops and all(i >= NUM_KF - 4 and j <= 3 for i, j in update.loops)
+    assert backend.counters.loops_accepted == len(update.loops) and backend.counters.ba_runs == 1
+    closed_ate = _ate(graph, scene)
+    assert closed_ate <= 0.7 * drifted_ate, (drifted_ate, closed_ate)
+    # The update describes the graph's new state, in the mapper's convention (new / old depth).
+    kf = graph.keyframes[NUM_KF - 1]
+    np.testing.assert_array_equal(update.poses[kf.id], kf.pose)
+    assert update.depth_ratios[kf.id] > 0 and np.isfinite(update.depth_ratios[kf.id])
+
+
+def test_a_loop_between_scheduled_runs_goes_through_isam2(scene):
+    graph = _drifted_graph(scene)
+    drifted_ate = _ate(graph, scene)
+    backend = Backend(graph, DISFlow(), _settings(global_ba=False, incremental=True))
+    assert backend.maybe_run(NUM_KF - 12) is None           # nothing to close yet, no BA scheduled
+    update = backend.maybe_run(NUM_KF)
+    assert update.kind == "loop" and update.loops
+    assert backend.counters.isam_updates >= 1 and backend.counters.ba_runs == 0
+    assert _ate(graph, scene) <= 0.7 * drifted_ate
+
+
+def test_global_ba_without_loops_cannot_undo_the_drift(scene):
+    graph = _drifted_graph(scene)
+    drifted_ate = _ate(graph, scene)
+    Backend(graph, DISFlow(), _settings(loop=False)).maybe_run(NUM_KF)
+    assert _ate(graph, scene) > 0.8 * drifted_ate
+
+
+def test_a_wrong_loop_is_rejected_and_the_estimate_restored(scene):
+    graph = _drifted_graph(scene)
+    before = GraphState.of(graph)
+    backend = Backend(graph, DISFlow(), _settings(loop_min_confidence=0.0))
+    # Keyframes 6 and 18 are on opposite sides of the room; claim they see the same thing (zero flow).
+    identity = pixel_grid(*graph.keyframes[0].disparity.shape)
+    ones = np.ones(identity.shape[:2])
+    update = backend.force_loop(18, 6, edges=[Edge(18, 6, identity, ones), Edge(6, 18, identity, ones)])
+    assert update.loops == [] and update.keyframes == []
+    assert backend.counters.loops_rejected == 1 and backend.counters.loops_accepted == 0
+    assert (18, 6) not in graph.edges and (6, 18) not in graph.edges
+    for kf, pose in zip(graph.keyframes, before.poses):
+        np.testing.assert_array_equal(kf.pose, pose)
+
+
+def test_appearance_check_refuses_a_pair_of_different_places(scene):
+    graph = _drifted_graph(scene)
+    backend = Backend(graph, DISFlow(), _settings())
+    update = backend.force_loop(18, 6)
+    assert update.loops == [] and backend.counters.loops_rejected == 1
+
+
+def test_diff_update_reports_changed_keyframes_with_depth_ratio_new_over_old(scene):
+    graph = _drifted_graph(scene)
+    before = GraphState.of(graph)
+    graph.keyframes[3].disparity = graph.keyframes[3].disparity / 2.0     # depth doubles
+    graph.keyframes[5].pose = graph.keyframes[5].pose @ np.diag([1.0, 1.0, 1.0, 1.0])
+    update = diff_update("loop", before, graph, [], 0.0)
+    assert isinstance(update, BackendUpdate) and update.keyframes == [3]
+    assert update.depth_ratios[3] == pytest.approx(2.0)
+
+
+def test_settings_come_from_base_yaml_and_reject_bad_values():
+    settings = _settings()
+    assert settings.loop and settings.global_ba and settings.every >= 1
+    with pytest.raises(ValueError, match="backend.every"):
+        _settings(every=0)
+    with pytest.raises(KeyError, match="backend.loop_min_gap"):
+        section = dict(load_config()["backend"])
+        del section["loop_min_gap"]
+        BackendSettings.from_config(section)
