@@ -15,9 +15,12 @@ import argparse
 import json
 import sys
 import time
+from pathlib import Path
 
 import numpy as np
 
+# bench/ leads sys.path when run as a script: put the repo first (bench/mapping.py shadows `mapping`)
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from fgslam.data import open_dataset
 from fgslam.priors import KINDS, align_to_depth, best_constant_depth, depth_errors, make_prior
 

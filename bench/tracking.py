@@ -9,11 +9,15 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 import time
 from dataclasses import replace
+from pathlib import Path
 
 import numpy as np
 
+# bench/ leads sys.path when run as a script: put the repo first (bench/mapping.py shadows `mapping`)
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from fgslam.config import load_config
 from fgslam.data import open_dataset
 from fgslam.data.trajectory import write_tum_trajectory

@@ -77,6 +77,7 @@ class Evaluation:
             self.null(["psnr_kf", "ssim_kf", "lpips_kf", "psnr_heldout", "ssim_heldout", "lpips_heldout",
                        "depth_l1_m", "mesh_acc_m", "mesh_comp_m", "mesh_comp_ratio", "num_gaussians",
                        "map_size_mb"], "mapping was disabled (no gaussians.ply)")
+        m["backend"] = self.info.get("backend", {})
         m["null_reasons"] = {k: v for k, v in self.reasons.items() if m.get(k) is None}
         if self.info.get("interrupted"):
             m["partial"] = f"interrupted after {self.info['frames_processed']} of {self.info['frames_total']} frames"

@@ -88,7 +88,7 @@ def write_renders(session, run_dir: Path) -> None:
 
 def run_info(session, result, interrupted: bool) -> dict:
     runtime = time.perf_counter() - session.start
-    backend = session.backend.stats() if session.backend is not None else {}
+    backend = session.backend.metrics() if session.backend is not None else {}
     return {
         "interrupted": interrupted,
         "frames_processed": session.frames_done,
@@ -97,7 +97,7 @@ def run_info(session, result, interrupted: bool) -> dict:
         "runtime_s": runtime,
         "fps": session.frames_done / runtime if runtime > 0 else None,
         "timings_s": dict(session.timings),
-        "rejected_updates": int(result.rejected) + int(backend.get("rejected", 0)),
+        "rejected_updates": int(result.rejected) + int(backend.get("rejected_updates", 0)),
         "backend": backend,
         "mono_simulated": bool(getattr(session.prior, "simulated", False)),
         "fused_keyframes": sorted(session.fused),

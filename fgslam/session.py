@@ -110,8 +110,8 @@ class Session:
         b = cfg["backend"]
         if not (b["loop"] or b["global_ba"]):
             return None
-        from fgslam.backend import backend_from_config
-        return backend_from_config(cfg, self.tracker.graph, self.flow)
+        from fgslam.backend import Backend, BackendSettings
+        return Backend(self.tracker.graph, self.flow, BackendSettings.from_config(b))
 
     def _timed(self, stage: str, fn, *args):
         since = time.perf_counter()
@@ -204,7 +204,8 @@ class Session:
         centres = graph.poses[:, :3, 3]
         self.viz.frame(index, graph.keyframes[-1].pose, frame.image)
         self.viz.trajectory(index, centres)
-        self.viz.graph(index, centres, sorted(graph.edges), getattr(self.backend, "loop_edges", ()))
+        loops = self.backend.loop_pairs if self.backend is not None else ()
+        self.viz.graph(index, centres, sorted(graph.edges), loops)
         self.viz.timings(index, self.timings)
 
     def _log_map(self, frame_index: int, pose: np.ndarray) -> None:
