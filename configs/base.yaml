@@ -24,6 +24,7 @@ tracking:
   flow_iters: 12       # raft: recurrent update iterations
   flow_fb_check: true  # confidence from forward-backward consistency too (a second flow pass)
   stride: 8            # grid stride of the tracker's inverse depths
+  flow_border: 8       # flow whose source or target is this close (image px) to the border gets no weight (DIS under-estimates it)
   motion_threshold: 1.0   # mean flow on the grid (grid pixels) that makes a keyframe (synthetic: 2.0 -> 1.3 cm ATE, 1.0 -> 1.0 cm)
   warmup: 8
   window: 10

@@ -21,7 +21,7 @@ from fgslam.eval.image import lpips_or_none, psnr, ssim
 from fgslam.eval.trajectory import align_trajectories, ate
 from fgslam.runio import write_json
 
-METRIC_KEYS = ("ate_rmse_m", "ate_rmse_kf_m", "ate_static_m", "are_rmse_deg", "psnr_kf", "ssim_kf", "lpips_kf",
+METRIC_KEYS = ("ate_rmse_m", "ate_rmse_kf_m", "ate_static_m", "are_rmse_deg", "are_orient_rmse_deg", "psnr_kf", "ssim_kf", "lpips_kf",
                "psnr_heldout", "ssim_heldout", "lpips_heldout", "depth_l1_m", "proxy_depth_l1_m", "mesh_acc_m",
                "mesh_comp_m", "mesh_comp_ratio", "num_frames", "num_keyframes", "num_gaussians", "map_size_mb",
                "runtime_s", "fps", "rejected_updates", "fusion_mode", "flow", "mono_prior")
@@ -85,7 +85,7 @@ class Evaluation:
 
     # ----------------------------------------------------------------------------- trajectory
     def trajectory(self) -> None:
-        keys = ["ate_rmse_m", "ate_rmse_kf_m", "ate_static_m", "are_rmse_deg"]
+        keys = ["ate_rmse_m", "ate_rmse_kf_m", "ate_static_m", "are_rmse_deg", "are_orient_rmse_deg"]
         if not self.dataset.has_gt_pose:
             self.null(keys, "the dataset has no GT poses")
             return
@@ -94,7 +94,7 @@ class Evaluation:
         est_file = self.run_dir / "trajectory.txt"
         result = ate(str(est_file), gt, align=align, max_diff=max_diff)
         self.metrics.update(ate_rmse_m=result["ate_rmse_m"], ate_static_m=result["ate_static_m"],
-                            are_rmse_deg=result["are_rmse_deg"])
+                            are_rmse_deg=result["are_rmse_deg"], are_orient_rmse_deg=result["are_orient_rmse_deg"])
         self.scale = result["scale"]
         self.alignment = align_trajectories(str(est_file), gt, align, max_diff).alignment
         if len(self.kf_frames) >= 3:

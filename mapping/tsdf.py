@@ -23,29 +23,33 @@ def tsdf_mesh(views: Iterable[tuple[np.ndarray, np.ndarray, np.ndarray]], intrin
     mesh; depths beyond `max_depth` (default: 100x the median of the first view) are skipped.
 
     Uses open3d's tensor `VoxelBlockGrid`: the legacy `ScalableTSDFVolume` of the open3d 0.20
-    wheel returns empty meshes for valid input (checked on GT depth of the synthetic scene).
+    wheel returns empty meshes for valid input (even one flat view of a plane).
     """
     if not voxel_size > 0:
         raise ValueError(f"tsdf_mesh: voxel_size must be > 0, got {voxel_size}")
     fx, fy, cx, cy = (float(v) for v in intrinsics)
-    K = o3c.Tensor(np.array([[fx, 0, cx], [0, fy, cy], [0, 0, 1]]), o3c.float64)
+    K = o3c.Tensor(np.array([[fx, 0.0, cx], [0.0, fy, cy], [0.0, 0.0, 1.0]]), o3c.float64)
     grid = o3d.t.geometry.VoxelBlockGrid(
         attr_names=("tsdf", "weight", "color"), attr_dtypes=(o3c.float32, o3c.float32, o3c.float32),
-        attr_channels=((1), (1), (3)), voxel_size=float(voxel_size), block_resolution=8, block_count=50000)
+        attr_channels=((1), (1), (3)), voxel_size=float(voxel_size), block_resolution=8,
+        block_count=1000, device=o3c.Device("CPU:0"))      # the block hash map grows as needed
     for color, depth, T_wc in views:
         depth = np.ascontiguousarray(depth, dtype=np.float32)
         if depth.shape != (height, width):
             raise ValueError(f"tsdf_mesh: depth has shape {depth.shape}, expected {(height, width)}")
-        if max_depth is None and (depth > 0).any():
+        if not (depth > 0).any():
+            continue
+        if max_depth is None:
             max_depth = 100.0 * float(np.median(depth[depth > 0]))
-        depth_image = o3d.t.geometry.Image(depth)
-        color_image = o3d.t.geometry.Image(np.ascontiguousarray(np.clip(color, 0.0, 1.0), dtype=np.float32))
+        depth_image = o3d.t.geometry.Image(o3c.Tensor(depth))
+        color_image = o3d.t.geometry.Image(o3c.Tensor(
+            np.ascontiguousarray(np.clip(color, 0.0, 1.0), dtype=np.float32)))
         extrinsic = o3c.Tensor(np.linalg.inv(np.asarray(T_wc, dtype=np.float64)), o3c.float64)
-        blocks = grid.compute_unique_block_coordinates(depth_image, K, extrinsic, 1.0, float(max_depth or 1.0),
+        blocks = grid.compute_unique_block_coordinates(depth_image, K, extrinsic, 1.0, float(max_depth),
                                                        float(truncation_voxels))
-        grid.integrate(blocks, depth_image, color_image, K, extrinsic, 1.0, float(max_depth or 1.0),
+        grid.integrate(blocks, depth_image, color_image, K, K, extrinsic, 1.0, float(max_depth),
                        float(truncation_voxels))
-    mesh = grid.extract_triangle_mesh().to_legacy()
+    mesh = grid.extract_triangle_mesh(weight_threshold=0.5).to_legacy()
     mesh.compute_vertex_normals()
     return mesh
 

@@ -299,3 +299,19 @@ def test_mesh_bad_input(tmp_path):
         mesh.mesh_metrics(tmp_path / "nothing.ply", OFFICE_MESH)
     with pytest.raises(ValueError, match="predicted mesh"):
         mesh.mesh_metrics(o3d.geometry.TriangleMesh(), OFFICE_MESH)
+
+
+def test_orientation_error_is_independent_of_the_world_rotation():
+    from fgslam.eval.trajectory import orientation_error_deg
+    from scipy.spatial.transform import Rotation
+
+    rng = np.random.default_rng(3)
+    gt = np.tile(np.eye(4), (50, 1, 1))
+    gt[:, :3, :3] = Rotation.from_rotvec(rng.normal(scale=0.3, size=(50, 3))).as_matrix()
+    noise = Rotation.from_rotvec(rng.normal(size=(50, 3)) * np.radians(1.0) / np.sqrt(3)).as_matrix()
+    world = Rotation.from_rotvec([0.4, -1.0, 0.2]).as_matrix()
+    est = gt.copy()
+    est[:, :3, :3] = world @ gt[:, :3, :3] @ noise
+    err = orientation_error_deg(est, gt)
+    assert err == pytest.approx(1.0, abs=0.15)
+    assert orientation_error_deg(gt, gt) == pytest.approx(0.0, abs=1e-6)

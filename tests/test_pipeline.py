@@ -11,8 +11,7 @@ from fgslam.synth import generate
 
 CONTRACT_FILES = ["config.yaml", "trajectory.txt", "keyframes.txt", "gaussians.ply", "mesh.ply", "recording.rrd",
                   "metrics.json", "report.md"]
-TINY = ["mapping.iters_per_keyframe=8", "mapping.final_iters=20", "tracking.warmup=4",
-        "backend.loop=false", "backend.global_ba=false"]
+TINY = ["mapping.iters_per_keyframe=8", "mapping.final_iters=20", "tracking.warmup=4", "backend.every=3"]
 
 
 @pytest.fixture(scope="module")
@@ -36,6 +35,7 @@ def test_run_writes_the_contract(tiny_run):
     assert metrics["num_frames"] == 24 and metrics["num_keyframes"] >= 3
     assert metrics["ate_rmse_m"] < metrics["ate_static_m"]
     assert metrics["psnr_kf"] > 15
+    assert metrics["backend"]["ba_runs"] >= 2 and metrics["backend"]["settings"]["loop"] is True
     vertices = PlyData.read(str(tiny_run / "gaussians.ply"))["vertex"]
     assert vertices.count == metrics["num_gaussians"]
     assert {"x", "y", "z", "f_dc_0", "opacity", "scale_0", "rot_0"} <= set(vertices.data.dtype.names)
@@ -51,3 +51,18 @@ def test_eval_reproduces_metrics(tiny_run):
             assert after[key] == pytest.approx(before[key], rel=1e-6), key
         else:
             assert after[key] == before[key], key
+
+
+def test_async_mode_and_tracking_only(tmp_path):
+    scene = generate(tmp_path / "scene", frames=16, size=(128, 96), seed=2)
+    cfg = load_config(CONFIG_DIR / "synthetic.yaml", TINY + [f"data.path={scene}", f"out={tmp_path / 'async'}",
+                                                             "pipeline.mode=async", "viz.rerun=off"])
+    run_dir = run(cfg, progress=False)
+    metrics = json.loads((run_dir / "metrics.json").read_text())
+    assert metrics["num_gaussians"] > 0 and not (run_dir / "recording.rrd").exists()
+    cfg = load_config(CONFIG_DIR / "synthetic.yaml", TINY + [f"data.path={scene}", f"out={tmp_path / 'trk'}"])
+    run_dir = run(cfg, tracking_only=True, progress=False)
+    metrics = json.loads((run_dir / "metrics.json").read_text())
+    assert not (run_dir / "gaussians.ply").exists() and metrics["psnr_kf"] is None
+    assert "mapping was disabled" in metrics["null_reasons"]["psnr_kf"]
+    assert metrics["ate_rmse_m"] < metrics["ate_static_m"]

@@ -57,6 +57,19 @@ def test_pool_flow_averages_blocks_by_confidence():
     assert weight[0, 0] == 0.0
 
 
+def test_pool_flow_gives_no_weight_to_flow_at_the_image_border():
+    flow = np.zeros((32, 48, 2), np.float32)
+    flow[...] = (6.0, 0.0)                     # everything moves 6 px right
+    confidence = np.ones((32, 48), np.float32)
+    targets, weight = pool_flow(flow, confidence, 8, border=8)
+    np.testing.assert_allclose(weight[:, 0], 0.0)        # sources within 8 px of the left edge
+    np.testing.assert_allclose(weight[0], 0.0)           # ... and of the top edge
+    # Column block 4 (pixels 32..39): targets 38..45, of which x > 39 (= 47 - 8) lie in the border band.
+    np.testing.assert_allclose(weight[1, 4], 2 / 8 * 1.0)
+    np.testing.assert_allclose(weight[1, 1:4], 1.0)
+    np.testing.assert_allclose(targets[1, 1:5] - pixel_grid(4, 6)[1, 1:5], [[0.75, 0.0]] * 4)
+
+
 def test_predicted_targets_match_a_translation_over_a_plane_and_seed_image_flow():
     disparity = np.full((30, 40), 0.5)               # plane at depth 2
     T_j = _pose(t=(0.2, 0.0, 0.0))

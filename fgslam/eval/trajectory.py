@@ -96,9 +96,11 @@ def align_trajectories(est: TrajectoryInput, gt: TrajectoryInput, align: str = "
 def ate(est: TrajectoryInput, gt: TrajectoryInput, align: str = "sim3", max_diff: float = 0.02) -> dict:
     """ATE/ARE statistics of `est` against `gt` (evo's APE on translation and rotation angle).
 
-    Keys: `ate_rmse_m`, `ate_mean_m`, `ate_median_m`, `are_rmse_deg` (after alignment), `scale` (the Sim(3)
-    scale; 1 for se3/none; None for a motionless estimate, whose scale nothing determines), `num_pairs`,
-    `ate_static_m` (see `static_baseline`, over the associated GT poses).
+    Keys: `ate_rmse_m`, `ate_mean_m`, `ate_median_m`, `are_rmse_deg` (after the same alignment, as evo
+    reports it), `are_orient_rmse_deg` (after the rotation that best aligns the orientations, see
+    `orientation_error_deg`), `scale` (the Sim(3) scale; 1 for se3/none; None for a motionless estimate,
+    whose scale nothing determines), `num_pairs`, `ate_static_m` (see `static_baseline`, over the
+    associated GT poses).
     """
     aligned = align_trajectories(est, gt, align, max_diff)
     gt_traj = PoseTrajectory3D(poses_se3=list(aligned.gt_poses), timestamps=aligned.timestamps)
@@ -111,10 +113,26 @@ def ate(est: TrajectoryInput, gt: TrajectoryInput, align: str = "sim3", max_diff
         "ate_mean_m": float(trans["mean"]),
         "ate_median_m": float(trans["median"]),
         "are_rmse_deg": float(rot["rmse"]),
+        "are_orient_rmse_deg": orientation_error_deg(aligned.est_poses, aligned.gt_poses),
         "scale": None if undetermined_scale else aligned.alignment.scale,
         "num_pairs": int(gt_traj.num_poses),
         "ate_static_m": static_baseline(gt_traj.positions_xyz),
     }
+
+
+def orientation_error_deg(est_poses: np.ndarray, gt_poses: np.ndarray) -> float:
+    """RMS rotation error after the one global rotation that best aligns the orientations.
+
+    The position-based alignment fixes the world rotation from the camera centres; when they barely
+    move (TUM fr1/rpy: ~4 cm of a rotation-dominant motion) that rotation is poorly determined and
+    `are_rmse_deg` mostly measures the alignment. This aligns with the chordal mean of
+    R_gt R_est^T instead (the orientations' own least-squares fit), so it measures the estimate.
+    """
+    R_est, R_gt = est_poses[:, :3, :3], gt_poses[:, :3, :3]
+    align = nearest_rotation(np.einsum("nij,nkj->ik", R_gt, R_est))
+    relative = np.einsum("nji,jk,nkl->nil", R_gt, align, R_est)
+    cos = np.clip((np.trace(relative, axis1=1, axis2=2) - 1.0) / 2.0, -1.0, 1.0)
+    return float(np.sqrt(np.mean(np.degrees(np.arccos(cos)) ** 2)))
 
 
 def _associate(est: TrajectoryInput, gt: TrajectoryInput, max_diff: float):

@@ -20,12 +20,35 @@ def grid_intrinsics(intrinsics, stride: int) -> tuple[float, float, float, float
     return fx / stride, fy / stride, (cx - half) / stride, (cy - half) / stride
 
 
-def pool_flow(flow: np.ndarray, confidence: np.ndarray, stride: int) -> tuple[np.ndarray, np.ndarray]:
+def border_mask(flow: np.ndarray, border: int) -> np.ndarray:
+    """(H, W) bool: pixel and its flow target both at least `border` pixels inside the image.
+
+    Patch-based flow (DIS) clamps its patches at the image border, so flow whose source or target
+    patch reaches the border comes out too short along the motion. Measured on TUM fr1/rpy at
+    320x240 (GT flow from GT depth and poses, 3-frame gap, geometry-initialised DIS): targets
+    within 8 px of the border -1.2 px along the motion, sources within 8 px -0.7 px, interior
+    +0.06 px, with barely lower confidence (0.71 vs 0.76). On rotation-heavy motion that bias
+    shortens every rotation (all border pixels move the same way), so such pixels get no weight.
+    """
+    height, width = flow.shape[:2]
+    v, u = np.mgrid[0:height, 0:width].astype(np.float32)
+    tu, tv = u + flow[..., 0], v + flow[..., 1]
+    lo_u, hi_u, lo_v, hi_v = border, width - 1 - border, border, height - 1 - border
+    return ((u >= lo_u) & (u <= hi_u) & (v >= lo_v) & (v <= hi_v)
+            & (tu >= lo_u) & (tu <= hi_u) & (tv >= lo_v) & (tv <= hi_v))
+
+
+def pool_flow(flow: np.ndarray, confidence: np.ndarray, stride: int,
+              border: int = 0) -> tuple[np.ndarray, np.ndarray]:
     """Image-resolution flow -> (grid targets (h,w,2) in the grid coords of the other frame, weight (h,w)).
 
     Flow is averaged over each stride x stride block weighted by confidence, so a block's few
-    trustworthy pixels dominate; the weight is the block's mean confidence.
+    trustworthy pixels dominate; the weight is the block's mean confidence. With `border` > 0,
+    pixels whose source or target lies within `border` pixels of the image edge count as zero
+    confidence (`border_mask`).
     """
+    if border > 0:
+        confidence = np.where(border_mask(flow, border), confidence, 0.0)
     height, width = flow.shape[:2]
     h, w = height // stride, width // stride
     flow = flow[:h * stride, :w * stride].astype(np.float64).reshape(h, stride, w, stride, 2)

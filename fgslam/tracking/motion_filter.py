@@ -33,13 +33,13 @@ class MotionFilter:
     from their neighbours instead of anchoring the graph.
     """
 
-    def __init__(self, flow, stride: int, threshold: float, min_confidence: float):
-        self.flow, self.stride = flow, stride
+    def __init__(self, flow, stride: int, threshold: float, min_confidence: float, border: int = 0):
+        self.flow, self.stride, self.border = flow, stride, border
         self.threshold, self.min_confidence = threshold, min_confidence
 
     def measure(self, keyframe_image: np.ndarray, image: np.ndarray) -> FlowMeasurement:
         result = self.flow(keyframe_image, image)
-        targets, weight = pool_flow(result.flow, result.confidence, self.stride)
+        targets, weight = pool_flow(result.flow, result.confidence, self.stride, self.border)
         mean_flow, confidence = measure_motion(targets, weight)
         return FlowMeasurement(targets, weight, mean_flow, confidence)
 

@@ -10,6 +10,7 @@ NONKEYFRAME_MODES = ("refine", "interpolate")
 @dataclass(frozen=True)
 class TrackerSettings:
     stride: int
+    flow_border: int
     motion_threshold: float
     min_confidence: float
     warmup: int
@@ -53,6 +54,8 @@ class TrackerSettings:
             raise ValueError(f"tracking.mode must be one of {MODES}, got {self.mode!r}")
         if self.nonkeyframes not in NONKEYFRAME_MODES:
             raise ValueError(f"tracking.nonkeyframes must be one of {NONKEYFRAME_MODES}, got {self.nonkeyframes!r}")
+        if self.flow_border < 0:
+            raise ValueError(f"tracking.flow_border must be >= 0, got {self.flow_border!r}")
         for name in ("stride", "warmup", "window", "radius", "iterations", "warmup_iterations"):
             if getattr(self, name) < 1:
                 raise ValueError(f"tracking.{name} must be >= 1, got {getattr(self, name)!r}")

@@ -61,7 +61,8 @@ class Tracker:
     def __init__(self, intrinsics, settings: TrackerSettings, flow, prior=None):
         self.s, self.flow, self.prior = settings, flow, prior
         self.graph = KeyframeGraph(grid_intrinsics(intrinsics, settings.stride))
-        self.motion = MotionFilter(flow, settings.stride, settings.motion_threshold, settings.min_confidence)
+        self.motion = MotionFilter(flow, settings.stride, settings.motion_threshold, settings.min_confidence,
+                                   settings.flow_border)
         self.window_optimizer = WindowOptimizer(WindowSettings(
             settings.alpha1, settings.alpha2, settings.robust,
             settings.min_valid_fraction, settings.max_cost_ratio))
@@ -164,7 +165,7 @@ class Tracker:
             predicted, _ = predict_targets(a.pose, b.pose, a.disparity, self.graph.intrinsics)
             init = targets_to_image_flow(predicted, stride, (a.image.shape[1], a.image.shape[0]))
             result = self.flow(a.image, b.image, init_flow=init)
-            target, weight = pool_flow(result.flow, result.confidence, stride)
+            target, weight = pool_flow(result.flow, result.confidence, stride, self.s.flow_border)
             self.graph.set_edge(Edge(i, j, target, weight))
 
     def _init_scale_shift(self, window) -> None:
