@@ -8,6 +8,7 @@ from fgslam.config import CONFIG_DIR, load_config
 from fgslam.evaluate import METRIC_KEYS, evaluate_run_dir
 from fgslam.pipeline import run
 from fgslam.synth import generate
+from fgslam.viz import entity_row_counts
 
 CONTRACT_FILES = ["config.yaml", "trajectory.txt", "keyframes.txt", "gaussians.ply", "mesh.ply", "recording.rrd",
                   "metrics.json", "report.md"]
@@ -41,6 +42,22 @@ def test_run_writes_the_contract(tiny_run):
     assert {"x", "y", "z", "f_dc_0", "opacity", "scale_0", "rot_0"} <= set(vertices.data.dtype.names)
     lines = [l for l in (tiny_run / "trajectory.txt").read_text().splitlines() if not l.startswith("#")]
     assert len(lines) == 24
+
+
+def test_recording_has_the_run_in_it(tiny_run):
+    metrics = json.loads((tiny_run / "metrics.json").read_text())
+    info = json.loads((tiny_run / "run_info.json").read_text())
+    counts = entity_row_counts(tiny_run / "recording.rrd")
+    mapped = len(info["fused_keyframes"])
+    # one camera pose per new keyframe; one set of fusion maps and one map snapshot per mapped keyframe
+    assert counts["world/camera"] == metrics["num_keyframes"]
+    for entity in ["keyframes/image", "keyframes/mv_depth", "keyframes/proxy_depth", "keyframes/count",
+                   "keyframes/w_mv", "world/map"]:
+        assert counts[entity] == mapped, entity
+    assert counts["world/trajectory/estimate"] == metrics["num_keyframes"] + 1   # + the final full trajectory
+    assert counts["world/trajectory/gt"] == 1
+    assert counts["world/graph/edges"] >= 1
+    assert counts["timings/tracking"] >= metrics["num_keyframes"]
 
 
 def test_eval_reproduces_metrics(tiny_run):

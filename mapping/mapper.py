@@ -1,0 +1,270 @@
+"""The 3DGS mapper: keyframes in, an optimised Gaussian map out.
+
+Per new keyframe the pipeline calls `add_keyframe` (seed Gaussians where the map does not explain
+the view yet) and `optimize` (Adam over a window of the most recent keyframes plus a few random
+older ones, with densify/prune and periodic opacity reset). Pose or depth updates from the back end
+arrive through `update_keyframes`, which deforms the map. `finalize` runs the closing colour
+refinement over all keyframes. Everything is seeded: two runs with the same inputs are identical.
+
+Intrinsics follow the data convention (`fgslam.data.Camera`: pixel (u, v) is centred at (u, v)).
+The rasterizer centres pixels at (u + 0.5, v + 0.5), so the mapper shifts the principal point by
+half a pixel whenever it rasterizes; callers never see that convention.
+"""
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+import torch
+
+from mapping.config import MapperConfig
+from mapping.deform import deform_keyframe
+from mapping.densify import densify_and_prune, reset_opacity, view_space_gradient
+from mapping.exposure import Exposures
+from mapping.gaussians import GaussianModel
+from mapping.initialize import seed_from_depth, unexplained_mask
+from mapping.losses import colour_loss, depth_loss, isotropic_loss
+from mapping.optim import MapOptimizer
+from mapping.rasterize import rasterize
+
+
+@dataclass
+class Keyframe:
+    kf_id: int
+    image: torch.Tensor        # (3, H, W) float32 in [0, 1]
+    depth: torch.Tensor        # (H, W) proxy depth, 0 = invalid
+    T_wc: np.ndarray           # (4, 4) float64 camera-to-world
+    intrinsics: tuple          # (fx, fy, cx, cy)
+
+    @property
+    def size(self) -> tuple[int, int]:
+        return self.image.shape[2], self.image.shape[1]
+
+
+@dataclass
+class MapRender:
+    color: torch.Tensor   # (3, H, W), exposure-corrected when rendered for a keyframe
+    depth: torch.Tensor   # (H, W) expected depth sum(w z) / alpha; 0 where alpha < 1e-3
+    alpha: torch.Tensor   # (H, W)
+
+
+class Mapper:
+    def __init__(self, config: MapperConfig | dict | None = None, seed: int = 0):
+        self.config = config if isinstance(config, MapperConfig) else MapperConfig.from_dict(config)
+        self.model = GaussianModel(self.config.sh_degree)
+        self.exposures = Exposures()
+        self.keyframes: dict[int, Keyframe] = {}
+        self.scene_scale: float | None = None    # median depth of the first keyframe
+        self.steps = 0                           # optimisation steps so far (opacity reset clock)
+        self._optimizer: MapOptimizer | None = None
+        self._rng = np.random.default_rng(seed)
+        self._generator = torch.Generator().manual_seed(seed)
+        self._grad_sum = torch.zeros(0)
+        self._grad_count = torch.zeros(0)
+
+    # ----------------------------------------------------------------------------------- inputs
+    def add_keyframe(self, kf_id: int, image, depth, T_wc, intrinsics) -> int:
+        """Register a keyframe and seed Gaussians where the map does not explain it yet.
+        `image` (3, H, W) in [0, 1], `depth` (H, W) proxy depth (0 = invalid), `T_wc` (4, 4).
+        Returns the number of new Gaussians."""
+        kf = _make_keyframe(kf_id, image, depth, T_wc, intrinsics)
+        if kf_id in self.keyframes:
+            raise ValueError(f"Mapper.add_keyframe: keyframe {kf_id} was already added")
+        if self.scene_scale is None:
+            valid = kf.depth[kf.depth > 0]
+            if valid.numel() == 0:
+                raise ValueError(f"Mapper.add_keyframe: keyframe {kf_id} (the first) has no valid depth")
+            self.scene_scale = float(valid.median())
+            self._optimizer = self._make_optimizer()
+        self.keyframes[kf_id] = kf
+        trainable = self.config.exposure and len(self.keyframes) > 1
+        exposure = self.exposures.add(kf_id, trainable)
+        if trainable:
+            self._optimizer.add_exposure(exposure, self.config.lr_exposure)
+        return self._seed(kf)
+
+    def update_keyframes(self, poses: dict | None = None, depth_ratios: dict | None = None) -> int:
+        """Apply back-end updates: new `T_wc` per keyframe id and/or a depth scale ratio
+        (new / old) per keyframe id. Gaussians anchored to each keyframe follow (see deform.py)
+        and the stored proxy depth is rescaled. Returns the number of Gaussians moved."""
+        poses, depth_ratios = dict(poses or {}), dict(depth_ratios or {})
+        unknown = sorted(k for k in set(poses) | set(depth_ratios) if k not in self.keyframes)
+        if unknown:
+            raise KeyError(f"Mapper.update_keyframes: unknown keyframe ids {unknown}")
+        moved = 0
+        for kf_id in sorted(set(poses) | set(depth_ratios)):
+            kf = self.keyframes[kf_id]
+            new_pose = _check_pose(poses.get(kf_id, kf.T_wc), f"poses[{kf_id}]")
+            ratio = float(depth_ratios.get(kf_id, 1.0))
+            moved += deform_keyframe(self.model, kf_id, kf.T_wc, new_pose, ratio)
+            kf.T_wc = new_pose
+            kf.depth = kf.depth * ratio
+        return moved
+
+    # ----------------------------------------------------------------------------- optimisation
+    def optimize(self, iters: int | None = None) -> float:
+        """Optimise the window (recent + random older keyframes); returns the mean loss."""
+        iters = self.config.iters_per_keyframe if iters is None else iters
+        window = self._window()
+        losses = []
+        for view in self._schedule(window, iters):
+            losses.append(self._step(view, use_depth=True, track_gradients=True))
+            cfg = self.config
+            if cfg.densify_every and self.steps % cfg.densify_every == 0:
+                self._densify()
+            if cfg.opacity_reset_every and self.steps % cfg.opacity_reset_every == 0:
+                reset_opacity(self.model, cfg.opacity_reset_value)
+                self._optimizer.reset_state("opacity_logits")
+        return float(np.mean(losses)) if losses else float("nan")
+
+    def finalize(self, iters: int | None = None) -> float:
+        """Colour refinement over all keyframes (colour + isotropic loss, no depth term: the
+        proxy depth has done its job of placing the geometry); returns the mean loss."""
+        iters = self.config.final_iters if iters is None else iters
+        losses = [self._step(view, use_depth=False, track_gradients=False)
+                  for view in self._schedule(list(self.keyframes), iters)]
+        return float(np.mean(losses)) if losses else float("nan")
+
+    # ---------------------------------------------------------------------------------- outputs
+    def render(self, T_wc, intrinsics, width: int, height: int, kf_id: int | None = None) -> MapRender:
+        """Render the map from any camera; `kf_id` applies that keyframe's exposure."""
+        if self.scene_scale is None:
+            raise RuntimeError("Mapper.render: the map is empty (add a keyframe first)")
+        T_wc = _check_pose(T_wc, "T_wc")
+        with torch.no_grad():
+            out = self._rasterize(T_wc, tuple(float(v) for v in intrinsics), int(width), int(height))
+            color = self.exposures.apply(kf_id, out.color) if kf_id is not None else out.color
+            alpha = out.alpha[0]
+            depth = torch.where(alpha > 1e-3, out.depth[0] / alpha.clamp_min(1e-3),
+                                torch.zeros_like(alpha))
+        return MapRender(color=color.clamp(0.0, 1.0), depth=depth, alpha=alpha)
+
+    @property
+    def num_gaussians(self) -> int:
+        return len(self.model)
+
+    # -------------------------------------------------------------------------------- internals
+    def _make_optimizer(self) -> MapOptimizer:
+        cfg = self.config
+        return MapOptimizer(self.model, {
+            "means": cfg.lr_means * self.scene_scale, "log_scales": cfg.lr_log_scales,
+            "quats": cfg.lr_quats, "opacity_logits": cfg.lr_opacity, "sh_dc": cfg.lr_sh_dc,
+            "sh_rest": cfg.lr_sh_rest})
+
+    def _rasterize(self, T_wc: np.ndarray, intrinsics, width: int, height: int):
+        fx, fy, cx, cy = intrinsics
+        act = self.model.activated()
+        centre = torch.from_numpy(T_wc[:3, 3]).to(torch.float32)
+        viewmat = torch.from_numpy(np.linalg.inv(T_wc)).to(torch.float32)
+        return rasterize(act.means, act.quats, act.scales, act.opacities, self.model.colors(centre),
+                         viewmat, (fx, fy, cx + 0.5, cy + 0.5), width, height, backend=self.config.backend,
+                         near=self.config.near * self.scene_scale)
+
+    def _seed(self, kf: Keyframe) -> int:
+        cfg = self.config
+        width, height = kf.size
+        if len(self.model):
+            with torch.no_grad():
+                out = self._rasterize(kf.T_wc, kf.intrinsics, width, height)
+            mask = unexplained_mask(kf.depth, out.alpha, out.depth, cfg.init_alpha_threshold,
+                                    cfg.init_depth_tolerance)
+        else:
+            mask = kf.depth > 0
+        new = seed_from_depth(kf.image, kf.depth, torch.from_numpy(kf.T_wc), kf.intrinsics, mask,
+                              cfg.init_stride, cfg.init_opacity, self._generator,
+                              existing_means=self.model.params["means"])
+        count = new["means"].shape[0]
+        if count == 0:
+            return 0
+        new = self.model.new_tensors(**new)
+        n = len(self.model)
+        params = {k: torch.cat([v.detach(), new[k]]) for k, v in self.model.params.items()}
+        anchor = torch.cat([self.model.anchor, torch.full((count,), kf.kf_id, dtype=torch.int64)])
+        source = torch.cat([torch.arange(n), torch.full((count,), -1)])
+        self._install(params, anchor, source)
+        return count
+
+    def _install(self, params: dict, anchor: torch.Tensor, source: torch.Tensor) -> None:
+        """Replace the Gaussian set; Adam state and gradient statistics follow `source`."""
+        self._optimizer.remap(params, anchor, source)
+        inherit = source >= 0
+        idx = source.clamp_min(0)
+        if len(self._grad_sum):
+            self._grad_sum = torch.where(inherit, self._grad_sum[idx], 0.0)
+            self._grad_count = torch.where(inherit, self._grad_count[idx], 0.0)
+        else:
+            self._grad_sum = torch.zeros(len(source))
+            self._grad_count = torch.zeros(len(source))
+
+    def _window(self) -> list[int]:
+        ids = list(self.keyframes)
+        recent, older = ids[-self.config.window:], ids[:-self.config.window]
+        if older and self.config.random_older:
+            picks = self._rng.choice(len(older), min(self.config.random_older, len(older)),
+                                     replace=False)
+            recent += [older[i] for i in sorted(picks)]
+        return recent
+
+    def _schedule(self, ids: list[int], iters: int) -> list[int]:
+        """`iters` views: the ids in random order, repeated (every view gets its turn)."""
+        order: list[int] = []
+        while len(order) < iters:
+            order += [ids[i] for i in self._rng.permutation(len(ids))]
+        return order[:iters]
+
+    def _step(self, kf_id: int, use_depth: bool, track_gradients: bool) -> float:
+        cfg = self.config
+        kf = self.keyframes[kf_id]
+        width, height = kf.size
+        out = self._rasterize(kf.T_wc, kf.intrinsics, width, height)
+        color = self.exposures.apply(kf_id, out.color)
+        loss = colour_loss(color, kf.image, cfg.lambda_ssim)
+        loss = loss + cfg.lambda_iso * isotropic_loss(self.model.params["log_scales"], self.scene_scale)
+        if use_depth:
+            loss = loss + cfg.lambda_depth * depth_loss(out.depth[0], out.alpha[0], kf.depth,
+                                                        self.scene_scale)
+        self._optimizer.zero_grad()
+        loss.backward()
+        if track_gradients:
+            means = self.model.params["means"]
+            visible = out.radii > 0
+            viewmat = torch.from_numpy(np.linalg.inv(kf.T_wc))
+            grad = view_space_gradient(means.grad, means.detach(), viewmat, kf.intrinsics,
+                                       width, height)
+            self._grad_sum += torch.where(visible, grad, 0.0)
+            self._grad_count += visible.to(torch.float32)
+        self._optimizer.step()
+        self.steps += 1
+        return float(loss.detach())
+
+    def _densify(self) -> None:
+        cfg = self.config
+        mean_grad = self._grad_sum / self._grad_count.clamp_min(1.0)
+        params, anchor, source = densify_and_prune(
+            self.model, mean_grad, cfg.densify_grad_threshold, cfg.split_scale * self.scene_scale,
+            cfg.prune_opacity, cfg.prune_scale * self.scene_scale, self._generator)
+        self._install(params, anchor, source)
+        self._grad_sum.zero_()
+        self._grad_count.zero_()
+
+
+def _check_pose(T_wc, name: str) -> np.ndarray:
+    T = np.asarray(T_wc, dtype=np.float64)
+    if T.shape != (4, 4) or not np.all(np.isfinite(T)):
+        raise ValueError(f"Mapper: {name} must be a finite 4x4 camera-to-world matrix, got shape {T.shape}")
+    return T
+
+
+def _make_keyframe(kf_id, image, depth, T_wc, intrinsics) -> Keyframe:
+    image = torch.as_tensor(image, dtype=torch.float32)
+    depth = torch.as_tensor(depth, dtype=torch.float32)
+    if image.dim() != 3 or image.shape[0] != 3:
+        raise ValueError(f"Mapper: keyframe {kf_id} image must be (3, H, W), got {tuple(image.shape)}")
+    if tuple(depth.shape) != tuple(image.shape[1:]):
+        raise ValueError(f"Mapper: keyframe {kf_id} depth must be (H, W) = {tuple(image.shape[1:])}, "
+                         f"got {tuple(depth.shape)}")
+    if len(intrinsics) != 4:
+        raise ValueError(f"Mapper: keyframe {kf_id} intrinsics must be (fx, fy, cx, cy)")
+    depth = torch.where(torch.isfinite(depth) & (depth > 0), depth, torch.zeros_like(depth))
+    return Keyframe(int(kf_id), image.contiguous(), depth, _check_pose(T_wc, f"keyframe {kf_id} T_wc"),
+                    tuple(float(v) for v in intrinsics))

@@ -1,0 +1,72 @@
+"""PLY export/import in the standard 3DGS layout and the TSDF mesh export."""
+import numpy as np
+import open3d as o3d
+import pytest
+import torch
+from plyfile import PlyData
+
+from mapping.gaussians import PARAM_NAMES, GaussianModel
+from mapping.ply import load_ply, save_ply
+from mapping.tsdf import save_mesh, tsdf_mesh
+
+
+def random_model(n, degree):
+    g = torch.Generator().manual_seed(degree)
+    model = GaussianModel(degree)
+    rest = (degree + 1) ** 2 - 1
+    model.replace({"means": torch.randn(n, 3, generator=g), "log_scales": torch.randn(n, 3, generator=g),
+                   "quats": torch.randn(n, 4, generator=g), "opacity_logits": torch.randn(n, generator=g),
+                   "sh_dc": torch.randn(n, 3, generator=g), "sh_rest": torch.randn(n, rest, 3, generator=g)},
+                  torch.randint(0, 100, (n,), generator=g))
+    return model
+
+
+@pytest.mark.parametrize("degree", [0, 3])
+def test_ply_round_trip_is_exact(tmp_path, degree):
+    model = random_model(50, degree)
+    path = save_ply(tmp_path / "gaussians.ply", model)
+    loaded = load_ply(path)
+    assert loaded.sh_degree == degree
+    for name in PARAM_NAMES:
+        assert torch.equal(loaded.params[name], model.params[name].detach()), name
+    assert torch.equal(loaded.anchor, model.anchor)
+    assert [p.name for p in tmp_path.iterdir()] == ["gaussians.ply"]   # no temporary left behind
+
+
+def test_ply_uses_the_standard_3dgs_property_names(tmp_path):
+    model = random_model(7, 1)
+    vertex = PlyData.read(str(save_ply(tmp_path / "g.ply", model)))["vertex"]
+    names = [p.name for p in vertex.properties]
+    expected = (["x", "y", "z", "nx", "ny", "nz", "f_dc_0", "f_dc_1", "f_dc_2"]
+                + [f"f_rest_{i}" for i in range(9)] + ["opacity", "scale_0", "scale_1", "scale_2"]
+                + ["rot_0", "rot_1", "rot_2", "rot_3"])
+    assert names[:len(expected)] == expected and names[len(expected):] == ["anchor"]
+    p = model.params
+    assert np.array_equal(vertex["scale_1"], p["log_scales"][:, 1].detach().numpy())    # log-scales
+    assert np.array_equal(vertex["opacity"], p["opacity_logits"].detach().numpy())      # logits
+    assert np.array_equal(vertex["rot_0"], p["quats"][:, 0].detach().numpy())           # w first
+    # f_rest is channel-major: all coefficients of R, then G, then B
+    assert np.array_equal(vertex["f_rest_4"], p["sh_rest"][:, 1, 1].detach().numpy())
+
+
+def test_load_ply_rejects_a_non_gaussian_file(tmp_path):
+    mesh = o3d.geometry.TriangleMesh.create_box()
+    o3d.io.write_triangle_mesh(str(tmp_path / "box.ply"), mesh)
+    with pytest.raises(ValueError, match="box.ply: missing vertex properties"):
+        load_ply(tmp_path / "box.ply")
+
+
+def test_tsdf_mesh_of_a_plane_lies_on_the_plane(tmp_path):
+    width, height, intrinsics = 64, 48, (50.0, 50.0, 31.5, 23.5)
+    views = []
+    for tx in (0.0, 0.2, 0.4):
+        T = np.eye(4)
+        T[0, 3] = tx
+        color = np.full((height, width, 3), 0.5, np.float32)
+        views.append((color, np.full((height, width), 2.0, np.float32), T))
+    mesh = tsdf_mesh(views, intrinsics, width, height, voxel_size=0.02)
+    vertices = np.asarray(mesh.vertices)
+    assert len(mesh.triangles) > 100
+    assert np.abs(vertices[:, 2] - 2.0).max() < 0.02
+    path = save_mesh(tmp_path / "mesh.ply", mesh)
+    assert len(o3d.io.read_triangle_mesh(str(path)).triangles) == len(mesh.triangles)

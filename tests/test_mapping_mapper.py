@@ -1,0 +1,173 @@
+"""The Mapper end to end on an analytically rendered textured plane: seeding only where the map
+does not explain a view, deformation that keeps renders consistent, and PSNR gains from mapping."""
+import numpy as np
+import pytest
+import torch
+from scipy.spatial.transform import Rotation
+
+from mapping.losses import psnr
+from mapping.mapper import Mapper
+
+W, H = 64, 48
+K = (56.0, 56.0, (W - 1) / 2, (H - 1) / 2)   # data convention: pixel centres at integers
+PLANE_Z = 2.0
+FAST = {"iters_per_keyframe": 30, "final_iters": 30}
+
+
+def pose(tx=0.0, ty=0.0, yaw=0.0, pitch=0.0):
+    T = np.eye(4)
+    T[:3, :3] = Rotation.from_euler("yx", [yaw, pitch]).as_matrix()
+    T[:3, 3] = [tx, ty, 0.0]
+    return T
+
+
+def texture(x, y):
+    return np.stack([0.5 + 0.3 * np.sin(6 * x) * np.cos(4 * y), 0.5 + 0.3 * np.sin(5 * y + 1.0),
+                     0.5 + 0.25 * np.cos(7 * x - 3 * y)], axis=-1)
+
+
+def view(T):
+    """Image (3, H, W) and camera-z depth (H, W) of the plane z = PLANE_Z seen from T_wc."""
+    fx, fy, cx, cy = K
+    u, v = np.meshgrid(np.arange(W), np.arange(H))
+    rays = np.stack([(u - cx) / fx, (v - cy) / fy, np.ones_like(u, dtype=float)], axis=-1) @ T[:3, :3].T
+    depth = (PLANE_Z - T[2, 3]) / rays[..., 2]
+    points = T[:3, 3] + depth[..., None] * rays
+    image = texture(points[..., 0], points[..., 1]).astype(np.float32)
+    return torch.from_numpy(image).permute(2, 0, 1).contiguous(), torch.from_numpy(depth.astype(np.float32))
+
+
+def project(T, points):
+    T_cw = np.linalg.inv(T)
+    p = points @ T_cw[:3, :3].T + T_cw[:3, 3]
+    return np.stack([K[0] * p[:, 0] / p[:, 2] + K[2], K[1] * p[:, 1] / p[:, 2] + K[3]], axis=1)
+
+
+def render_psnr(mapper, T, kf_id=None):
+    image, _ = view(T)
+    return psnr(mapper.render(T, K, W, H, kf_id=kf_id).color, image)
+
+
+@pytest.fixture(scope="module")
+def mapped():
+    """A map of one keyframe, optimised (shared by the tests that only read or copy it)."""
+    mapper = Mapper(dict(FAST, backend="cpu", exposure=False))
+    image, depth = view(pose())
+    mapper.add_keyframe(0, image, depth, pose(), K)
+    initial = render_psnr(mapper, pose())
+    mapper.optimize()
+    return mapper, initial
+
+
+def test_optimisation_improves_the_keyframe_render(mapped):
+    mapper, initial = mapped
+    final = render_psnr(mapper, pose())
+    assert final > initial + 3.0 and final > 27.0
+
+
+def test_new_keyframe_seeds_only_the_newly_seen_strip(mapped):
+    mapper, _ = mapped
+    before = mapper.num_gaussians
+    moved = pose(tx=0.5)                       # 14 px of the new view lie outside keyframe 0
+    image, depth = view(moved)
+    added = mapper_copy_add(mapper, moved, image, depth)
+    assert added.num_gaussians > before
+    new_points = added.model.params["means"][added.model.anchor == 1].detach().numpy()
+    u0 = project(pose(), new_points)[:, 0]
+    assert np.all(u0 > W - 1 - 6), "a new Gaussian was seeded where keyframe 0 already explains the view"
+
+
+def test_new_keyframe_seeds_in_front_of_the_map(mapped):
+    mapper, _ = mapped
+    image, depth = view(pose())
+    depth = depth.clone()
+    depth[10:20, 20:40] = 1.0                  # an object appeared in front of the plane
+    image = image.clone()
+    image[:, 10:20, 20:40] = 0.9
+    added = mapper_copy_add(mapper, pose(), image, depth)
+    new_points = added.model.params["means"][added.model.anchor == 1].detach().numpy()
+    uv = project(pose(), new_points)
+    assert len(new_points) > 0
+    assert np.all((uv[:, 0] > 19.5) & (uv[:, 0] < 40.5) & (uv[:, 1] > 9.5) & (uv[:, 1] < 20.5))
+    assert np.allclose(new_points[:, 2], 1.0, atol=1e-5)
+
+
+def clone(mapper):
+    """A new mapper holding keyframe 0 and a copy of `mapper`'s map."""
+    copy = Mapper(mapper.config)
+    first = mapper.keyframes[0]
+    copy.add_keyframe(0, first.image, first.depth, first.T_wc, first.intrinsics)
+    params = {k: v.detach() for k, v in mapper.model.params.items()}
+    copy._install(params, mapper.model.anchor, torch.full((len(mapper.model),), -1))
+    return copy
+
+
+def mapper_copy_add(mapper, T, image, depth):
+    copy = clone(mapper)
+    copy.add_keyframe(1, image, depth, T, K)
+    return copy
+
+
+@pytest.mark.parametrize("ratio", [1.0, 1.7])
+def test_pose_update_moves_gaussians_with_their_keyframe(mapped, ratio):
+    """Render from the moved camera after the update == render from the old camera before it
+    (depth times the depth ratio)."""
+    copy = clone(mapped[0])
+    T_old = copy.keyframes[0].T_wc
+    before = copy.render(T_old, K, W, H)
+    T_new = pose(tx=0.3, ty=-0.2, yaw=0.4, pitch=-0.3)
+    T_new[2, 3] = 0.7
+    assert copy.update_keyframes({0: T_new}, {0: ratio}) == copy.num_gaussians
+    after = copy.render(T_new, K, W, H)
+    assert torch.allclose(after.color, before.color, atol=2e-4)
+    assert torch.allclose(after.alpha, before.alpha, atol=2e-4)
+    assert torch.allclose(after.depth, ratio * before.depth, rtol=1e-4, atol=1e-4)
+    assert torch.allclose(copy.keyframes[0].depth, ratio * mapped[0].keyframes[0].depth)
+    assert np.array_equal(copy.keyframes[0].T_wc, T_new)
+
+
+def test_pose_update_leaves_other_keyframes_gaussians_alone(mapped):
+    copy = mapper_copy_add(mapped[0], pose(tx=0.5), *view(pose(tx=0.5)))
+    other = copy.model.anchor == 1
+    untouched = copy.model.params["means"][other].detach().clone()
+    moved = copy.update_keyframes({0: pose(tx=1.0)})
+    assert moved == int((~other).sum()) and bool(other.any())
+    assert torch.equal(copy.model.params["means"][other], untouched)
+
+
+def test_two_keyframes_then_refinement_render_a_held_out_view():
+    mapper = Mapper(dict(FAST, backend="cpu", iters_per_keyframe=20, final_iters=20), seed=3)
+    poses = [pose(), pose(tx=0.3, yaw=0.05)]
+    for kf_id, T in enumerate(poses):
+        mapper.add_keyframe(kf_id, *view(T), T, K)
+        mapper.optimize()
+    held_out = pose(tx=0.15, yaw=0.025)
+    before = render_psnr(mapper, held_out)
+    mapper.finalize()
+    assert render_psnr(mapper, poses[0], kf_id=0) > 27.0
+    assert render_psnr(mapper, poses[1], kf_id=1) > 27.0
+    assert render_psnr(mapper, held_out) > max(25.0, before - 0.5)
+
+
+def test_mapping_is_deterministic():
+    runs = []
+    for _ in range(2):
+        mapper = Mapper(dict(FAST, backend="cpu", iters_per_keyframe=5), seed=5)
+        mapper.add_keyframe(0, *view(pose()), pose(), K)
+        mapper.optimize()
+        runs.append(mapper.model.params["means"].detach())
+    assert torch.equal(runs[0], runs[1])
+
+
+def test_bad_inputs_name_what_is_wrong():
+    mapper = Mapper({"backend": "cpu"})
+    image, depth = view(pose())
+    with pytest.raises(ValueError, match="image must be \\(3, H, W\\)"):
+        mapper.add_keyframe(0, image.permute(1, 2, 0), depth, pose(), K)
+    with pytest.raises(ValueError, match="depth must be"):
+        mapper.add_keyframe(0, image, depth[:-1], pose(), K)
+    with pytest.raises(ValueError, match="no valid depth"):
+        mapper.add_keyframe(0, image, torch.zeros_like(depth), pose(), K)
+    mapper.add_keyframe(0, image, depth, pose(), K)
+    with pytest.raises(KeyError, match="unknown keyframe ids \\[3\\]"):
+        mapper.update_keyframes({3: pose()})
