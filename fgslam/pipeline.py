@@ -115,7 +115,7 @@ def run_from_cli(args) -> Path:
     return run(config_from_cli(args), tracking_only=args.tracking_only)
 
 
-DEMO_OVERRIDES = ["viz.rerun=save"]
+DEMO_FRAMES = 100
 
 
 def demo(out: str | None = None) -> Path:
@@ -126,9 +126,8 @@ def demo(out: str | None = None) -> Path:
     scene = out_dir / "scene"
     if not (scene / "groundtruth.txt").exists():
         print(f"generating the synthetic scene in {scene} ...")
-        generate(scene, frames=120, size=(320, 240), loop=False, seed=0)
-    cfg = load_config(CONFIG_DIR / "synthetic.yaml",
-                      DEMO_OVERRIDES + [f"data.path={scene}", f"out={out_dir / 'run'}"])
+        generate(scene, frames=DEMO_FRAMES, size=(320, 240), loop=False, seed=0)
+    cfg = load_config(CONFIG_DIR / "synthetic.yaml", [f"data.path={scene}", f"out={out_dir / 'run'}"])
     run_dir = run(cfg)
     import json
     metrics = json.loads((run_dir / "metrics.json").read_text())
