@@ -12,26 +12,14 @@ import random
 import signal
 import threading
 import time
-from dataclasses import dataclass, field
 from pathlib import Path
 
 import numpy as np
 import torch
-from tqdm import tqdm
 
-from fgslam.config import dump, load_config, CONFIG_DIR
+from fgslam.config import CONFIG_DIR, dump, load_config
 from fgslam.data import open_dataset
-from fgslam.runio import write_json, write_text
-
-
-@dataclass
-class StageTimer:
-    """Wall time per pipeline stage (report.md's timing breakdown)."""
-
-    seconds: dict[str, float] = field(default_factory=dict)
-
-    def add(self, stage: str, since: float) -> None:
-        self.seconds[stage] = self.seconds.get(stage, 0.0) + time.perf_counter() - since
+from fgslam.runio import write_text
 
 
 def seed_everything(seed: int) -> None:

@@ -20,7 +20,6 @@ from threadpoolctl import threadpool_limits
 from tqdm import tqdm
 
 from fgslam.fusion import FusedDepth, proxy_depths
-from fgslam.runio import save_npy, write_json
 from fgslam.tracking.settings import TrackerSettings
 from fgslam.tracking.tracker import Tracker
 from fgslam.viz import make_logger

@@ -4,7 +4,6 @@ import math
 
 import cv2
 import numpy as np
-import pytest
 
 from fgslam.flow.dis import DISFlow
 from fgslam.geometry import pixel_grid

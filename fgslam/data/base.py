@@ -324,3 +324,19 @@ def resolve_camera(
             f"{source}: no intrinsics: set data.intrinsics=[fx,fy,cx,cy] or add a camera.yaml beside the images"
         )
     return camera, coefficients
+
+
+class FileDataset(Dataset):
+    """A dataset whose frames are one colour file and one 16-bit depth PNG each (TUM, Replica,
+    ScanNet): readers fill `_rgb_paths`, `_depth_paths` (None where a frame has no depth) and
+    `_depth_scale` before calling `Dataset.__init__`."""
+
+    _rgb_paths: list[Path]
+    _depth_paths: list[Path | None]
+    _depth_scale: float
+
+    def _read_image(self, source: int) -> np.ndarray:
+        return read_rgb(self._rgb_paths[source])
+
+    def _read_depth(self, source: int) -> np.ndarray:
+        return read_depth_png(self._depth_paths[source], self._depth_scale)

@@ -10,7 +10,7 @@ from pathlib import Path
 
 import numpy as np
 
-from fgslam.data.base import Camera, Dataset, read_depth_png, read_rgb, resolve_camera
+from fgslam.data.base import Camera, FileDataset, read_rgb, resolve_camera
 from fgslam.data.errors import DatasetError
 
 DEPTH_SCALE = 6553.5
@@ -37,7 +37,7 @@ def read_matrix_rows(path: Path) -> np.ndarray:
     return rows.reshape(-1, 4, 4)
 
 
-class ReplicaDataset(Dataset):
+class ReplicaDataset(FileDataset):
     """A Replica sequence; timestamps are the frame numbers."""
 
     kind = "replica"
@@ -79,8 +79,3 @@ class ReplicaDataset(Dataset):
             frames,
         )
 
-    def _read_image(self, source: int) -> np.ndarray:
-        return read_rgb(self._rgb_paths[source])
-
-    def _read_depth(self, source: int) -> np.ndarray:
-        return read_depth_png(self._depth_paths[source], self._depth_scale)

@@ -9,7 +9,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from fgslam.data.base import Camera, Dataset, read_depth_png, read_rgb, resolve_camera
+from fgslam.data.base import Camera, FileDataset, read_depth_png, read_rgb, resolve_camera
 from fgslam.data.errors import DatasetError
 
 DEPTH_SCALE = 1000.0
@@ -31,7 +31,7 @@ def numbered_files(folder: Path, suffix: str) -> dict[int, Path]:
     return {int(p.stem): p for p in folder.glob(f"*{suffix}") if p.stem.isdigit()}
 
 
-class ScanNetDataset(Dataset):
+class ScanNetDataset(FileDataset):
     """A ScanNet scene; timestamps are the frame numbers, ``inf`` poses (tracking lost) are None."""
 
     kind = "scannet"
@@ -81,6 +81,3 @@ class ScanNetDataset(Dataset):
         if (rgb.shape[1], rgb.shape[0]) != self._size:
             rgb = cv2.resize(rgb, self._size, interpolation=cv2.INTER_AREA)
         return rgb
-
-    def _read_depth(self, source: int) -> np.ndarray:
-        return read_depth_png(self._depth_paths[source], self._depth_scale)

@@ -8,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-from fgslam.data.base import Camera, Dataset, read_camera_yaml, read_depth_png, read_rgb, resolve_camera
+from fgslam.data.base import Camera, FileDataset, read_camera_yaml, read_rgb, resolve_camera
 from fgslam.data.errors import DatasetError
 from fgslam.geometry import interpolate_pose, tum_to_matrix
 
@@ -96,7 +96,7 @@ def table_camera(path: Path, width: int, height: int) -> tuple[Camera, np.ndarra
     return camera, None if distortion is None else np.asarray(distortion)
 
 
-class TumDataset(Dataset):
+class TumDataset(FileDataset):
     """A TUM RGB-D sequence. Every RGB frame is kept; depth is attached when ``depth.txt`` has a
     match within 0.02 s, the GT pose when ``groundtruth.txt`` covers the frame within 0.02 s.
     Camera: ``data.intrinsics`` > ``camera.yaml`` in the folder > the freiburg1/2/3 table."""
@@ -142,11 +142,6 @@ class TumDataset(Dataset):
             frames,
         )
 
-    def _read_image(self, source: int) -> np.ndarray:
-        return read_rgb(self._rgb_paths[source])
-
-    def _read_depth(self, source: int) -> np.ndarray:
-        return read_depth_png(self._depth_paths[source], self._depth_scale)
 
 
 class SyntheticDataset(TumDataset):
