@@ -83,3 +83,27 @@ def test_async_mode_and_tracking_only(tmp_path):
     assert not (run_dir / "gaussians.ply").exists() and metrics["psnr_kf"] is None
     assert "mapping was disabled" in metrics["null_reasons"]["psnr_kf"]
     assert metrics["ate_rmse_m"] < metrics["ate_static_m"]
+
+
+def test_own_images_without_ground_truth(tmp_path):
+    import shutil
+
+    import yaml
+
+    scene = generate(tmp_path / "scene", frames=16, size=(128, 96), seed=3)
+    folder = tmp_path / "phone"
+    shutil.copytree(scene / "rgb", folder)
+    cam = yaml.safe_load((scene / "camera.yaml").read_text())
+    intrinsics = f"[{cam['fx']},{cam['fy']},{cam['cx']},{cam['cy']}]"
+    cfg = load_config(CONFIG_DIR / "folder.yaml", TINY + [f"data.path={folder}", f"out={tmp_path / 'run'}",
+                                                          f"data.intrinsics={intrinsics}", "data.size=null",
+                                                          "viz.rerun=off"])
+    run_dir = run(cfg, progress=False)
+    metrics = json.loads((run_dir / "metrics.json").read_text())
+    for key in ["ate_rmse_m", "ate_static_m", "are_rmse_deg"]:
+        assert metrics[key] is None and "no GT poses" in metrics["null_reasons"][key]
+    for key in ["depth_l1_m", "proxy_depth_l1_m", "mesh_acc_m"]:
+        assert metrics[key] is None and metrics["null_reasons"][key]
+    assert metrics["psnr_kf"] is not None and metrics["num_frames"] == 16
+    for name in ["trajectory.txt", "keyframes.txt", "gaussians.ply", "mesh.ply", "report.md"]:
+        assert (run_dir / name).exists(), name
