@@ -5,7 +5,7 @@ PIP     := $(PY) -m pip
 STAMP   := $(VENV)/.installed
 PYTHON  ?= $(shell command -v python3.11 || command -v python3)
 SUDO    := $(shell [ "$$(id -u)" = 0 ] || echo sudo)
-EXTRAS  ?= dev,models
+EXTRAS  ?= dev,models,bench
 
 .PHONY: install test test-slow demo bench clean
 
@@ -32,7 +32,6 @@ demo: install
 	$(VENV)/bin/fgslam demo
 
 bench: install
-	$(PIP) install -q -e '.[$(EXTRAS),bench]'
 	$(PY) bench/factors.py
 	$(PY) bench/rasterizer.py
 
