@@ -14,8 +14,8 @@ data:
   depth_scale: null    # GT depth PNG scale; null: the dataset's default
 
 tracking:
-  source: slam         # slam | gt | file
-  trajectory_file: null
+  source: slam         # slam (gt | file: mapping from given poses, not built yet)
+  trajectory_file: null   # TUM trajectory for source=file (not built yet)
   flow: dis            # dis | spynet | raft
   weights: null        # flow weights (spynet folder, raft .pth); null: ../shared/weights or torch cache
   flow_preset: medium  # dis: ultrafast | fast | medium

@@ -115,7 +115,7 @@ COMMANDS = {"synth": _cmd_synth, "info": _cmd_info, "ate": _cmd_ate, "run": _cmd
 def user_errors() -> tuple[type[BaseException], ...]:
     """Exceptions that mean bad input (shown as one line), not a bug (shown as a traceback)."""
     from fgslam.config import ConfigError
-    errors: list[type[BaseException]] = [ConfigError, FileNotFoundError]
+    errors: list[type[BaseException]] = [ConfigError, FileNotFoundError, NotImplementedError]
     try:
         from fgslam.data import DatasetError
         errors.append(DatasetError)

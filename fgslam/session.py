@@ -76,6 +76,9 @@ class Session:
         self.camera = dataset.camera
         self.intrinsics = tuple(float(v) for v in self.camera.intrinsics)
         t = cfg["tracking"]
+        if t["source"] != "slam":
+            raise NotImplementedError(f"tracking.source={t['source']!r}: mapping from given poses is not built yet; "
+                                      "only tracking.source=slam runs")
         self.prior = prior_from_config(cfg, run_dir)
         self.flow = make_flow_from_config(t, device=cfg["device"])
         self.tracker = Tracker(self.intrinsics, TrackerSettings.from_config(t), self.flow, prior=self.prior)
@@ -138,7 +141,8 @@ class Session:
 
     def _on_new_keyframe(self) -> None:
         if self.backend is not None:
-            self._timed("backend", self.backend.maybe_run, len(self.tracker.graph.keyframes))
+            with self.lock:   # the backend writes poses and depths back into the tracker's graph
+                self._timed("backend", self.backend.maybe_run, len(self.tracker.graph.keyframes))
         if self.mapper is None or not self.tracker.initialised:
             return
         count = len(self.tracker.graph.keyframes)
