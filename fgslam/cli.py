@@ -94,8 +94,9 @@ def _cmd_run(args) -> None:
 
 
 def _cmd_eval(args) -> None:
-    from fgslam.pipeline import evaluate_run_dir
-    evaluate_run_dir(Path(args.run_dir))
+    from fgslam.evaluate import evaluate_run_dir
+    from fgslam.pipeline import metrics_table
+    print(metrics_table(evaluate_run_dir(Path(args.run_dir))))
 
 
 def _cmd_demo(args) -> None:

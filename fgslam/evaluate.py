@@ -136,7 +136,9 @@ class Evaluation:
         ts, poses = read_tum_trajectory(self.run_dir / "trajectory.txt")
         kf_set = set(self.kf_frames)
         heldout = [i for i in range(len(ts)) if i not in kf_set][::HELDOUT_EVERY]
-        kf_scores = self._score([(f, kf_poses[k], k) for k, f in enumerate(self.kf_frames)], "keyframes")
+        mapped = mapper.exposures.params   # an interrupted run has keyframes it never mapped
+        kf_scores = self._score([(f, kf_poses[k], k) for k, f in enumerate(self.kf_frames) if k in mapped],
+                                "keyframes")
         held_scores = self._score([(i, poses[i], None) for i in heldout], "held-out")
         for suffix, scores in (("kf", kf_scores), ("heldout", held_scores)):
             if not scores["psnr"]:

@@ -5,7 +5,8 @@ import pytest
 from plyfile import PlyData
 
 from fgslam.config import CONFIG_DIR, load_config
-from fgslam.evaluate import METRIC_KEYS, evaluate_run_dir
+from fgslam.cli import main
+from fgslam.evaluate import METRIC_KEYS
 from fgslam.pipeline import run
 from fgslam.synth import generate
 from fgslam.viz import entity_row_counts
@@ -62,7 +63,8 @@ def test_recording_has_the_run_in_it(tiny_run):
 
 def test_eval_reproduces_metrics(tiny_run):
     before = json.loads((tiny_run / "metrics.json").read_text())
-    after = evaluate_run_dir(tiny_run, progress=False)
+    assert main(["eval", str(tiny_run)]) == 0          # the user's command
+    after = json.loads((tiny_run / "metrics.json").read_text())
     for key in METRIC_KEYS:
         if isinstance(before[key], float):
             assert after[key] == pytest.approx(before[key], rel=1e-6), key
