@@ -96,7 +96,8 @@ class Evaluation:
         self.metrics.update(ate_rmse_m=result["ate_rmse_m"], ate_static_m=result["ate_static_m"],
                             are_rmse_deg=result["are_rmse_deg"], are_orient_rmse_deg=result["are_orient_rmse_deg"])
         self.scale = result["scale"]
-        self.alignment = align_trajectories(str(est_file), gt, align, max_diff).alignment
+        self.aligned = align_trajectories(str(est_file), gt, align, max_diff)   # for the mesh and the plot
+        self.alignment = self.aligned.alignment
         if len(self.kf_frames) >= 3:
             self.metrics["ate_rmse_kf_m"] = ate(str(self.run_dir / "keyframes.txt"), gt, align=align,
                                                 max_diff=max_diff)["ate_rmse_m"]

@@ -50,7 +50,7 @@ def write_report(run_dir: Path, metrics: dict, evaluation) -> Path:
         lines.append(f"| `{key}` | {_fmt(value)} | {reasons.get(key, '')} |")
     lines.append("")
     if getattr(evaluation, "scale", None) is not None:
-        plot_trajectory(run_dir / "trajectory.png", _aligned(evaluation))
+        plot_trajectory(run_dir / "trajectory.png", evaluation.aligned)
         lines += ["## Trajectory", "", "![trajectory against aligned GT](trajectory.png)", ""]
     renders = sorted((run_dir / "renders").glob("kf_*_render.png"))
     if renders:
@@ -70,9 +70,3 @@ def write_report(run_dir: Path, metrics: dict, evaluation) -> Path:
         lines.append("")
     return write_text(run_dir / "report.md", "\n".join(lines))
 
-
-def _aligned(evaluation):
-    from fgslam.eval.trajectory import align_trajectories
-    cfg = evaluation.cfg["eval"]
-    return align_trajectories(str(evaluation.run_dir / "trajectory.txt"), evaluation._gt_trajectory(),
-                              cfg["align"], cfg["max_diff"])
