@@ -27,6 +27,11 @@ class DISFlow(FlowEstimator):
     beyond its pyramid's reach. OpenCV's ``DISOpticalFlow.calc`` takes a flow argument of the
     image's size and type CV_32FC2 as its initial flow (there is no separate switch in the Python
     API), and allocates a fresh one when given None.
+
+    Every call uses a fresh DIS object: OpenCV's (4.x) carries state from an earlier seeded call into
+    a later call given None, so an unseeded flow depended on the previous, unrelated pair (TUM
+    fr1/rpy: after one seeded call a third of the pixels moved by > 1 px, some by 51 px). Creating
+    one costs ~5 ms.
     """
 
     name = "dis"
@@ -37,8 +42,8 @@ class DISFlow(FlowEstimator):
             raise ValueError(f"dis flow: unknown preset {preset!r} (tracking.flow_preset); "
                              f"expected one of {sorted(PRESETS)}")
         self.preset = preset
-        self._dis = cv2.DISOpticalFlow_create(PRESETS[preset])
 
     def _estimate(self, img1, img2, init_flow):
         flow = None if init_flow is None else init_flow.copy()
-        return self._dis.calc(_gray_u8(img1), _gray_u8(img2), flow).astype(np.float32)
+        dis = cv2.DISOpticalFlow_create(PRESETS[self.preset])
+        return dis.calc(_gray_u8(img1), _gray_u8(img2), flow).astype(np.float32)
