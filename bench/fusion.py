@@ -1,18 +1,25 @@
 """Proxy-depth fusion ablation: L1 of the four fusion modes against GT depth, split by the count n.
 
-    .venv/bin/python bench/fusion.py --data PATH --config CONFIG [--cache FILE] [--json] [k=v ...]
+    .venv/bin/python bench/fusion.py --data PATH --config CONFIG [--cache FILE] [--scale keyframe] [--json] [k=v ...]
 
 Tracking runs once (or is read back from `--cache`, a pickle written on the first run, so fusion can
 be iterated on without re-tracking); then, per keyframe, the proxy depth of every mode is computed
-from the final graph exactly as the pipeline's fusion does (`fgslam.fusion.proxy_depths`), scaled by
-the global Sim(3) scale of the keyframe trajectory against GT, and compared with GT depth.
+from the final graph exactly as the pipeline's fusion does (`fgslam.fusion.fusion_inputs`, then the
+configured `fusion.prior_align` and `fusion.weights`), scaled by the global Sim(3) scale of the
+keyframe trajectory against GT, and compared with GT depth.
 
 Reported per mode (metres, over all keyframes' pixels pooled):
   proxy_depth_l1_m   mean |s D - D_gt| over the pixels with GT and a proxy value (coverage says how many)
   n=0 / 0<n<N / n=N  the same, split by the consistency count of the pixel
-  mv pixels          `confidence`, `splatslam` and `mono` on exactly the pixels `mv` covers
-With `fusion.weights=calibrated` (the default) the paper's linear weights are scored too, as
-`confidence_linear`.
+  mv pixels          every mode on exactly the pixels `mv` covers
+`--scale keyframe` replaces the global scale by one scale per keyframe, median(D_gt / D_mv) on the
+pixels `mv` covers, shared by every mode of that keyframe: a diagnostic for sequences whose tracker
+scale drifts, where the global scale makes every mode's L1 mostly the drift (DESIGN's metric is
+the default, `trajectory`).
+Beside the four configured modes, the rows that separate what the weights and what the prior's
+alignment contribute: `confidence_linear` (the paper's weights, configured alignment) and, when
+the configured alignment is not `global`, `<mode>_global` for confidence, splatslam and mono with
+DSPO's global (theta, gamma) (`splatslam_global` is Splat-SLAM's rule with Splat-SLAM's prior).
 """
 from __future__ import annotations
 
@@ -31,12 +38,24 @@ import numpy as np
 from fgslam.config import load_config
 from fgslam.data import open_dataset
 from fgslam.eval.trajectory import ate
-from fgslam.fusion import MODES, fuse_counted, proxy_depths
+from fgslam.fusion import MODES, aligned_prior, fuse_counted, fusion_inputs
 from fgslam.priors import prior_from_config
 from fgslam.tracking import run_tracking
 
 SPLITS = ("n0", "partial", "full")
-PAPER = "confidence_linear"   # the paper's w_mv = n / N_key, scored beside fusion.weights=calibrated
+
+
+def variants(fusion_cfg: dict) -> dict[str, tuple[str, str, str]]:
+    """Rows to score: name -> (mode, weights, prior alignment); the configured four modes first."""
+    weights, align = fusion_cfg["weights"], fusion_cfg["prior_align"]
+    rows = {mode: (mode, weights, align) for mode in MODES}
+    if weights != "linear":
+        rows["confidence_linear"] = ("confidence", "linear", align)
+    if align != "global":
+        rows.update({f"{mode}_global": (mode, weights, "global") for mode in ("confidence", "splatslam", "mono")})
+        if weights != "linear":
+            rows["confidence_linear_global"] = ("confidence", "linear", "global")
+    return rows
 
 
 def tracked(dataset, cfg: dict, prior, cache: Path | None):
@@ -91,30 +110,36 @@ class Accumulator:
         return self.err[(mode, subset)] / n if n else None
 
 
-def evaluate(dataset, cfg: dict, result, prior, scale: float) -> tuple[dict, dict]:
-    """Per-mode L1 statistics over every keyframe with GT depth; also pixel totals per split."""
+def evaluate(dataset, cfg: dict, result, prior, scale: float | None) -> tuple[dict, dict]:
+    """Per-mode L1 statistics over every keyframe with GT depth; also pixel totals per split.
+
+    `scale`: the global scale to metres, or None for one scale per keyframe (`--scale keyframe`)."""
     acc = Accumulator()
     totals = {"gt": 0, **{s: 0 for s in SPLITS}}
+    rows = variants(cfg["fusion"])
     kfs = result.graph.keyframes
     for k, kf in enumerate(kfs):
         gt = dataset[kf.frame].depth
         if gt is None:
             continue
         has_gt = np.isfinite(gt) & (gt > 0)
-        fused = proxy_depths(result.graph, k, cfg["fusion"], cfg["tracking"]["stride"], dataset.camera,
-                             prior, dataset[kf.frame], MODES)
-        conf = fused["confidence"]
-        count, n_key = conf.count, conf.n_key
-        if cfg["fusion"]["weights"] != "linear":
-            fused[PAPER] = fuse_counted("confidence", conf.mv_depth, conf.mono_depth, count, n_key, weights="linear")
+        inputs = fusion_inputs(result.graph, k, cfg["fusion"], cfg["tracking"]["stride"], dataset.camera,
+                               prior, dataset[kf.frame])
+        monos = {align: aligned_prior(inputs, align) for align in {a for _, _, a in rows.values()}}
+        fused = {name: fuse_counted(mode, inputs.mv_depth, monos[align], inputs.count, inputs.n_key, weights=weights)
+                 for name, (mode, weights, align) in rows.items()}
+        mv_mask = has_gt & (fused["mv"].depth > 0)
+        if scale is None and not mv_mask.any():
+            continue   # no multi-view pixel to take this keyframe's scale from
+        kf_scale = scale if scale is not None else float(np.median(gt[mv_mask] / fused["mv"].depth[mv_mask]))
+        count, n_key = inputs.count, inputs.n_key
         splits = {"n0": count == 0, "partial": (count > 0) & (count < n_key), "full": (count == n_key) & (n_key > 0)}
         totals["gt"] += int(has_gt.sum())
         for s in SPLITS:
             totals[s] += int((has_gt & splits[s]).sum())
-        mv_mask = has_gt & (fused["mv"].depth > 0)
         for mode, f in fused.items():
             covered = has_gt & (f.depth > 0)
-            error = np.abs(scale * f.depth.astype(np.float64) - gt)
+            error = np.abs(kf_scale * f.depth.astype(np.float64) - gt)
             acc.add(mode, "all", error, covered)
             acc.add(mode, "gt", np.zeros_like(error), has_gt)
             for s in SPLITS:
@@ -125,7 +150,7 @@ def evaluate(dataset, cfg: dict, result, prior, scale: float) -> tuple[dict, dic
 
 def table(acc: Accumulator, totals: dict) -> tuple[list[str], dict]:
     summary = {}
-    for mode in [m for m in (*MODES, PAPER) if (m, "all") in acc.num]:
+    for mode in dict.fromkeys(m for m, _ in acc.num):
         summary[mode] = {
             "proxy_depth_l1_m": acc.mean(mode, "all"),
             "coverage": acc.num.get((mode, "all"), 0) / max(totals["gt"], 1),
@@ -135,9 +160,9 @@ def table(acc: Accumulator, totals: dict) -> tuple[list[str], dict]:
     fmt = lambda v: "-" if v is None else f"{v:.4f}"
     share = " ".join(f"{s}={totals[s] / max(totals['gt'], 1):.1%}" for s in SPLITS)
     lines = [f"pixels with GT: {totals['gt']}  ({share})",
-             "mode              | L1 all (m) | coverage | L1 n=0  | L1 0<n<N | L1 n=N  | L1 on mv pixels"]
+             "mode                     | L1 all (m) | coverage | L1 n=0  | L1 0<n<N | L1 n=N  | L1 on mv pixels"]
     for mode, row in summary.items():
-        lines.append(f"{mode:<17} | {fmt(row['proxy_depth_l1_m']):>10} | {row['coverage']:>8.1%} | "
+        lines.append(f"{mode:<24} | {fmt(row['proxy_depth_l1_m']):>10} | {row['coverage']:>8.1%} | "
                      f"{fmt(row['l1_n0_m']):>7} | {fmt(row['l1_partial_m']):>8} | {fmt(row['l1_full_m']):>7} | "
                      f"{fmt(row['l1_on_mv_pixels_m']):>8}")
     return lines, summary
@@ -148,6 +173,8 @@ def main(argv=None) -> int:
     ap.add_argument("--data", required=True, help="dataset folder with GT depth and poses")
     ap.add_argument("--config", default=None, help="dataset config (configs/*.yaml)")
     ap.add_argument("--cache", default=None, help="pickle of the tracking result (written if absent)")
+    ap.add_argument("--scale", choices=("trajectory", "keyframe"), default="trajectory",
+                    help="to metres by the trajectory's Sim(3) scale (default) or per keyframe (diagnostic)")
     ap.add_argument("--json", action="store_true", help="print a JSON summary as the last line")
     ap.add_argument("overrides", nargs="*", help="config key=value overrides")
     args = ap.parse_args(argv)
@@ -161,13 +188,15 @@ def main(argv=None) -> int:
     prior = prior_from_config(cfg, None if cache is None else cache.with_suffix(".priors"))
     result, runtime = tracked(dataset, cfg, prior, cache)
     scale = trajectory_scale(dataset, result)
-    acc, totals = evaluate(dataset, cfg, result, prior, scale)
+    acc, totals = evaluate(dataset, cfg, result, prior, scale if args.scale == "trajectory" else None)
     lines, summary = table(acc, totals)
     print(f"{dataset.name}: {len(result.graph.keyframes)} keyframes, tracking {runtime:.0f} s, "
-          f"Sim(3) scale {scale:.4f}, prior {cfg['mono']['kind']}, neighbours {cfg['fusion']['neighbours']}")
+          f"Sim(3) scale {scale:.4f}, prior {cfg['mono']['kind']}, neighbours {cfg['fusion']['neighbours']}, "
+          f"weights {cfg['fusion']['weights']}, prior alignment {cfg['fusion']['prior_align']}, "
+          f"L1 after the {args.scale} scale")
     print("\n".join(lines))
     if args.json:
-        print(json.dumps({"modes": summary, "scale": scale, "keyframes": len(result.graph.keyframes),
+        print(json.dumps({"modes": summary, "scale": scale, "scale_kind": args.scale, "keyframes": len(result.graph.keyframes),
                           "pixel_shares": {s: totals[s] / max(totals["gt"], 1) for s in SPLITS}}))
     return 0
 

@@ -14,11 +14,13 @@ data:
   depth_scale: null    # GT depth PNG scale; null: the dataset's default
 
 tracking:
-  source: slam         # slam (gt | file: mapping from given poses, not built yet)
-  trajectory_file: null   # TUM trajectory for source=file (not built yet)
+  source: slam         # slam | gt (dataset GT poses) | file (trajectory_file): gt/file hold every pose at the
+                       # given one (keyframe depths from flow, no backend, no scale normalisation: outputs keep its units)
+  trajectory_file: null   # source=file: TUM trajectory 'timestamp tx ty tz qx qy qz qw' (T_wc), e.g. COLMAP's or a trajectory.txt
+  trajectory_max_diff: 0.02  # source=file: seconds; a frame takes the pose interpolated / nearest within this
   flow: dis            # dis | spynet | raft
   weights: null        # flow weights (spynet folder, raft .pth); null: ../shared/weights or torch cache
-  flow_preset: medium  # dis: ultrafast | fast | medium
+  flow_preset: medium  # dis: ultrafast | fast | medium | fine (medium, patches at full resolution: ~3x slower)
   flow_levels: null    # spynet: pyramid levels to run, coarsest first (1-6); null: all the image supports
   flow_model: small    # raft: small | large
   flow_iters: 12       # raft: recurrent update iterations
@@ -40,6 +42,9 @@ tracking:
   warmup_iterations: 15
   dspo_rounds: 1       # stage 1 / stage 2 alternations per round (mode dspo)
   fixed_keyframes: 2   # oldest window keyframes held (gauge: pose and scale)
+  depth_anchor: 0.0    # prior weight holding the depths of held keyframes with edges into the window (0: off;
+                       # fgslam/tracking/window.py). 1.0 helps the frontend alone (TUM fr1/rpy 2.72 -> 2.62 cm, rotation
+                       # 2.47 -> 1.88 deg) but not the default pipeline, whose global BA re-solves every depth (2.88 vs 2.97 cm)
   robust: 0.5          # Huber threshold of the weighted flow residual (grid px)
   alpha1: 0.01         # mono prior weight on high-error (multi-view inconsistent) pixels
   alpha2: 1.0          # mono prior weight on low-error pixels
@@ -74,7 +79,10 @@ mono:
 
 fusion:
   mode: confidence     # confidence | splatslam | mv | mono
-  weights: linear      # confidence's w_mv: linear (the paper's n / N_key, default) | calibrated (inverse-variance per count, fgslam/fusion.py)
+  weights: agreement   # confidence's w_mv: linear (the paper's n / N_key) | calibrated (inverse-variance per count)
+                       # | agreement (count and the pixel's disagreement with the prior; fgslam/fusion.py)
+  prior_align: local   # prior for every mode: global (DSPO's theta, gamma) | local (+ smooth scale field fitted
+                       # to multi-view depth with n >= 2, fgslam/fusion_align.py)
   eta: 0.01
   neighbours: [-1, -2, -3, 3, 4, 5]
 
@@ -119,6 +127,8 @@ backend:
   every: 10              # keyframes between scheduled global BAs
   iterations: 6          # LM iterations of a scheduled global BA
   final_iterations: 10   # LM iterations of the final global BA
+  final_loop_rounds: 2   # then re-measure every loop edge from the corrected geometry and re-run it, this many times
+                         # (synth --loop: ATE 6.4 -> 5.8 mm; a loop edge measured from drifted poses starts its flow far off)
   isam_iterations: 2     # extra iSAM2 update() calls after adding a loop
   robust: 0.5            # Huber threshold of the weighted flow residual (grid px)
   loop_min_gap: 8        # keyframe-id gap above which a pair may be a loop
@@ -131,6 +141,12 @@ backend:
   loop_min_inliers: 0.5  # residual test: least inlier fraction of a loop edge's observed pixels
   max_cost_ratio: 10.0   # an update multiplying the cost by more than this is rejected
   min_valid_fraction: 0.2  # an update leaving fewer constrained pixels in a keyframe is rejected
+  # Map after an update (Session): keyframes it bent get a short re-fit (mapping/mapper.py Mapper.refit says why)
+  refit_steps: 2         # optimisation steps per bent keyframe; 0 = deformation only
+  refit_rotation_deg: 0.1    # bent if rotated by more than this ... (synth --loop: 0.3 deg cost 1.3 dB; at 0.2 the
+                             # final BA's sub-threshold moves cost 0.43 dB unrefitted: tests/test_backend_map.py)
+  refit_shift: 0.0025    # ... or if its centre or its depth moved beyond the common rescaling by more than this x its
+                         # median depth (synth --loop's final BA changes some keyframes' depth by 2.5%)
 
 pipeline:
   mode: sequential     # sequential | async

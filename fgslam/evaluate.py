@@ -24,7 +24,7 @@ from fgslam.runio import write_json
 METRIC_KEYS = ("ate_rmse_m", "ate_rmse_kf_m", "ate_static_m", "are_rmse_deg", "are_orient_rmse_deg", "psnr_kf", "ssim_kf", "lpips_kf",
                "psnr_heldout", "ssim_heldout", "lpips_heldout", "depth_l1_m", "proxy_depth_l1_m", "mesh_acc_m",
                "mesh_comp_m", "mesh_comp_ratio", "num_frames", "num_keyframes", "num_gaussians", "map_size_mb",
-               "runtime_s", "fps", "rejected_updates", "fusion_mode", "flow", "mono_prior")
+               "runtime_s", "fps", "rejected_updates", "fusion_mode", "flow", "pose_source", "mono_prior")
 HELDOUT_EVERY = 5
 
 
@@ -65,7 +65,7 @@ class Evaluation:
         m.update(num_frames=self.info["frames_processed"], num_keyframes=len(self.kf_frames),
                  runtime_s=self.info["runtime_s"], fps=self.info["fps"],
                  rejected_updates=self.info["rejected_updates"], fusion_mode=self.cfg["fusion"]["mode"],
-                 flow=self.cfg["tracking"]["flow"],
+                 flow=self.cfg["tracking"]["flow"], pose_source=self.cfg["tracking"]["source"],
                  mono_prior=self.cfg["mono"]["kind"] + (" (SIMULATED from GT depth)"
                                                          if self.info.get("mono_simulated") else ""))
         self.trajectory()

@@ -8,9 +8,15 @@ agree with D_mv: w_mv = n_i / N_key, D = w_mv * D_mv + (1 - w_mv) * D_mono. The 
 Modes (config `fusion.mode`): `confidence` (the paper), `splatslam` (hard switch: multi-view where
 n >= 2, else mono), `mv` (multi-view where n >= 2, the rest masked), `mono` (scaled prior only).
 
+Prior alignment (config `fusion.prior_align`, shared by every mode that uses the prior): `global`
+is DSPO's one (theta, gamma) per keyframe; `local` (the default) also rescales the prior by a smooth
+field fitted to the multi-view depth on pixels with n >= 2 (`fgslam.fusion_align`), because the
+global fit leaves the prior's low-frequency warp, which is most of its error where it takes over.
+
 Weights of `confidence` (config `fusion.weights`): `linear` is the paper's w_mv = n / N_key;
-`calibrated` keeps the count as the confidence but turns it into an inverse-variance weight measured
-on the keyframe itself (see `calibrated_weights`), because the linear rule hands the prior most of
+`calibrated` turns the count into an inverse-variance weight per count level measured on the
+keyframe itself (`calibrated_weights`); `agreement` (the default) also uses the pixel's own
+disagreement with the aligned prior (`agreement_weights`): the linear rule gives the prior most of
 the weight at low counts even where the prior is the worse of the two (bench/fusion.py).
 """
 from __future__ import annotations
@@ -22,11 +28,15 @@ import numpy as np
 import torch
 
 from fgslam.consistency import consistency_count
+from fgslam.fusion_align import locally_aligned
 
 MODES = ("confidence", "splatslam", "mv", "mono")
-WEIGHTS = ("linear", "calibrated")
-SPLATSLAM_MIN_COUNT = 2
+WEIGHTS = ("linear", "calibrated", "agreement")
+ALIGNMENTS = ("global", "local")
+SPLATSLAM_MIN_COUNT = 2       # multi-view depth is trusted from this count on (Splat-SLAM's rule)
 CALIBRATION_MIN_PIXELS = 50   # pixels a count level needs for its disagreement to be measured
+GROSS_DISAGREEMENT = 3.0      # agreement weights: |log ratio| beyond this many top-level scales is gross
+MAD_TO_SIGMA = 1.4826         # robust (median absolute) scale of a Gaussian
 
 
 @dataclass
@@ -111,6 +121,34 @@ def clean_depth(depth: np.ndarray, far_factor: float = 3.0, erode_px: int = 1,
     return out
 
 
+def _log_ratio(mv_depth: np.ndarray, mono_depth: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """log(D_mv / D_mono) where both are valid (0 elsewhere), and that validity mask."""
+    both = (mv_depth > 0) & (mono_depth > 0)
+    log_ratio = np.zeros(mv_depth.shape)
+    log_ratio[both] = np.log(mv_depth[both] / mono_depth[both])
+    return log_ratio, both
+
+
+def _per_level(stat, log_ratio: np.ndarray, both: np.ndarray, count: np.ndarray, n_key: int) -> np.ndarray:
+    """stat(log ratios of the pixels of count n) for n = 0..N_key; NaN on levels with too few pixels."""
+    out = np.full(n_key + 1, np.nan)
+    for n in range(n_key + 1):
+        pixels = both & (count == n)
+        if pixels.sum() >= CALIBRATION_MIN_PIXELS:
+            out[n] = stat(log_ratio[pixels])
+    return out
+
+
+def _ratio_to_top(values: np.ndarray, n_key: int) -> np.ndarray:
+    """min(1, values[top] / values[n]) per level, top the highest measured level; unmeasured levels
+    keep the paper's n / N_key; made non-decreasing in n (more agreeing views never mean less trust)."""
+    weights = np.arange(n_key + 1) / max(n_key, 1)
+    measured = np.flatnonzero(np.isfinite(values) & (values > 0))
+    if measured.size:
+        weights[measured] = np.minimum(1.0, values[measured[-1]] / values[measured])
+    return np.maximum.accumulate(weights)
+
+
 def calibrated_weights(mv_depth: np.ndarray, mono_depth: np.ndarray, count: np.ndarray, n_key: int) -> np.ndarray:
     """w_mv for each count level n = 0..N_key: inverse-variance weights measured on this keyframe.
 
@@ -118,32 +156,50 @@ def calibrated_weights(mv_depth: np.ndarray, mono_depth: np.ndarray, count: np.n
     s_mono^2 / (s_mono^2 + s_mv(n)^2). Their disagreement on the pixels of count n measures that
     denominator, E_n = mean(log(D_mv / D_mono)^2) = s_mv(n)^2 + s_mono^2 (bias included), and at the
     highest measured count the multi-view error is the smallest, so E_top ~ s_mono^2 and
-    w_n = min(1, E_top / E_n). No GT is involved. Weights are made non-decreasing in n (more
-    agreeing views never mean less trust); a level with under CALIBRATION_MIN_PIXELS pixels keeps
-    the paper's n / N_key.
+    w_n = min(1, E_top / E_n). No GT is involved. A level with under CALIBRATION_MIN_PIXELS pixels
+    keeps the paper's n / N_key.
     """
-    levels = np.arange(n_key + 1)
-    weights = levels / max(n_key, 1)
-    both = (mv_depth > 0) & (mono_depth > 0)
-    log_ratio = np.zeros(mv_depth.shape)
-    log_ratio[both] = np.log(mv_depth[both] / mono_depth[both])
-    disagreement = np.full(n_key + 1, np.nan)
-    for n in levels:
-        pixels = both & (count == n)
-        if pixels.sum() >= CALIBRATION_MIN_PIXELS:
-            disagreement[n] = np.mean(log_ratio[pixels] ** 2)
-    measured = np.flatnonzero(np.isfinite(disagreement) & (disagreement > 0))
-    if measured.size:
-        top = disagreement[measured[-1]]
-        weights[measured] = np.minimum(1.0, top / disagreement[measured])
-    return np.maximum.accumulate(weights)
+    log_ratio, both = _log_ratio(mv_depth, mono_depth)
+    return _ratio_to_top(_per_level(lambda r: np.mean(r ** 2), log_ratio, both, count, n_key), n_key)
+
+
+def agreement_weights(mv_depth: np.ndarray, mono_depth: np.ndarray, count: np.ndarray, n_key: int) -> np.ndarray:
+    """Per-pixel w_mv from the count AND the pixel's disagreement d = log(D_mv / D_mono).
+
+    Both estimates have small errors on most pixels and gross ones on a few (a wrong match for the
+    multi-view depth, a wrong region for the prior), and the two cases need different weights:
+    - agreeing pixels: the inverse-variance weight of `calibrated_weights`, from robust scales
+      s_n = 1.4826 * median |d| per count level: w_in(n) = s_top^2 / s_n^2;
+    - grossly disagreeing pixels (|d| > tau = GROSS_DISAGREEMENT * s_top): one of the two is wrong.
+      The prior's gross-error rate does not depend on n, the multi-view one falls as n grows, and at
+      the top level nearly all gross disagreements are the prior's. With rate_n the share of gross
+      pixels at level n, the chance that the prior is the wrong one is rate_top / rate_n = w_out(n).
+    w = p w_in(n) + (1 - p) w_out(n), with p = exp(-d^2 / (2 tau^2)) a soft inlier test. Everything
+    is measured on this keyframe (no GT); levels too small to measure keep n / N_key.
+    """
+    log_ratio, both = _log_ratio(mv_depth, mono_depth)
+    scales = _per_level(lambda r: MAD_TO_SIGMA * np.median(np.abs(r)), log_ratio, both, count, n_key)
+    measured = np.flatnonzero(np.isfinite(scales) & (scales > 0))
+    linear = (count / max(n_key, 1)).astype(np.float64)
+    if not measured.size:
+        return linear
+    tau = GROSS_DISAGREEMENT * scales[measured[-1]]
+    rates = _per_level(lambda r: np.mean(np.abs(r) > tau), log_ratio, both, count, n_key)
+    w_in = _ratio_to_top(scales ** 2, n_key)
+    w_out = np.arange(n_key + 1) / max(n_key, 1)
+    for n in np.flatnonzero(np.isfinite(rates)):   # a level without gross pixels: no evidence against D_mv
+        w_out[n] = min(1.0, rates[measured[-1]] / rates[n]) if rates[n] > 0 else 1.0
+    w_out = np.maximum.accumulate(w_out)
+    inlier = np.exp(-0.5 * (log_ratio / tau) ** 2)
+    return np.where(both, inlier * w_in[count] + (1 - inlier) * w_out[count], linear)
 
 
 def blend(mode: str, mv_depth: np.ndarray, mono_depth: np.ndarray | None, count: np.ndarray,
           n_key: int, weights: str = "linear") -> tuple[np.ndarray, np.ndarray]:
     """Proxy depth and the multi-view weight used, for one fusion mode (0 marks invalid).
 
-    `weights` (mode confidence only): `linear` (the paper) or `calibrated` (`calibrated_weights`)."""
+    `weights` (mode confidence only): `linear` (the paper), `calibrated` (`calibrated_weights`) or
+    `agreement` (`agreement_weights`)."""
     if mode not in MODES:
         raise ValueError(f"fusion.mode must be one of {', '.join(MODES)}, got '{mode}'")
     if weights not in WEIGHTS:
@@ -160,10 +216,11 @@ def blend(mode: str, mv_depth: np.ndarray, mono_depth: np.ndarray | None, count:
         return np.where(keep, mv_depth, 0.0).astype(np.float32), keep.astype(np.float32)
     mono_ok = mono_depth > 0
     if mode == "splatslam":
-        use_mv = mv_ok & (count >= SPLATSLAM_MIN_COUNT)
-        w = use_mv.astype(np.float32)
+        w = (mv_ok & (count >= SPLATSLAM_MIN_COUNT)).astype(np.float32)
     elif weights == "calibrated":
         w = calibrated_weights(mv_depth, mono_depth, count, n_key)[count].astype(np.float32) * mv_ok
+    elif weights == "agreement":
+        w = agreement_weights(mv_depth, mono_depth, count, n_key).astype(np.float32) * mv_ok
     else:
         w = (count / max(n_key, 1)).astype(np.float32) * mv_ok
     w = np.where(mono_ok, w, mv_ok.astype(np.float32) * (count > 0))
@@ -204,29 +261,44 @@ def fuse_keyframe(mode: str, mv_depth: np.ndarray, pose: np.ndarray, neighbour_d
     return fuse_counted(mode, mv_depth, mono_depth, count, n_key, cleanup, weights)
 
 
-def aligned_prior(prior_depth: np.ndarray | None, scale_shift, mv_depth: np.ndarray) -> np.ndarray | None:
-    """The prior in the tracker's scale: DSPO's (theta, gamma) when the tracker fitted them, else a
-    least-squares fit against the multi-view depth; None without a prior or a usable fit."""
-    if prior_depth is None:
+@dataclass
+class FusionInputs:
+    """What every fusion mode of one keyframe starts from (mapping resolution)."""
+
+    mv_depth: np.ndarray             # upsampled multi-view depth (0 invalid)
+    count: np.ndarray                # n_i(p)
+    n_key: int                       # neighbours actually tested
+    prior_depth: np.ndarray | None   # the prior's raw relative depth, None without a prior
+    scale_shift: np.ndarray | None   # DSPO's (theta, gamma) of the keyframe, None if not fitted
+
+
+def aligned_prior(inputs: FusionInputs, align: str) -> np.ndarray | None:
+    """The prior in the tracker's scale; None without a prior or a usable fit.
+
+    `global`: DSPO's (theta, gamma) when the tracker fitted them, else a least-squares fit against
+    the multi-view depth. `local`: that, then rescaled by a smooth field fitted to the multi-view
+    depth on the pixels with n >= 2 (`fgslam.fusion_align`)."""
+    if align not in ALIGNMENTS:
+        raise ValueError(f"fusion.prior_align must be one of {', '.join(ALIGNMENTS)}, got '{align}'")
+    if inputs.prior_depth is None:
         return None
-    if scale_shift is not None and np.all(np.isfinite(scale_shift)):
-        theta, gamma = (float(v) for v in scale_shift)
+    if inputs.scale_shift is not None and np.all(np.isfinite(inputs.scale_shift)):
+        theta, gamma = (float(v) for v in inputs.scale_shift)
     else:
         try:
-            theta, gamma = fit_scale_shift(prior_depth, mv_depth, mv_depth > 0)
+            theta, gamma = fit_scale_shift(inputs.prior_depth, inputs.mv_depth, inputs.mv_depth > 0)
         except ValueError:
             return None
-    return scale_mono(prior_depth, theta, gamma)
+    mono = scale_mono(inputs.prior_depth, theta, gamma)
+    if align == "local":
+        mono = locally_aligned(mono, inputs.mv_depth, inputs.count >= SPLATSLAM_MIN_COUNT)
+    return mono
 
 
-def proxy_depths(graph, k: int, fusion_cfg: dict, stride: int, camera, prior, frame,
-                 modes=None) -> dict[str, FusedDepth]:
-    """Proxy depth of keyframe k of a tracking `graph` for each of `modes` (default: `fusion_cfg['mode']`).
-
-    What the pipeline maps and the ablation benchmark scores: the grid disparities of k and of its
-    `fusion.neighbours` upsampled to the `camera`'s resolution, one consistency count, the prior
-    (`prior(image, frame)`, None for no prior) aligned to the tracker's scale, then one blend per mode.
-    """
+def fusion_inputs(graph, k: int, fusion_cfg: dict, stride: int, camera, prior, frame) -> FusionInputs:
+    """Keyframe k of a tracking `graph`: its grid disparity and those of its `fusion.neighbours`
+    upsampled to the `camera`'s resolution, one consistency count, and the prior (`prior(image,
+    frame)`, None for no prior)."""
     kfs = graph.keyframes
     h, w = camera.height, camera.width
     intrinsics = tuple(float(v) for v in camera.intrinsics)
@@ -234,9 +306,19 @@ def proxy_depths(graph, k: int, fusion_cfg: dict, stride: int, camera, prior, fr
     neighbours = [k + o for o in fusion_cfg["neighbours"] if o != 0 and 0 <= k + o < len(kfs)]
     kf, mv = kfs[k], depth(k)
     prior_depth = None if prior is None else np.asarray(prior(kf.image, frame).depth(), np.float64)
-    mono = aligned_prior(prior_depth, kf.scale_shift, mv)
     count, n_key = count_agreement(mv, kf.pose, [depth(i) for i in neighbours], [kfs[i].pose for i in neighbours],
                                    intrinsics, fusion_cfg["eta"])
-    return {mode: fuse_counted(mode, mv, mono, count, n_key, weights=fusion_cfg["weights"])
-            for mode in (modes or (fusion_cfg["mode"],))}
+    return FusionInputs(mv, count, n_key, prior_depth, kf.scale_shift)
 
+
+def proxy_depths(graph, k: int, fusion_cfg: dict, stride: int, camera, prior, frame,
+                 modes=None) -> dict[str, FusedDepth]:
+    """Proxy depth of keyframe k of a tracking `graph` for each of `modes` (default: `fusion_cfg['mode']`).
+
+    What the pipeline maps and the ablation benchmark scores: `fusion_inputs`, the prior aligned by
+    `fusion.prior_align`, then one blend per mode with `fusion.weights`."""
+    inputs = fusion_inputs(graph, k, fusion_cfg, stride, camera, prior, frame)
+    mono = aligned_prior(inputs, fusion_cfg["prior_align"])
+    return {mode: fuse_counted(mode, inputs.mv_depth, mono, inputs.count, inputs.n_key,
+                               weights=fusion_cfg["weights"])
+            for mode in (modes or (fusion_cfg["mode"],))}

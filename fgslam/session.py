@@ -1,10 +1,13 @@
 """One SLAM session: the streaming state shared by tracking, backend, fusion and mapping.
 
-`Session.process_frames()` feeds every frame to the tracker. A keyframe is mapped once the
+`Session.process_frames()` feeds every frame to the tracker (`PosedTracker`, and no backend, when
+`tracking.source` gives the poses: fgslam/tracking/pose_source.py). A keyframe is mapped once the
 keyframes its fusion neighbours need (the largest positive offset in `fusion.neighbours`) exist,
 or at the end. Before each mapping step, every mapped keyframe that the frontend window or the
 backend has moved is deformed in the map (`Mapper.update_keyframes`), so the map follows the
 geometry. `finish()` runs the final global BA, maps what is left, refines, and writes outputs.
+An `on_backend` observer sees the map in step with the geometry right before and right after every
+backend update (`BackendEvent`): how the map's alignment through loop closures is measured.
 """
 from __future__ import annotations
 
@@ -13,6 +16,7 @@ import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
@@ -20,9 +24,28 @@ from threadpoolctl import threadpool_limits
 from tqdm import tqdm
 
 from fgslam.fusion import FusedDepth, proxy_depths
+from fgslam.tracking.pose_source import given_poses
+from fgslam.tracking.posed import PosedTracker
 from fgslam.tracking.settings import TrackerSettings
 from fgslam.tracking.tracker import Tracker
 from fgslam.viz import make_logger
+
+if TYPE_CHECKING:
+    from fgslam.backend import BackendUpdate
+
+
+@dataclass
+class BackendEvent:
+    """One call to a `Session(on_backend=...)` observer. Stage "before": right before a backend run, once
+    the map has followed the frontend's latest changes. Stage "after": right after a run that moved mapped
+    keyframes (`update`), once the map has followed it; `refitted` are the keyframes it bent and re-fitted,
+    `map_seconds` the time the map took to follow (deformation + re-fit). At both stages the mapped
+    keyframes' poses (`session.mapper.keyframes`) are the graph's, so they can be rendered as they are."""
+
+    stage: str                                  # "before" | "after"
+    update: BackendUpdate | None = None         # stage "after"
+    refitted: tuple[int, ...] = ()
+    map_seconds: float = 0.0
 
 
 @dataclass
@@ -68,7 +91,10 @@ class MappingWorker:
 
 
 class Session:
-    def __init__(self, cfg: dict, dataset, run_dir: Path, progress: bool = True):
+    def __init__(self, cfg: dict, dataset, run_dir: Path, progress: bool = True, on_backend=None):
+        """`on_backend(event: BackendEvent)`, if given, observes every backend update (sequential mode only:
+        in async mode the map belongs to the mapping thread). To show it a map in step with the geometry,
+        the map follows the frontend's changes before each backend run instead of at the next mapping step."""
         from fgslam.flow import make_flow_from_config
         from fgslam.priors import prior_from_config
 
@@ -76,12 +102,14 @@ class Session:
         self.camera = dataset.camera
         self.intrinsics = tuple(float(v) for v in self.camera.intrinsics)
         t = cfg["tracking"]
-        if t["source"] != "slam":
-            raise NotImplementedError(f"tracking.source={t['source']!r}: mapping from given poses is not built yet; "
-                                      "only tracking.source=slam runs")
+        self.given_poses = given_poses(t, dataset)     # None: SLAM estimates the poses
         self.prior = prior_from_config(cfg, run_dir)
         self.flow = make_flow_from_config(t, device=cfg["device"])
-        self.tracker = Tracker(self.intrinsics, TrackerSettings.from_config(t), self.flow, prior=self.prior)
+        settings = TrackerSettings.from_config(t)
+        if self.given_poses is None:
+            self.tracker = Tracker(self.intrinsics, settings, self.flow, prior=self.prior)
+        else:
+            self.tracker = PosedTracker(self.intrinsics, settings, self.flow, self.given_poses, prior=self.prior)
         self.stride = t["stride"]
         self.fusion_cfg = cfg["fusion"]
         self.lag = max([0] + [o for o in self.fusion_cfg["neighbours"] if o > 0])
@@ -99,6 +127,10 @@ class Session:
         if mode not in ("sequential", "async"):
             raise ValueError(f"pipeline.mode must be sequential or async, got {mode!r}")
         self.worker = MappingWorker(self._map) if mode == "async" and self.mapper is not None else None
+        if on_backend is not None and self.worker is not None:
+            raise ValueError("Session(on_backend=...) needs pipeline.mode: sequential (the map belongs to the "
+                             "mapping thread in async mode)")
+        self.on_backend = on_backend
 
     # ----------------------------------------------------------------------------------- set-up
     def _make_mapper(self, cfg):
@@ -109,8 +141,9 @@ class Session:
         return Mapper(section, seed=cfg["seed"])
 
     def _make_backend(self, cfg):
+        """None when disabled, and when poses are given: loop closure and global BA would move them."""
         b = cfg["backend"]
-        if not (b["loop"] or b["global_ba"]):
+        if self.given_poses is not None or not (b["loop"] or b["global_ba"]):
             return None
         from fgslam.backend import Backend, BackendSettings
         return Backend(self.tracker.graph, self.flow, BackendSettings.from_config(b))
@@ -141,14 +174,27 @@ class Session:
 
     def _on_new_keyframe(self) -> None:
         if self.backend is not None:
-            with self.lock:   # the backend writes poses and depths back into the tracker's graph
-                self._timed("backend", self.backend.maybe_run, len(self.tracker.graph.keyframes))
+            self._run_backend(self.backend.maybe_run, len(self.tracker.graph.keyframes))
         if self.mapper is None or not self.tracker.initialised:
             return
         count = len(self.tracker.graph.keyframes)
         ready = [k for k in range(count) if k not in self.submitted and k + self.lag < count]
         if ready:
             self._submit(ready)
+
+    def _run_backend(self, call, *args):
+        """`call(*args)` (a backend run), between the `on_backend` observer's two looks at the map."""
+        observe = self.on_backend is not None and bool(self.mapped)
+        if observe:
+            self._timed("deformation", self._follow_geometry)
+            self.on_backend(BackendEvent("before"))
+        with self.lock:   # the backend writes poses and depths back into the tracker's graph
+            update = self._timed("backend", call, *args)
+        if observe and update is not None and any(k in self.mapped for k in update.poses):
+            since = time.perf_counter()
+            refitted = self._timed("deformation", self._follow_geometry)
+            self.on_backend(BackendEvent("after", update, tuple(refitted), time.perf_counter() - since))
+        return update
 
     def _submit(self, kf_ids: list[int]) -> None:
         self.submitted.update(kf_ids)
@@ -174,16 +220,29 @@ class Session:
                 self._timed("viz", self.viz.keyframe, kf.frame, kf.image, fused, fused.mono_depth)
                 self._timed("viz", self._log_map, kf.frame, pose)
 
-    def _follow_geometry(self) -> None:
-        """Deform the map for every mapped keyframe whose pose or depth scale has changed."""
+    def _follow_geometry(self) -> list[int]:
+        """Deform the map for every mapped keyframe whose pose or depth scale has changed, then re-fit
+        the views that an update bent (`Mapper.refit` says why deformation alone cannot keep them);
+        returns the keyframes re-fitted."""
         poses, ratios = {}, {}
         with self.lock:
-            self._collect_changes(poses, ratios)
+            bent = self._collect_changes(poses, ratios)
         if poses or ratios:
             self.mapper.update_keyframes(poses, ratios)
+        steps = self.cfg["backend"]["refit_steps"]
+        if not (bent and steps):
+            return []
+        self._timed("refit", self.mapper.refit, bent, steps)
+        return bent
 
-    def _collect_changes(self, poses: dict, ratios: dict) -> None:
-        for k, state in list(self.mapped.items()):
+    def _collect_changes(self, poses: dict, ratios: dict) -> list[int]:
+        """Fill `poses` / `ratios` with each mapped keyframe's change since its last deformation; return
+        the keyframes the change bent: rotated by more than `backend.refit_rotation_deg`, or whose centre
+        or depth moved by more than `backend.refit_shift` of its median depth beyond the common rescaling
+        (a global BA renormalises the world scale about the origin, which deformation follows exactly; a
+        keyframe's own depth change moves its Gaussians along its rays, away from where others see them)."""
+        previous = dict(self.mapped)
+        for k, state in previous.items():
             kf = self.tracker.graph.keyframes[k]
             if not np.allclose(kf.pose, state.pose, atol=1e-7):
                 poses[k] = kf.pose.copy()
@@ -192,6 +251,20 @@ class Session:
             if abs(ratio - 1.0) > 1e-6:
                 ratios[k] = ratio
             self.mapped[k] = MappedKeyframe(kf.pose.copy(), median)
+        if not (poses or ratios):
+            return []
+        b = self.cfg["backend"]
+        scale = float(np.median([ratios.get(k, 1.0) for k in previous]))
+        bent = []
+        for k in sorted(set(poses) | set(ratios)):
+            old, new = previous[k], self.mapped[k]
+            cosine = (np.trace(new.pose[:3, :3] @ old.pose[:3, :3].T) - 1.0) / 2.0
+            angle = float(np.degrees(np.arccos(np.clip(cosine, -1.0, 1.0))))
+            shift = float(np.linalg.norm(new.pose[:3, 3] - scale * old.pose[:3, 3])) * new.median_disparity
+            depth = abs(ratios.get(k, 1.0) / scale - 1.0)
+            if angle > b["refit_rotation_deg"] or max(shift, depth) > b["refit_shift"]:
+                bent.append(k)
+        return bent
 
     def _fuse(self, k: int) -> FusedDepth:
         """Proxy depth of keyframe k from the current geometry (mapping resolution)."""
@@ -232,7 +305,7 @@ class Session:
             self.worker.close()
         if not interrupted:
             if self.backend is not None:
-                self._timed("backend", self.backend.finish)
+                self._run_backend(self.backend.finish)
             if self.mapper is not None:
                 remaining = [k for k in range(len(self.tracker.graph.keyframes)) if k not in self.submitted]
                 if remaining:

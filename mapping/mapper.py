@@ -101,6 +101,23 @@ class Mapper:
             kf.depth = kf.depth * ratio
         return moved
 
+    def refit(self, kf_ids, steps_per_keyframe: int) -> float:
+        """Short re-fit after a large update: `steps_per_keyframe` optimisation steps (colour + depth,
+        no densification) per keyframe of `kf_ids`, in random order; returns the mean loss.
+
+        Why: deformation moves each Gaussian with the keyframe that created it, but a Gaussian is seen
+        from many keyframes (the first keyframe's Gaussians cover most views of a small scene). When an
+        update changes the relative geometry of keyframes that see the same Gaussians (a loop closure
+        bends the trajectory), no per-anchor motion keeps every view aligned; the views that moved are
+        re-fitted instead."""
+        ids = sorted(set(int(k) for k in kf_ids))
+        unknown = [k for k in ids if k not in self.keyframes]
+        if unknown:
+            raise KeyError(f"Mapper.refit: unknown keyframe ids {unknown}")
+        losses = [self._step(view, use_depth=True, track_gradients=False)
+                  for view in self._schedule(ids, steps_per_keyframe * len(ids))] if ids else []
+        return float(np.mean(losses)) if losses else float("nan")
+
     # ----------------------------------------------------------------------------- optimisation
     def optimize(self, iters: int | None = None) -> float:
         """Optimise the window (recent + random older keyframes); returns the mean loss."""

@@ -177,3 +177,18 @@ def test_settings_come_from_base_yaml_and_reject_bad_values():
         section = dict(load_config()["backend"])
         del section["loop_min_gap"]
         BackendSettings.from_config(section)
+
+
+def test_the_final_ba_re_measures_the_loop_edges_from_the_corrected_geometry(scene):
+    graph = _drifted_graph(scene)
+    backend = Backend(graph, DISFlow(), _settings(final_loop_rounds=1))
+    backend.maybe_run(NUM_KF)
+    closed_ate = _ate(graph, scene)
+    i, j = backend.loop_pairs[0]
+    good = graph.edges[(i, j)]
+    graph.set_edge(Edge(i, j, good.target + 2.0, good.weight))     # as if measured from far-off poses
+    backend.finish()
+    assert backend.counters.loop_rounds == 1
+    observed = graph.edges[(i, j)].weight > 0
+    assert np.median(np.abs(graph.edges[(i, j)].target - good.target)[observed]) < 0.5
+    assert _ate(graph, scene) <= 1.1 * closed_ate

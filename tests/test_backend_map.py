@@ -1,50 +1,65 @@
-"""The Gaussian map stays aligned through a loop-closing global BA (slow: maps 32 keyframes on CPU).
+"""The Gaussian map stays aligned through the backend's updates on `fgslam synth --loop` (slow: a whole
+Session, tracking + backend + mapping of 120 frames at 320x240: ~6.5 min on two shared CPU cores).
 
-A map is built on the drifted keyframe graph of test_backend (at 160x120), the backend closes the loop,
-the mapper deforms the Gaussians with the update (`Mapper.update_keyframes`), and the keyframes are
-rendered again from their new poses: the mean keyframe PSNR must not drop by more than 0.5 dB.
+The Session's `on_backend` observer renders every mapped keyframe at its current pose, with its exposure,
+right before and right after each backend update that moves mapped keyframes (the loop closures, the
+scheduled global BAs and the final one): the mean keyframe PSNR may not drop by more than 0.5 dB at any.
 """
-import cv2
 import numpy as np
 import pytest
-import torch
-from test_backend import NUM_KF, _drifted_graph, _settings, scene  # noqa: F401  (scene is a fixture)
 
-from fgslam.backend import Backend
-from fgslam.config import load_config
-from fgslam.flow.dis import DISFlow
-from fgslam.synth import default_intrinsics
+from fgslam.config import CONFIG_DIR, load_config
+from fgslam.pipeline import open_configured_dataset, seed_everything
+from fgslam.session import Session
+from fgslam.synth import generate
 from mapping.losses import psnr
-from mapping.mapper import Mapper
 
-MAP_SIZE = (160, 120)
+FRAMES = 120
+# A smaller mapping budget than the demo's keeps the test's runtime down; tracking and backend are as
+# configured, and the loop must still close at the revisit (asserted below).
+OVERRIDES = ["mapping.iters_per_keyframe=15", "mapping.final_iters=1", "viz.rerun=off"]
 
 
-def _keyframe_psnr(mapper, graph, intrinsics) -> float:
-    values = []
-    for kf in graph.keyframes:
-        target = torch.from_numpy(cv2.resize(kf.image, MAP_SIZE, interpolation=cv2.INTER_AREA)).permute(2, 0, 1)
-        out = mapper.render(kf.pose, intrinsics, *MAP_SIZE, kf_id=kf.id)
-        values.append(psnr(out.color, target))
-    return float(np.mean(values))
+def _turn_deg(a: np.ndarray, b: np.ndarray) -> float:
+    return float(np.degrees(np.arccos(np.clip((np.trace(a[:3, :3] @ b[:3, :3].T) - 1.0) / 2.0, -1.0, 1.0))))
+
+
+def _mean_keyframe_psnr(mapper) -> float:
+    return float(np.mean([psnr(mapper.render(kf.T_wc, kf.intrinsics, *kf.size, kf_id=k).color, kf.image)
+                          for k, kf in mapper.keyframes.items()]))
 
 
 @pytest.mark.slow
-def test_keyframe_psnr_survives_a_loop_closing_global_ba(scene):  # noqa: F811
-    graph = _drifted_graph(scene)
-    intrinsics = default_intrinsics(*MAP_SIZE)
-    mapper = Mapper(load_config()["mapping"], seed=0)
-    for kf in graph.keyframes:
-        image = cv2.resize(kf.image, MAP_SIZE, interpolation=cv2.INTER_AREA)
-        depth = cv2.resize((1.0 / kf.disparity).astype(np.float32), MAP_SIZE, interpolation=cv2.INTER_LINEAR)
-        mapper.add_keyframe(kf.id, torch.from_numpy(image).permute(2, 0, 1), depth, kf.pose, intrinsics)
-        mapper.optimize(20)
-    mapper.finalize(100)
-    before = _keyframe_psnr(mapper, graph, intrinsics)
-    update = Backend(graph, DISFlow(), _settings()).maybe_run(NUM_KF)
-    assert update.loops, "the loop must close for this check to mean anything"
-    moved = mapper.update_keyframes(update.poses, update.depth_ratios)
-    after = _keyframe_psnr(mapper, graph, intrinsics)
-    print(f"keyframe PSNR before {before:.2f} dB, after the loop-closing BA {after:.2f} dB, "
-          f"{moved} Gaussians moved, {len(update.poses)} keyframes updated")
-    assert moved > 0 and after >= before - 0.5
+def test_keyframe_psnr_survives_every_backend_update_on_the_synthetic_loop(tmp_path):
+    path = generate(tmp_path / "loop", frames=FRAMES, size=(320, 240), loop=True, seed=0)
+    cfg = load_config(CONFIG_DIR / "synthetic.yaml", [f"data.path={path}", f"out={tmp_path / 'run'}", *OVERRIDES])
+    seed_everything(cfg["seed"])
+    rows, before = [], {}
+
+    def observe(event):
+        value, keyframes = _mean_keyframe_psnr(session.mapper), session.mapper.keyframes
+        if event.stage == "before":
+            before.update(psnr=value, poses={k: kf.T_wc.copy() for k, kf in keyframes.items()})
+            return
+        turn = max(_turn_deg(keyframes[k].T_wc, T) for k, T in before["poses"].items())
+        rows.append(dict(kind=event.update.kind, kfs=len(keyframes), loops=event.update.loops, turn=turn,
+                         before=before["psnr"], after=value, refitted=len(event.refitted),
+                         refit_steps=len(event.refitted) * cfg["backend"]["refit_steps"], seconds=event.map_seconds))
+
+    (tmp_path / "run").mkdir()
+    session = Session(cfg, open_configured_dataset(cfg), tmp_path / "run", progress=False, on_backend=observe)
+    session.process_frames()
+    session.finish()
+
+    print(f"\n{'kind':<10} {'mapped kf':>9} {'PSNR before':>11} {'after':>7} {'change':>7} {'refit kf':>8} "
+          f"{'steps':>5} {'map s':>6} {'max turn':>8}  loops")
+    for r in rows:
+        print(f"{r['kind']:<10} {r['kfs']:>9} {r['before']:>11.2f} {r['after']:>7.2f} {r['after'] - r['before']:>+7.2f} "
+              f"{r['refitted']:>8} {r['refit_steps']:>5} {r['seconds']:>6.1f} {r['turn']:>8.3f}  {r['loops']}")
+    frames = [kf.frame for kf in session.tracker.graph.keyframes]
+    revisits = [(i, j) for i, j in session.backend.loop_pairs if frames[i] > 0.75 * FRAMES and frames[j] < 0.25 * FRAMES]
+    assert revisits, f"no loop at the revisit: {session.backend.loop_pairs}"
+    assert rows and rows[-1]["kind"] == "final"
+    assert any(r["loops"] for r in rows), "no loop-closing update reached the mapped keyframes"
+    worst = min(rows, key=lambda r: r["after"] - r["before"])
+    assert worst["after"] >= worst["before"] - 0.5, worst

@@ -82,9 +82,10 @@ def test_pyramid_depth_follows_original_size_rule():
 
 # ----------------------------------------------------------------------------------------------- DIS
 
-def test_dis_recovers_a_similarity_warp():
+@pytest.mark.parametrize("preset", ["medium", "fine"])
+def test_dis_recovers_a_similarity_warp(preset):
     img1, img2, flow = affine_pair(similarity(2.0, 1.02, 4.0, -3.0))
-    result = make_flow("dis")(img1, img2)
+    result = make_flow("dis", preset=preset)(img1, img2)
     check_result(result, img1.shape)
     assert median_epe(result, flow) < 0.3
 

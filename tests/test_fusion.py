@@ -1,9 +1,10 @@
 import numpy as np
 import pytest
 
-from fgslam.fusion import (CALIBRATION_MIN_PIXELS, blend, calibrated_weights, clean_depth, fit_scale_shift,
-                           fuse_keyframe, scale_mono,
-                           upsample_disparity)
+from fgslam.fusion import (CALIBRATION_MIN_PIXELS, GROSS_DISAGREEMENT, MAD_TO_SIGMA, FusionInputs, agreement_weights,
+                           aligned_prior, blend, calibrated_weights, clean_depth, fit_scale_shift, fuse_keyframe,
+                           scale_mono, upsample_disparity)
+from fgslam.fusion_align import local_scale_field, locally_aligned
 
 
 def test_upsample_reproduces_a_planar_disparity():
@@ -114,3 +115,83 @@ def test_calibrated_confidence_prefers_the_better_estimate():
     assert np.abs(calibrated - 2.0).max() < 1e-6 < np.abs(linear - 2.0).min()
     with pytest.raises(ValueError, match="fusion.weights"):
         blend("confidence", mv, mono, count, 4, weights="median")
+
+
+def _levels(inlier, gross, pixels=100, gross_value=1.0):
+    """mv / mono pairs per count level n: |log ratio| = inlier[n] on most pixels (alternating sign),
+    = gross_value on the first gross[n] pixels of the level."""
+    n_levels = len(inlier)
+    count = np.repeat(np.arange(n_levels), pixels)[None]
+    within = np.tile(np.arange(pixels), n_levels)[None]
+    signs = np.where(within % 2 == 0, 1.0, -1.0)
+    size = np.where(within < np.asarray(gross)[count], gross_value, np.asarray(inlier)[count])
+    log_ratio = signs * size
+    mono = np.full(count.shape, 2.0)
+    return mono * np.exp(log_ratio), mono, count, log_ratio
+
+
+def test_agreement_weights_follow_the_inlier_and_gross_error_model():
+    inlier, gross = [0.2, 0.1, 0.05], [40, 20, 10]       # gross share 40 %, 20 %, 10 % per level
+    mv, mono, count, log_ratio = _levels(inlier, gross)
+    w = agreement_weights(mv, mono, count, 2)
+    tau = GROSS_DISAGREEMENT * MAD_TO_SIGMA * 0.05      # median |d| of each level is its inlier size
+    w_in = np.array([0.0625, 0.25, 1.0])                 # (s_top / s_n)^2
+    w_out = np.array([0.25, 0.5, 1.0])                   # rate_top / rate_n
+    p = np.exp(-0.5 * (log_ratio / tau) ** 2)
+    np.testing.assert_allclose(w, p * w_in[count] + (1 - p) * w_out[count], rtol=1e-9)
+    # a grossly disagreeing pixel at the lowest count takes the prior's share of gross errors there
+    assert w[0, 0] == pytest.approx(0.25, abs=1e-4)
+
+
+def test_agreement_weights_without_gross_errors_at_a_level_trust_it_like_calibrated():
+    mv, mono, count, _ = _levels([0.1, 0.05], [0, 0])
+    w = agreement_weights(mv, mono, count, 1)
+    np.testing.assert_allclose(w, np.where(count == 0, 0.25, 1.0), atol=0.1)  # no gross pixels: w_out = 1, p ~ 0.9
+    assert np.all(w[count == 0] < w[count == 1])
+
+
+def test_agreement_confidence_prefers_multiview_where_it_is_confirmed():
+    # mv is right on every pixel; the prior is 20 % off on every pixel of this keyframe
+    mv, mono = np.full((1, 400), 2.0, np.float32), np.full((1, 400), 2.4, np.float32)
+    count = np.tile([1, 2], 200)[None]
+    depth, w = blend("confidence", mv, mono, count, 4, weights="agreement")
+    np.testing.assert_allclose(w, 1.0)
+    np.testing.assert_allclose(depth, 2.0, rtol=1e-6)
+
+
+def test_local_scale_field_recovers_a_constant_factor_exactly():
+    truth = np.random.default_rng(0).uniform(1.0, 3.0, (60, 80))
+    trusted = np.zeros(truth.shape, bool)
+    trusted[::3, ::3] = True
+    field = local_scale_field(truth, 1.25 * truth, trusted)
+    np.testing.assert_allclose(field, -np.log(1.25), atol=1e-9)
+
+
+def test_local_alignment_removes_a_smooth_warp_and_falls_back_where_unsupported():
+    h, w = 120, 160
+    rng = np.random.default_rng(1)
+    truth = rng.uniform(1.0, 3.0, (h, w))
+    x = np.arange(w)[None].repeat(h, 0)
+    warp = 0.1 * np.sin(2 * np.pi * x / w)               # the prior's low-frequency error (log)
+    prior = truth * np.exp(warp)
+    trusted = rng.random((h, w)) < 0.3
+    aligned = locally_aligned(prior, truth, trusted)
+    interior = np.s_[10:-10, 10:-10]
+    err_local = np.abs(np.log(aligned / truth))[interior].mean()
+    err_global = np.abs(warp)[interior].mean()
+    assert err_local < 0.15 * err_global
+    assert np.abs(local_scale_field(truth, prior, np.zeros((h, w), bool))).max() == 0.0
+
+
+def test_aligned_prior_global_and_local():
+    h, w = 60, 80
+    truth = np.random.default_rng(2).uniform(1.0, 3.0, (h, w))
+    raw = 1.0 / (0.5 / truth + 0.1)                       # so that 2 / raw - 0.2 = 1 / truth
+    count = np.full((h, w), 3)
+    inputs = FusionInputs(truth.astype(np.float32), count, 3, raw, np.array([2.0, -0.2]))
+    np.testing.assert_allclose(aligned_prior(inputs, "global"), truth, rtol=1e-5)
+    np.testing.assert_allclose(aligned_prior(inputs, "local"), truth, rtol=1e-5)
+    off = FusionInputs(truth.astype(np.float32), count, 3, raw, np.array([2.2, -0.22]))  # 10 % off in scale
+    np.testing.assert_allclose(aligned_prior(off, "local"), truth, rtol=1e-5)
+    with pytest.raises(ValueError, match="fusion.prior_align"):
+        aligned_prior(inputs, "pixelwise")

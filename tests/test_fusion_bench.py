@@ -41,7 +41,7 @@ def test_exact_geometry_scores_zero_and_a_wrong_prior_does_not():
     u = np.arange(W)[None].repeat(H, 0)
     wavy = 2.0 * (1.0 + 0.1 * np.sin(u / 5.0))      # the prior is up to 10 % off
     dataset, result, prior = _scene(wavy)
-    cfg = load_config(None, ["fusion.neighbours=[-1,-2,1,2]", "fusion.weights=calibrated"])
+    cfg = load_config(None, ["fusion.neighbours=[-1,-2,1,2]", "fusion.weights=calibrated", "fusion.prior_align=global"])
     acc, totals = bench.evaluate(dataset, cfg, result, prior, SCALE)
     _, summary = bench.table(acc, totals)
     assert totals["gt"] == 5 * H * W
@@ -52,3 +52,25 @@ def test_exact_geometry_scores_zero_and_a_wrong_prior_does_not():
     assert summary["confidence"]["l1_full_m"] == pytest.approx(0.0, abs=1e-5)
     assert summary["splatslam"]["l1_full_m"] == pytest.approx(0.0, abs=1e-5)
     assert summary["confidence"]["proxy_depth_l1_m"] < summary["confidence_linear"]["proxy_depth_l1_m"]
+
+
+def test_local_alignment_rows_separate_weights_from_the_prior():
+    u = np.arange(W)[None].repeat(H, 0)
+    warped = 2.0 * np.exp(0.1 * (u / W - 0.5))          # a smooth warp the local alignment removes
+    dataset, result, prior = _scene(warped)
+    cfg = load_config(None, ["fusion.neighbours=[-1,-2,1,2]"])   # defaults: agreement weights, local prior
+    acc, totals = bench.evaluate(dataset, cfg, result, prior, SCALE)
+    _, summary = bench.table(acc, totals)
+    assert set(summary) == {"confidence", "splatslam", "mv", "mono", "confidence_linear", "confidence_global",
+                            "splatslam_global", "mono_global", "confidence_linear_global"}
+    assert summary["mono"]["proxy_depth_l1_m"] < 0.05 * summary["mono_global"]["proxy_depth_l1_m"]
+
+
+def test_keyframe_scale_undoes_a_per_keyframe_scale_error():
+    u = np.arange(W)[None].repeat(H, 0)
+    dataset, result, prior = _scene(2.0 * (1.0 + 0.1 * np.sin(u / 5.0)))
+    cfg = load_config(None, ["fusion.neighbours=[-1,-2,1,2]"])
+    _, wrong = bench.table(*bench.evaluate(dataset, cfg, result, prior, 1.1 * SCALE))
+    _, per_kf = bench.table(*bench.evaluate(dataset, cfg, result, prior, None))
+    assert wrong["mv"]["proxy_depth_l1_m"] > 0.3
+    assert per_kf["mv"]["proxy_depth_l1_m"] == pytest.approx(0.0, abs=1e-5)

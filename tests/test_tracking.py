@@ -205,3 +205,48 @@ def test_window_rejects_an_update_without_constrained_pixels():
     report = _window_optimizer().optimize(graph, [0, 1], {0}, "poses", iterations=5)
     assert not report.accepted and "too few valid pixels" in report.reason
     np.testing.assert_array_equal(graph.keyframes[1].disparity, before)
+
+
+def _zero_baseline_graph(scale: float):
+    """Five keyframes on a curved path with keyframes 0 and 1 at the same position (a pure rotation
+    between the held pair), exact flow; keyframes 2-4 start with translations (about keyframe 0) and
+    depths both scaled by `scale`, which every edge among 2-4 accepts."""
+    from fgslam.geometry import pose3_to_matrix
+    from fgslam.tracking.geometry import predict_targets
+    from fgslam.tracking.graph import Edge, KeyframeGraph
+    from factors.synthetic import make_window
+    window = make_window(5, out_edges=2, shape=(24, 32))
+    poses = [pose3_to_matrix(p) for p in window.poses]
+    poses[1][:3, 3] = poses[0][:3, 3]
+    graph = KeyframeGraph(window.intrinsics)
+    for k, (pose, disparity) in enumerate(zip(poses, window.disparities)):
+        graph.add_keyframe(frame=k, timestamp=float(k), image=np.zeros((24, 32, 3), np.float32), pose=pose.copy(),
+                           disparity=disparity.copy())
+    for i in range(5):
+        for j in (i - 2, i - 1, i + 1, i + 2):
+            if 0 <= j < 5:
+                target, _ = predict_targets(poses[i], poses[j], window.disparities[i], window.intrinsics)
+                graph.set_edge(Edge(i, j, target, np.ones(window.shape)))
+    for k in (2, 3, 4):
+        kf = graph.keyframes[k]
+        kf.pose[:3, 3] = poses[0][:3, 3] + scale * (poses[k][:3, 3] - poses[0][:3, 3])
+        kf.disparity = kf.disparity / scale
+    return graph, poses, window.disparities
+
+
+@pytest.mark.parametrize("anchor", [0.0, 1.0])
+def test_held_depths_pin_the_window_scale_when_the_held_poses_barely_move(anchor):
+    """Two held poses with no baseline between them leave the scale free: a window started at the wrong
+    scale stays there (its cost is already ~0) unless the held keyframes' depths are held too."""
+    graph, poses, disparities = _zero_baseline_graph(1.3)
+    report = _window_optimizer().optimize(graph, [0, 1, 2, 3, 4], {0, 1}, "poses", iterations=30,
+                                          depth_anchor=anchor)
+    assert report.accepted
+    error = max(np.linalg.norm(graph.keyframes[k].pose[:3, 3] - poses[k][:3, 3]) for k in (2, 3, 4))
+    baseline = np.linalg.norm(poses[4][:3, 3] - poses[0][:3, 3])
+    if anchor:
+        assert error < 1e-4 * baseline
+        for k in (0, 1):       # held keyframes keep their depths exactly
+            np.testing.assert_array_equal(graph.keyframes[k].disparity, disparities[k])
+    else:
+        assert error > 0.2 * baseline

@@ -2,7 +2,7 @@
 
     backend = Backend(graph, flow, settings)          # the tracker's KeyframeGraph, its flow method
     update = backend.maybe_run(num_keyframes)         # after each new keyframe; None when nothing ran
-    final = backend.finish()                          # final global BA
+    final = backend.finish()                          # final global BA, loop edges re-measured
     backend.metrics()                                 # counters + settings for metrics.json
 
 Per call: loop candidates among the newest `loop_recent` keyframes are measured and added as edges
@@ -11,6 +11,10 @@ between those a loop is absorbed by an iSAM2 update (or LM with `incremental: fa
 optimisation each new loop edge must pass the residual test: failing edges are removed, the previous
 estimate is restored and the optimisation re-runs once with the survivors. The result is written into
 the tracker's graph (tracking continues from it) and returned as a `BackendUpdate`.
+
+A loop edge is measured when the loop is found, with its flow initialised from the drifted geometry;
+the final global BA is therefore re-run `final_loop_rounds` times, each after re-measuring every loop
+edge from the corrected geometry (the frontend's refine rounds, for the loop edges).
 """
 from __future__ import annotations
 
@@ -35,6 +39,7 @@ class BackendCounters:
     isam_updates: int = 0
     lm_iterations: int = 0
     rejected_updates: int = 0        # optimisations discarded by the sanity check
+    loop_rounds: int = 0             # final BA rounds run on re-measured loop edges and kept
     seconds: float = 0.0
 
 
@@ -76,6 +81,7 @@ class Backend:
         kept = []
         if self.s.global_ba and n >= 2:
             kept = self._optimise(loops, self._global_ba, self.s.final_iterations, scheduled=True)
+            self._remeasured_loop_rounds(self.s.final_loop_rounds, self.s.final_iterations)
         elif loops:
             kept = self._optimise(loops, self._loop_solver(), self.s.iterations, scheduled=False)
         return self._finish_update("final", before, kept, start)
@@ -126,6 +132,26 @@ class Backend:
         return [(i, j) for i, j in loops
                 if min(reprojection_inliers(self.graph, self.graph.edges[p], self.s.loop_inlier_px)
                        for p in ((i, j), (j, i))) < self.s.loop_min_inliers]
+
+    def _remeasured_loop_rounds(self, rounds: int, iterations: int) -> None:
+        """Up to `rounds` global BAs, each after re-measuring every accepted loop edge from the current
+        geometry. A round whose BA is not sound or whose loop edges fail the residual test is undone
+        (estimate and edges) and ends the rounds."""
+        for _ in range(rounds):
+            pairs = [(i, j) for i, j in self.loop_pairs if (i, j) in self.graph.edges and (j, i) in self.graph.edges]
+            if not pairs:
+                return
+            keys = [p for i, j in pairs for p in ((i, j), (j, i))]
+            state, edges = GraphState.of(self.graph), {p: self.graph.edges[p] for p in keys}
+            for i, j in keys:
+                self.graph.set_edge(measure_edge(self.graph, self.flow, i, j))
+            if self._global_ba(iterations) and not self._failing_loops(pairs):
+                self.counters.loop_rounds += 1
+                continue
+            state.restore(self.graph)
+            for edge in edges.values():
+                self.graph.set_edge(edge)
+            return
 
     # ------------------------------------------------------------------------------- optimisation
 

@@ -12,6 +12,7 @@ class BackendSettings:
     every: int                    # keyframes between scheduled runs
     iterations: int               # LM iterations of a scheduled global BA
     final_iterations: int         # LM iterations of the final global BA
+    final_loop_rounds: int        # final BA re-runs, each after re-measuring every loop edge from the current geometry
     isam_iterations: int          # extra iSAM2 update() calls after adding a loop
     robust: float                 # Huber threshold of the weighted flow residual (grid px)
     loop_min_gap: int             # keyframe-id gap above which a pair is a loop candidate
@@ -24,6 +25,9 @@ class BackendSettings:
     loop_min_inliers: float       # residual test: least inlier fraction of a loop edge's observed pixels
     max_cost_ratio: float         # an update multiplying the cost by more than this is rejected
     min_valid_fraction: float     # an update leaving fewer constrained pixels in a keyframe is rejected
+    refit_steps: int              # map re-fit steps per keyframe an update bent (0: deformation only)
+    refit_rotation_deg: float     # a keyframe rotated by more than this is bent
+    refit_shift: float            # ... or whose centre or depth moved beyond the common rescaling by more than this x its median depth
 
     @classmethod
     def from_config(cls, section: dict) -> "BackendSettings":
@@ -54,5 +58,6 @@ class BackendSettings:
         for name in ("loop_min_confidence", "loop_min_inliers", "min_valid_fraction"):
             if not 0.0 <= float(getattr(self, name)) <= 1.0:
                 raise ValueError(f"backend.{name} must be in [0, 1], got {getattr(self, name)!r}")
-        if self.isam_iterations < 0 or self.loop_nms < 0:
-            raise ValueError("backend.isam_iterations and backend.loop_nms must be >= 0")
+        for name in ("isam_iterations", "final_loop_rounds", "loop_nms", "refit_steps", "refit_rotation_deg", "refit_shift"):
+            if getattr(self, name) < 0:
+                raise ValueError(f"backend.{name} must be >= 0, got {getattr(self, name)!r}")

@@ -11,7 +11,9 @@ PRESETS = {
     "ultrafast": cv2.DISOPTICAL_FLOW_PRESET_ULTRAFAST,
     "fast": cv2.DISOPTICAL_FLOW_PRESET_FAST,
     "medium": cv2.DISOPTICAL_FLOW_PRESET_MEDIUM,
+    "fine": cv2.DISOPTICAL_FLOW_PRESET_MEDIUM,   # medium with patches at full resolution (FINEST_SCALE)
 }
+FINEST_SCALE = {"fine": 0}   # OpenCV's presets match patches at 1/2 (medium) or 1/4 of the image at best
 
 
 def _gray_u8(image: np.ndarray) -> np.ndarray:
@@ -46,4 +48,6 @@ class DISFlow(FlowEstimator):
     def _estimate(self, img1, img2, init_flow):
         flow = None if init_flow is None else init_flow.copy()
         dis = cv2.DISOpticalFlow_create(PRESETS[self.preset])
+        if self.preset in FINEST_SCALE:
+            dis.setFinestScale(FINEST_SCALE[self.preset])
         return dis.calc(_gray_u8(img1), _gray_u8(img2), flow).astype(np.float32)

@@ -26,6 +26,7 @@ class TrackerSettings:
     warmup_iterations: int
     dspo_rounds: int
     fixed_keyframes: int
+    depth_anchor: float
     robust: float
     alpha1: float
     alpha2: float

@@ -56,6 +56,8 @@ class Tracker:
     `intrinsics` (fx, fy, cx, cy) belong to the frames' images; `flow` is a flow estimator
     (`fgslam.flow.make_flow`); `prior` an optional mono-depth prior (`fgslam.priors.make_prior`):
     with it, keyframe depths start from it and DSPO's second stage fits its scale/shift.
+    Where the poses come from is in `_initial_pose`, `_place`, `_stages`, `_normalise_scale` and
+    `_frame_pose`: `PosedTracker` (fgslam/tracking/posed.py) overrides them to hold given poses.
     """
 
     def __init__(self, intrinsics, settings: TrackerSettings, flow, prior=None):
@@ -91,15 +93,14 @@ class Tracker:
         mono = self._mono(frame, image)
         disparity = np.ones(self._grid_shape(image)) if mono is None else 1.0 / mono
         kf = self.graph.add_keyframe(frame=frame.index, timestamp=float(frame.timestamp), image=image,
-                                     pose=np.eye(4), disparity=disparity / disparity.mean(), mono=mono)
+                                     pose=self._initial_pose(frame), disparity=disparity / disparity.mean(),
+                                     mono=mono)
         self.frames.append(_Frame(frame.index, float(frame.timestamp), kf.id, kf.id, None))
 
     def _new_keyframe(self, frame, image, m: FlowMeasurement) -> None:
         ref = self.graph.keyframes[-1]
-        placed = refine_pose(ref.pose, ref.disparity, m.targets, m.weight, self.graph.intrinsics, ref.pose)
-        pose = placed.pose if placed.converged else ref.pose
         kf = self.graph.add_keyframe(frame=frame.index, timestamp=float(frame.timestamp), image=image,
-                                     pose=pose, disparity=ref.disparity.copy(),  # its neighbour's depths: a close start
+                                     pose=self._place(frame, m), disparity=ref.disparity.copy(),  # its neighbour's depths: a close start
                                      mono=self._mono(frame, image))
         self.frames.append(_Frame(frame.index, float(frame.timestamp), kf.id, ref.id, None))
         self.graph.set_edge(Edge(ref.id, kf.id, m.targets, m.weight))
@@ -115,6 +116,16 @@ class Tracker:
                                             self.s.proximity_nms, self.s.max_proximity_edges)
         window = list(range(max(0, n - self.s.window), n))
         self._refine(pairs, window, set(window[:self.s.fixed_keyframes]), self.s.refine_rounds, self.s.iterations)
+
+    def _initial_pose(self, frame) -> np.ndarray:
+        """Keyframe 0 defines the world frame."""
+        return np.eye(4)
+
+    def _place(self, frame, m: FlowMeasurement) -> np.ndarray:
+        """A new keyframe's starting pose: motion-only refinement on its flow from the last keyframe."""
+        ref = self.graph.keyframes[-1]
+        placed = refine_pose(ref.pose, ref.disparity, m.targets, m.weight, self.graph.intrinsics, ref.pose)
+        return placed.pose if placed.converged else ref.pose
 
     def _initialise(self) -> None:
         """Warm-up: optimise every keyframe so far with keyframe 0 held, then fix the scale."""
@@ -145,7 +156,9 @@ class Tracker:
                 if stage in ("scales", "joint"):
                     self._init_scale_shift(window)
                     low_error = self._low_error(window)
-                report = self.window_optimizer.optimize(self.graph, window, fixed, stage, iterations, low_error)
+                anchor = self.s.depth_anchor if self.initialised else 0.0
+                report = self.window_optimizer.optimize(self.graph, window, fixed, stage, iterations, low_error,
+                                                        anchor)
                 if not report.accepted and report.reason != "no edges":
                     self.rejected += 1
 

@@ -4,7 +4,8 @@ One DenseFlowFactor per source keyframe in the window (variable projection: the 
 solves that keyframe's inverse depths, GTSAM sees poses and scale/shift only). Stages:
   "poses"  - stage 1 (DBA): poses + depths from flow alone;
   "scales" - stage 2: depths + mono scale/shift, every pose held;
-  "joint"  - poses + depths + scale/shift with the mono prior in one problem.
+  "joint"  - poses + depths + scale/shift with the mono prior in one problem;
+  "depths" - depths from flow alone, every pose held (poses given: `tracking.source` gt | file).
 An update that diverges (non-finite cost, cost explosion, too few pixels with information) is
 rejected: the graph keeps its previous state and the caller counts the event.
 """
@@ -19,7 +20,7 @@ from factors import DenseFlowFactor, FlowEdge, MonoPrior, RobustKernel
 from fgslam.geometry import matrix_to_pose3, pose3_to_matrix
 from fgslam.tracking.graph import KeyframeGraph
 
-STAGES = ("poses", "scales", "joint")
+STAGES = ("poses", "scales", "joint", "depths")
 
 
 def pose_key(i: int) -> int:
@@ -52,17 +53,23 @@ class WindowOptimizer:
         self.settings = settings
 
     def optimize(self, graph: KeyframeGraph, window: list[int], fixed: set[int], stage: str, iterations: int,
-                 low_error: dict[int, np.ndarray] | None = None) -> StageReport:
+                 low_error: dict[int, np.ndarray] | None = None, depth_anchor: float = 0.0) -> StageReport:
         """Run `iterations` of LM for one stage on keyframes `window` (ids), holding the poses of `fixed`
         and of everything outside.
 
         `low_error` maps a keyframe id to its multi-view consistent pixels (strong mono prior there).
+        `depth_anchor` > 0 holds the depths of held sources of edges into free poses with a prior of
+        that weight (0 during warm-up, when no depth is estimated yet).
         """
         if stage not in STAGES:
             raise ValueError(f"window stage must be one of {STAGES}, got {stage!r}")
+        if stage == "depths":
+            return self._solve_depths(graph, window)
         use_prior = stage in ("scales", "joint")
         free_poses = [] if stage == "scales" else [i for i in window if i not in fixed]
-        factors, values = self._build(graph, window, set(free_poses), use_prior, low_error or {})
+        anchored = self._anchored(graph, set(free_poses)) if free_poses and depth_anchor > 0 else set()
+        factors, values = self._build(graph, sorted(set(window) | anchored), set(free_poses), use_prior,
+                                      low_error or {}, anchored, depth_anchor)
         if not factors:
             return StageReport(False, "no edges", 0.0, 0.0)
         nonlinear = gtsam.NonlinearFactorGraph()
@@ -78,6 +85,8 @@ class WindowOptimizer:
             return StageReport(False, reason, cost_before, cost_after)
         for i, f in factors.items():
             kf = graph.keyframes[i]
+            if i in anchored:
+                continue                      # held: pose and depths stay as they were
             kf.disparity = np.asarray(f.disparity, dtype=np.float64).copy()
             if result.exists(pose_key(i)):
                 kf.pose = pose3_to_matrix(result.atPose3(pose_key(i)))
@@ -85,7 +94,42 @@ class WindowOptimizer:
                 kf.scale_shift = np.asarray(result.atVector(scale_key(i)), dtype=np.float64).copy()
         return StageReport(True, "", cost_before, cost_after)
 
-    def _build(self, graph, window, free_poses, use_prior, low_error):
+    def _solve_depths(self, graph: KeyframeGraph, window: list[int]) -> StageReport:
+        """Inverse depths of `window` for the poses as they are, without LM.
+
+        With every pose held, each pixel's depth is an independent 1-D problem that the factor's own
+        per-pixel solve finishes (and a factor with every pose fixed would have no GTSAM variable), so
+        the factors are built with the poses as values and asked for their depths directly. Keyframes
+        are independent here, so each one's solve is kept or rejected on its own: one badly observed
+        keyframe (a blurred frame) does not freeze the window's other depths. The report is rejected,
+        with the first reason, when any keyframe was; its costs are both the solved cost (no LM step).
+        """
+        involved = set(window) | {e.j for i in window for e in graph.out_edges(i)}
+        factors, values = self._build(graph, window, involved, False, {}, anchored=set(), depth_anchor=0.0)
+        if not factors:
+            return StageReport(False, "no edges", 0.0, 0.0)
+        cost, reasons = 0.0, []
+        for i, f in factors.items():
+            cost += f.cost(values)            # solves the keyframe's depths
+            reason = self._depth_problem(i, f)
+            if reason:
+                reasons.append(reason)
+            else:
+                graph.keyframes[i].disparity = np.asarray(f.disparity, dtype=np.float64).copy()
+        return StageReport(not reasons, reasons[0] if reasons else "", cost, cost)
+
+    @staticmethod
+    def _anchored(graph, free_poses) -> set[int]:
+        """Keyframes whose depths are held: held sources (in the window or older) of edges into free poses."""
+        return {i for (i, j) in graph.edges if j in free_poses and i not in free_poses}
+
+    @staticmethod
+    def _anchor_prior(kf, weight: float) -> MonoPrior:
+        """A constant prior at the keyframe's current inverse depth (MonoPrior with fixed theta=1, gamma=0)."""
+        everywhere = np.ones(kf.disparity.shape, dtype=bool)
+        return MonoPrior(None, 1.0 / kf.disparity, everywhere, alpha1=0.0, alpha2=weight)
+
+    def _build(self, graph, window, free_poses, use_prior, low_error, anchored, depth_anchor):
         s = self.settings
         values = gtsam.Values()
         for i in free_poses:
@@ -93,6 +137,8 @@ class WindowOptimizer:
         factors = {}
         for i in window:
             edges = graph.out_edges(i)
+            if i in anchored:   # a held source constrains only the free poses it points to
+                edges = [e for e in edges if e.j in free_poses]
             if not edges:
                 continue
             kf = graph.keyframes[i]
@@ -100,7 +146,9 @@ class WindowOptimizer:
             fixed_poses = {pose_key(k): matrix_to_pose3(graph.keyframes[k].pose)
                            for k in involved if k not in free_poses}
             prior = None
-            if use_prior and kf.mono is not None and kf.scale_shift is not None:
+            if i in anchored:
+                prior = self._anchor_prior(kf, depth_anchor)
+            elif use_prior and kf.mono is not None and kf.scale_shift is not None:
                 mask = low_error.get(i, np.zeros(kf.disparity.shape, dtype=bool))
                 prior = MonoPrior(scale_key(i), kf.mono, mask, alpha1=s.alpha1, alpha2=s.alpha2,
                                   theta_gamma=tuple(kf.scale_shift))
@@ -116,10 +164,21 @@ class WindowOptimizer:
             return "non-finite cost"
         if cost_after > self.settings.max_cost_ratio * max(cost_before, 1e-12):
             return f"cost exploded ({cost_before:.3g} -> {cost_after:.3g})"
+        return self._check_depths(factors)
+
+    def _check_depths(self, factors) -> str:
+        """Why the solved depths must be rejected ('' if they are sound)."""
         for i, f in factors.items():
-            disparity, information = np.asarray(f.disparity), np.asarray(f.information)
-            if not np.all(np.isfinite(disparity)):
-                return f"non-finite depths in keyframe {i}"
-            if (information > 0).mean() < self.settings.min_valid_fraction:
-                return f"too few valid pixels in keyframe {i}"
+            reason = self._depth_problem(i, f)
+            if reason:
+                return reason
+        return ""
+
+    def _depth_problem(self, i: int, f: DenseFlowFactor) -> str:
+        """Why keyframe i's solved depths are unsound ('' if they are sound)."""
+        disparity, information = np.asarray(f.disparity), np.asarray(f.information)
+        if not np.all(np.isfinite(disparity)):
+            return f"non-finite depths in keyframe {i}"
+        if (information > 0).mean() < self.settings.min_valid_fraction:
+            return f"too few valid pixels in keyframe {i}"
         return ""
