@@ -45,6 +45,7 @@ tracking:
   depth_anchor: 0.0    # prior weight holding the depths of held keyframes with edges into the window (0: off;
                        # fgslam/tracking/window.py). 1.0 helps the frontend alone (TUM fr1/rpy 2.72 -> 2.62 cm, rotation
                        # 2.47 -> 1.88 deg) but not the default pipeline, whose global BA re-solves every depth (2.88 vs 2.97 cm)
+  posed_depth_prior: 2.0   # source gt/file: weak prior at each keyframe's current depths (fgslam/tracking/posed.py)
   robust: 0.5          # Huber threshold of the weighted flow residual (grid px)
   alpha1: 0.01         # mono prior weight on high-error (multi-view inconsistent) pixels
   alpha2: 1.0          # mono prior weight on low-error pixels

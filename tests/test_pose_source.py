@@ -108,6 +108,31 @@ def test_depths_stage_solves_each_keyframe_exactly_and_rejects_only_the_unobserv
         np.testing.assert_allclose(graph.keyframes[k].disparity[observed], window.disparities[k][observed], rtol=1e-6)
 
 
+@pytest.mark.parametrize("weight", [0.0, 2.0])
+def test_posed_depth_prior_keeps_depths_that_the_parallax_cannot_measure(weight):
+    """Two keyframes 0.1% of the depth apart with 0.3 px of flow noise: the flow says almost nothing
+    about depth, so without a prior the solved depths follow the noise far off; the prior keeps them."""
+    from fgslam.tracking.geometry import predict_targets
+    rng = np.random.default_rng(0)
+    intrinsics, shape, truth = (40.0, 40.0, 15.5, 11.5), (24, 32), np.full((24, 32), 0.5)
+    poses = [np.eye(4), np.eye(4)]
+    poses[1][0, 3] = 0.002
+    graph = KeyframeGraph(intrinsics)
+    for k, pose in enumerate(poses):
+        graph.add_keyframe(frame=k, timestamp=float(k), image=np.zeros(shape + (3,), np.float32), pose=pose,
+                           disparity=truth.copy())
+    for i, j in ((0, 1), (1, 0)):
+        target, _ = predict_targets(poses[i], poses[j], truth, intrinsics)
+        graph.set_edge(Edge(i, j, target + 0.3 * rng.standard_normal(target.shape), np.ones(shape)))
+    settings = WindowSettings(alpha1=0.01, alpha2=1.0, robust=0.5, min_valid_fraction=0.2, max_cost_ratio=10.0)
+    WindowOptimizer(settings).optimize(graph, [0, 1], {0, 1}, "depths", iterations=1, depth_anchor=weight)
+    error = np.median(np.abs(graph.keyframes[0].disparity / truth - 1.0))
+    if weight:
+        assert error < 0.05
+    else:
+        assert error > 0.3
+
+
 # ------------------------------------------------------------------------------------------ errors
 
 def tracking_section(**changes) -> dict:

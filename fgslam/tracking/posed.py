@@ -40,6 +40,13 @@ class PosedTracker(Tracker):
             return ["depths"]
         return ["depths", "scales"] * self.s.dspo_rounds
 
+    def _depth_anchor(self) -> float:
+        """A weak prior at each keyframe's current depths (`tracking.posed_depth_prior`): with the poses
+        held, nothing else stops a pixel whose parallax is below the flow noise from running off to
+        infinite depth, and the next keyframe starts from its neighbour's depths (TUM fr1/rpy with GT
+        poses: whole keyframes collapsed to the minimum-disparity clip without it)."""
+        return self.s.posed_depth_prior
+
     def _normalise_scale(self) -> None:
         """Nothing to normalise: the given poses fix the scale (and rescaling them would break them)."""
 

@@ -27,6 +27,7 @@ class TrackerSettings:
     dspo_rounds: int
     fixed_keyframes: int
     depth_anchor: float
+    posed_depth_prior: float
     robust: float
     alpha1: float
     alpha2: float

@@ -156,11 +156,14 @@ class Tracker:
                 if stage in ("scales", "joint"):
                     self._init_scale_shift(window)
                     low_error = self._low_error(window)
-                anchor = self.s.depth_anchor if self.initialised else 0.0
                 report = self.window_optimizer.optimize(self.graph, window, fixed, stage, iterations, low_error,
-                                                        anchor)
+                                                        self._depth_anchor())
                 if not report.accepted and report.reason != "no edges":
                     self.rejected += 1
+
+    def _depth_anchor(self) -> float:
+        """Weight holding the held keyframes' depths (none during warm-up: no depth is estimated yet)."""
+        return self.s.depth_anchor if self.initialised else 0.0
 
     def _stages(self) -> list[str]:
         has_prior = self.prior is not None

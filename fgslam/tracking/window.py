@@ -64,7 +64,7 @@ class WindowOptimizer:
         if stage not in STAGES:
             raise ValueError(f"window stage must be one of {STAGES}, got {stage!r}")
         if stage == "depths":
-            return self._solve_depths(graph, window)
+            return self._solve_depths(graph, window, depth_anchor)
         use_prior = stage in ("scales", "joint")
         free_poses = [] if stage == "scales" else [i for i in window if i not in fixed]
         anchored = self._anchored(graph, set(free_poses)) if free_poses and depth_anchor > 0 else set()
@@ -94,7 +94,7 @@ class WindowOptimizer:
                 kf.scale_shift = np.asarray(result.atVector(scale_key(i)), dtype=np.float64).copy()
         return StageReport(True, "", cost_before, cost_after)
 
-    def _solve_depths(self, graph: KeyframeGraph, window: list[int]) -> StageReport:
+    def _solve_depths(self, graph: KeyframeGraph, window: list[int], depth_anchor: float = 0.0) -> StageReport:
         """Inverse depths of `window` for the poses as they are, without LM.
 
         With every pose held, each pixel's depth is an independent 1-D problem that the factor's own
@@ -103,9 +103,12 @@ class WindowOptimizer:
         are independent here, so each one's solve is kept or rejected on its own: one badly observed
         keyframe (a blurred frame) does not freeze the window's other depths. The report is rejected,
         with the first reason, when any keyframe was; its costs are both the solved cost (no LM step).
+        `depth_anchor` > 0 adds a prior of that weight at each keyframe's current depths, so pixels
+        with too little parallax keep them instead of running off to infinity.
         """
         involved = set(window) | {e.j for i in window for e in graph.out_edges(i)}
-        factors, values = self._build(graph, window, involved, False, {}, anchored=set(), depth_anchor=0.0)
+        anchored = set(window) if depth_anchor > 0 else set()
+        factors, values = self._build(graph, window, involved, False, {}, anchored, depth_anchor)
         if not factors:
             return StageReport(False, "no edges", 0.0, 0.0)
         cost, reasons = 0.0, []
