@@ -24,6 +24,7 @@ from threadpoolctl import threadpool_limits
 from tqdm import tqdm
 
 from fgslam.fusion import FusedDepth, proxy_depths
+from fgslam.geometry import rotation_angle_deg
 from fgslam.tracking.pose_source import given_poses
 from fgslam.tracking.posed import PosedTracker
 from fgslam.tracking.settings import TrackerSettings
@@ -258,8 +259,7 @@ class Session:
         bent = []
         for k in sorted(set(poses) | set(ratios)):
             old, new = previous[k], self.mapped[k]
-            cosine = (np.trace(new.pose[:3, :3] @ old.pose[:3, :3].T) - 1.0) / 2.0
-            angle = float(np.degrees(np.arccos(np.clip(cosine, -1.0, 1.0))))
+            angle = float(rotation_angle_deg(new.pose[:3, :3] @ old.pose[:3, :3].T))
             shift = float(np.linalg.norm(new.pose[:3, 3] - scale * old.pose[:3, 3])) * new.median_disparity
             depth = abs(ratios.get(k, 1.0) / scale - 1.0)
             if angle > b["refit_rotation_deg"] or max(shift, depth) > b["refit_shift"]:

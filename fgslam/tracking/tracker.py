@@ -56,8 +56,9 @@ class Tracker:
     `intrinsics` (fx, fy, cx, cy) belong to the frames' images; `flow` is a flow estimator
     (`fgslam.flow.make_flow`); `prior` an optional mono-depth prior (`fgslam.priors.make_prior`):
     with it, keyframe depths start from it and DSPO's second stage fits its scale/shift.
-    Where the poses come from is in `_initial_pose`, `_place`, `_stages`, `_normalise_scale` and
-    `_frame_pose`: `PosedTracker` (fgslam/tracking/posed.py) overrides them to hold given poses.
+    Where the poses come from is in `_initial_pose`, `_place`, `_stages`, `_normalise_scale`,
+    `_depth_anchor` and `_frame_pose`: `PosedTracker` (fgslam/tracking/posed.py) overrides them to hold
+    given poses.
     """
 
     def __init__(self, intrinsics, settings: TrackerSettings, flow, prior=None):
