@@ -19,7 +19,9 @@ the default, `trajectory`).
 Beside the four configured modes, the rows that separate what the weights and what the prior's
 alignment contribute: `confidence_linear` (the paper's weights, configured alignment) and, when
 the configured alignment is not `global`, `<mode>_global` for confidence, splatslam and mono with
-DSPO's global (theta, gamma) (`splatslam_global` is Splat-SLAM's rule with Splat-SLAM's prior).
+DSPO's global (theta, gamma) (`splatslam_global` is Splat-SLAM's rule with Splat-SLAM's prior), and
+`confidence_stable` (or `confidence_unstable` when it is on): `confidence` with the other setting of
+`fusion.mono_stability`, the prior's temporal-stability damping.
 """
 from __future__ import annotations
 
@@ -41,12 +43,15 @@ from fgslam.eval.trajectory import ate
 from fgslam.fusion import MODES, aligned_prior, fuse_counted, fusion_inputs
 from fgslam.priors import prior_from_config
 from fgslam.tracking import run_tracking
+from fgslam.tracking.rolling_shutter import rectified_dataset
 
 SPLITS = ("n0", "partial", "full")
 
 
 def variants(fusion_cfg: dict) -> dict[str, tuple[str, str, str]]:
-    """Rows to score: name -> (mode, weights, prior alignment); the configured four modes first."""
+    """Rows to score: name -> (mode, weights, prior alignment); the configured four modes first.
+    (`confidence_stable` / `confidence_unstable`, the other `fusion.mono_stability` setting, is added in
+    `evaluate`.)"""
     weights, align = fusion_cfg["weights"], fusion_cfg["prior_align"]
     rows = {mode: (mode, weights, align) for mode in MODES}
     if weights != "linear":
@@ -124,10 +129,16 @@ def evaluate(dataset, cfg: dict, result, prior, scale: float | None) -> tuple[di
             continue
         has_gt = np.isfinite(gt) & (gt > 0)
         inputs = fusion_inputs(result.graph, k, cfg["fusion"], cfg["tracking"]["stride"], dataset.camera,
-                               prior, dataset[kf.frame])
+                               prior, dataset[kf.frame], stability=True)
         monos = {align: aligned_prior(inputs, align) for align in {a for _, _, a in rows.values()}}
-        fused = {name: fuse_counted(mode, inputs.mv_depth, monos[align], inputs.count, inputs.n_key, weights=weights)
+        configured = inputs.stability if cfg["fusion"]["mono_stability"] else None
+        fused = {name: fuse_counted(mode, inputs.mv_depth, monos[align], inputs.count, inputs.n_key, weights=weights,
+                                    stability=configured)
                  for name, (mode, weights, align) in rows.items()}
+        other = "confidence_unstable" if cfg["fusion"]["mono_stability"] else "confidence_stable"
+        fused[other] = fuse_counted("confidence", inputs.mv_depth, monos[cfg["fusion"]["prior_align"]], inputs.count,
+                                    inputs.n_key, weights=cfg["fusion"]["weights"],
+                                    stability=None if cfg["fusion"]["mono_stability"] else inputs.stability)
         mv_mask = has_gt & (fused["mv"].depth > 0)
         if scale is None and not mv_mask.any():
             continue   # no multi-view pixel to take this keyframe's scale from
@@ -183,6 +194,7 @@ def main(argv=None) -> int:
     d = cfg["data"]
     dataset = open_dataset(args.data, kind=d["kind"], size=d["size"], frames=d["frames"],
                            intrinsics=d["intrinsics"], distortion=d["distortion"], depth_scale=d["depth_scale"])
+    dataset = rectified_dataset(dataset, cfg, progress=False)   # data.rolling_shutter > 0: a first tracking pass
     cache = Path(args.cache) if args.cache else None
     # Beside a tracking cache, the prior's per-frame outputs are cached too (<cache>.priors/mono_priors).
     prior = prior_from_config(cfg, None if cache is None else cache.with_suffix(".priors"))

@@ -109,6 +109,7 @@ def prepare_tracking(cfg: dict, scratch: Path, flow: str) -> Callable[[], Estima
     from fgslam.flow import make_flow_from_config
     from fgslam.pipeline import seed_everything
     from fgslam.tracking import run_tracking
+    from fgslam.tracking.rolling_shutter import rectified_dataset
 
     tracking = {**cfg["tracking"], "flow": flow}
     try:
@@ -118,7 +119,8 @@ def prepare_tracking(cfg: dict, scratch: Path, flow: str) -> Callable[[], Estima
 
     def run() -> Estimate:
         seed_everything(cfg["seed"])
-        result = run_tracking(open_from_config(cfg), tracking, progress=False, device=cfg["device"])
+        dataset = rectified_dataset(open_from_config(cfg), {**cfg, "tracking": tracking}, progress=False)
+        result = run_tracking(dataset, tracking, progress=False, device=cfg["device"])
         return Estimate(result.timestamps, result.poses, f"{len(result.keyframe_indices)} keyframes")
     return run
 

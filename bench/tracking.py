@@ -23,6 +23,7 @@ from fgslam.data import open_dataset
 from fgslam.data.trajectory import write_tum_trajectory
 from fgslam.eval.trajectory import ate
 from fgslam.tracking import run_tracking
+from fgslam.tracking.rolling_shutter import rectified_dataset
 
 
 def _frames(dataset, black: int | None):
@@ -47,6 +48,7 @@ def main() -> None:
     dataset = open_dataset(args.data, kind=None, size=d["size"], frames=d["frames"],
                            intrinsics=d["intrinsics"], distortion=d["distortion"])
     start = time.perf_counter()
+    dataset = rectified_dataset(dataset, cfg, progress=False)   # data.rolling_shutter > 0: a first pass
     result = run_tracking(dataset, cfg["tracking"], progress=False, frames=_frames(dataset, args.black))
     runtime = time.perf_counter() - start
     if args.save:

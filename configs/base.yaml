@@ -12,6 +12,9 @@ data:
   intrinsics: null     # [fx, fy, cx, cy] of the native image (folder datasets, or to override)
   distortion: null     # [k1, k2, p1, p2, k3]; null: per-sequence table or none
   depth_scale: null    # GT depth PNG scale; null: the dataset's default
+  rolling_shutter: 0.0 # readout time (s) from the first sensor row to the last; > 0 rectifies every frame to the
+                       # global-shutter image of its timestamp (that of the middle row), angular velocities from a
+                       # first tracking pass or the given poses (fgslam/tracking/rolling_shutter.py); 0: global shutter
 
 tracking:
   source: slam         # slam | gt (dataset GT poses) | file (trajectory_file): gt/file hold every pose at the
@@ -36,6 +39,7 @@ tracking:
   proximity_max_flow: 12.0  # proximity edge only if the predicted mean grid flow is below this (grid px)
   proximity_nms: 2     # a chosen proximity keyframe suppresses its neighbours within this many ids
   max_proximity_edges: 2    # proximity picks per new keyframe (each gives two directed edges)
+  parallax_edges: 0    # picks per new keyframe of the older keyframes with the most predicted parallax (graph.parallax_pairs)
   refine_rounds: 2     # geometry-initialised flow + optimisation rounds per new keyframe
   warmup_rounds: 3     # the same for the warm-up initialisation
   iterations: 6        # Levenberg-Marquardt iterations per window stage
@@ -84,6 +88,8 @@ fusion:
                        # | agreement (count and the pixel's disagreement with the prior; fgslam/fusion.py)
   prior_align: local   # prior for every mode: global (DSPO's theta, gamma) | local (+ smooth scale field fitted
                        # to multi-view depth with n >= 2, fgslam/fusion_align.py)
+  mono_stability: false  # confidence: scale the prior's weight by its temporal stability (the fraction of neighbours
+                         # whose aligned prior agrees at the pixel; fgslam/fusion.py prior_stability), then renormalise
   eta: 0.01
   neighbours: [-1, -2, -3, 3, 4, 5]
 

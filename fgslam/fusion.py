@@ -18,6 +18,11 @@ Weights of `confidence` (config `fusion.weights`): `linear` is the paper's w_mv 
 keyframe itself (`calibrated_weights`); `agreement` (the default) also uses the pixel's own
 disagreement with the aligned prior (`agreement_weights`): the linear rule gives the prior most of
 the weight at low counts even where the prior is the worse of the two (bench/fusion.py).
+
+Temporal stability (config `fusion.mono_stability`, off by default as in the paper): the prior's
+weight is multiplied by the fraction of neighbouring keyframes whose own aligned prior agrees with it
+at the pixel (`prior_stability`, the same count run on the priors), and the two weights renormalised;
+a prior that flickers between views then yields to the multi-view depth where a neighbour confirms it.
 """
 from __future__ import annotations
 
@@ -195,11 +200,13 @@ def agreement_weights(mv_depth: np.ndarray, mono_depth: np.ndarray, count: np.nd
 
 
 def blend(mode: str, mv_depth: np.ndarray, mono_depth: np.ndarray | None, count: np.ndarray,
-          n_key: int, weights: str = "linear") -> tuple[np.ndarray, np.ndarray]:
+          n_key: int, weights: str = "linear", stability: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:
     """Proxy depth and the multi-view weight used, for one fusion mode (0 marks invalid).
 
     `weights` (mode confidence only): `linear` (the paper), `calibrated` (`calibrated_weights`) or
-    `agreement` (`agreement_weights`)."""
+    `agreement` (`agreement_weights`); `stability` (mode confidence only, (H, W) in [0, 1] or None)
+    scales the prior's weight 1 - w_mv before both are renormalised, on pixels with n > 0 only: where no
+    neighbour confirms the multi-view depth, an unstable prior is still the better of the two."""
     if mode not in MODES:
         raise ValueError(f"fusion.mode must be one of {', '.join(MODES)}, got '{mode}'")
     if weights not in WEIGHTS:
@@ -223,6 +230,9 @@ def blend(mode: str, mv_depth: np.ndarray, mono_depth: np.ndarray | None, count:
         w = agreement_weights(mv_depth, mono_depth, count, n_key).astype(np.float32) * mv_ok
     else:
         w = (count / max(n_key, 1)).astype(np.float32) * mv_ok
+    if stability is not None and mode == "confidence":
+        w_mono = (1.0 - w) * np.where(count > 0, np.clip(stability, 0.0, 1.0), 1.0)
+        w = np.where(w + w_mono > 0, w / np.maximum(w + w_mono, 1e-12), 0.0).astype(np.float32)
     w = np.where(mono_ok, w, mv_ok.astype(np.float32) * (count > 0))
     depth = w * np.where(mv_ok, mv_depth, 0.0) + (1.0 - w) * np.where(mono_ok, mono_depth, 0.0)
     return depth.astype(np.float32), w
@@ -241,9 +251,10 @@ def count_agreement(mv_depth: np.ndarray, pose: np.ndarray, neighbour_depths: li
 
 
 def fuse_counted(mode: str, mv_depth: np.ndarray, mono_depth: np.ndarray | None, count: np.ndarray,
-                 n_key: int, cleanup: bool = True, weights: str = "linear") -> FusedDepth:
+                 n_key: int, cleanup: bool = True, weights: str = "linear",
+                 stability: np.ndarray | None = None) -> FusedDepth:
     """Proxy depth of one mode once the count is known (the ablation shares one count)."""
-    depth, w_mv = blend(mode, mv_depth, mono_depth, count, n_key, weights)
+    depth, w_mv = blend(mode, mv_depth, mono_depth, count, n_key, weights, stability)
     if cleanup:
         depth = clean_depth(depth)
     return FusedDepth(depth=depth, count=count, n_key=n_key, w_mv=w_mv, mv_depth=mv_depth, mono_depth=mono_depth)
@@ -270,6 +281,7 @@ class FusionInputs:
     n_key: int                       # neighbours actually tested
     prior_depth: np.ndarray | None   # the prior's raw relative depth, None without a prior
     scale_shift: np.ndarray | None   # DSPO's (theta, gamma) of the keyframe, None if not fitted
+    stability: np.ndarray | None = None  # `prior_stability`, when asked for and a prior exists
 
 
 def aligned_prior(inputs: FusionInputs, align: str) -> np.ndarray | None:
@@ -295,10 +307,46 @@ def aligned_prior(inputs: FusionInputs, align: str) -> np.ndarray | None:
     return mono
 
 
-def fusion_inputs(graph, k: int, fusion_cfg: dict, stride: int, camera, prior, frame) -> FusionInputs:
+def _grid_prior_depth(kf, stride: int, height: int, width: int) -> np.ndarray | None:
+    """Keyframe's grid prior aligned by DSPO's (theta, gamma), or fitted to its own depths when DSPO did
+    not fit them, upsampled like the multi-view depth; None without a prior."""
+    if kf.mono is None:
+        return None
+    if kf.scale_shift is not None and np.all(np.isfinite(kf.scale_shift)):
+        theta, gamma = (float(v) for v in kf.scale_shift)
+    else:
+        try:
+            theta, gamma = fit_scale_shift(kf.mono, 1.0 / kf.disparity, kf.disparity > 0)
+        except ValueError:
+            return None
+    disparity = theta / np.maximum(kf.mono, 1e-12) + gamma
+    return disparity_to_depth(upsample_disparity(disparity, stride, height, width))
+
+
+def prior_stability(graph, k: int, neighbours: list[int], stride: int, camera, eta: float) -> np.ndarray | None:
+    """(H, W) fraction of `neighbours` whose aligned prior agrees with keyframe k's own at each pixel.
+
+    The consistency count of `fgslam.consistency` run on the priors instead of the multi-view depths
+    (the tracker keeps every keyframe's prior on the grid, so no network runs again); None when k or
+    all of its neighbours lack a prior."""
+    h, w = camera.height, camera.width
+    own = _grid_prior_depth(graph.keyframes[k], stride, h, w)
+    others = [(i, _grid_prior_depth(graph.keyframes[i], stride, h, w)) for i in neighbours]
+    others = [(i, d) for i, d in others if d is not None]
+    if own is None or not others:
+        return None
+    count, n_key = count_agreement(own, graph.keyframes[k].pose, [d for _, d in others],
+                                   [graph.keyframes[i].pose for i, _ in others],
+                                   tuple(float(v) for v in camera.intrinsics), eta)
+    return (count / max(n_key, 1)).astype(np.float32)
+
+
+def fusion_inputs(graph, k: int, fusion_cfg: dict, stride: int, camera, prior, frame,
+                  stability: bool | None = None) -> FusionInputs:
     """Keyframe k of a tracking `graph`: its grid disparity and those of its `fusion.neighbours`
     upsampled to the `camera`'s resolution, one consistency count, and the prior (`prior(image,
-    frame)`, None for no prior)."""
+    frame)`, None for no prior); with `stability` (default `fusion.mono_stability`) the prior's
+    temporal stability too."""
     kfs = graph.keyframes
     h, w = camera.height, camera.width
     intrinsics = tuple(float(v) for v in camera.intrinsics)
@@ -308,7 +356,10 @@ def fusion_inputs(graph, k: int, fusion_cfg: dict, stride: int, camera, prior, f
     prior_depth = None if prior is None else np.asarray(prior(kf.image, frame).depth(), np.float64)
     count, n_key = count_agreement(mv, kf.pose, [depth(i) for i in neighbours], [kfs[i].pose for i in neighbours],
                                    intrinsics, fusion_cfg["eta"])
-    return FusionInputs(mv, count, n_key, prior_depth, kf.scale_shift)
+    wanted = fusion_cfg.get("mono_stability", False) if stability is None else stability
+    stable = prior_stability(graph, k, neighbours, stride, camera, fusion_cfg["eta"]) \
+        if wanted and prior is not None else None
+    return FusionInputs(mv, count, n_key, prior_depth, kf.scale_shift, stable)
 
 
 def proxy_depths(graph, k: int, fusion_cfg: dict, stride: int, camera, prior, frame,
@@ -320,5 +371,5 @@ def proxy_depths(graph, k: int, fusion_cfg: dict, stride: int, camera, prior, fr
     inputs = fusion_inputs(graph, k, fusion_cfg, stride, camera, prior, frame)
     mono = aligned_prior(inputs, fusion_cfg["prior_align"])
     return {mode: fuse_counted(mode, inputs.mv_depth, mono, inputs.count, inputs.n_key,
-                               weights=fusion_cfg["weights"])
+                               weights=fusion_cfg["weights"], stability=inputs.stability)
             for mode in (modes or (fusion_cfg["mode"],))}

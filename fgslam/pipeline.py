@@ -28,10 +28,15 @@ def seed_everything(seed: int) -> None:
     torch.manual_seed(seed)
 
 
-def open_configured_dataset(cfg: dict):
+def open_configured_dataset(cfg: dict, progress: bool = False):
+    """The `data:` section's dataset as the run sees it: rectified when `data.rolling_shutter` > 0 (the run
+    and its evaluation both open it here, so the map is scored against the images it was fitted to)."""
+    from fgslam.tracking.rolling_shutter import rectified_dataset
+
     d = cfg["data"]
-    return open_dataset(d["path"], kind=d["kind"], size=d["size"], frames=d["frames"],
-                        intrinsics=d["intrinsics"], distortion=d["distortion"], depth_scale=d["depth_scale"])
+    dataset = open_dataset(d["path"], kind=d["kind"], size=d["size"], frames=d["frames"],
+                           intrinsics=d["intrinsics"], distortion=d["distortion"], depth_scale=d["depth_scale"])
+    return rectified_dataset(dataset, cfg, progress)
 
 
 def default_run_dir(dataset_name: str) -> Path:
@@ -44,7 +49,7 @@ def run(cfg: dict, tracking_only: bool = False, progress: bool = True) -> Path:
     from fgslam.session import Session
 
     seed_everything(cfg["seed"])
-    dataset = open_configured_dataset(cfg)
+    dataset = open_configured_dataset(cfg, progress)
     if tracking_only:
         cfg["mapping"]["enabled"] = False
     run_dir = Path(cfg["out"]) if cfg["out"] else default_run_dir(dataset.name)

@@ -195,3 +195,52 @@ def test_aligned_prior_global_and_local():
     np.testing.assert_allclose(aligned_prior(off, "local"), truth, rtol=1e-5)
     with pytest.raises(ValueError, match="fusion.prior_align"):
         aligned_prior(inputs, "pixelwise")
+
+
+def test_stability_shifts_weight_from_an_unstable_prior_to_multiview_depth():
+    mv = np.array([[1.0, 1.0, 1.0, 0.0, 1.0]], np.float32)
+    mono = np.full((1, 5), 2.0, np.float32)
+    count = np.array([[2, 2, 0, 0, 4]])
+    stability = np.array([[1.0, 0.0, 0.0, 0.0, 0.5]], np.float32)
+    depth, w = blend("confidence", mv, mono, count, 4, stability=stability)
+    # stable prior: the paper's weights; unstable: all on mv where a neighbour confirms it; n = 0 or no
+    # mv depth: the prior stays
+    np.testing.assert_allclose(w, [[0.5, 1.0, 0.0, 0.0, 1.0]])
+    np.testing.assert_allclose(depth, [[1.5, 1.0, 2.0, 2.0, 1.0]])
+    # agreement weights can trust mv a little at n = 0; stability does not change that
+    _, w_n0 = blend("confidence", mv, mono, count, 4, weights="agreement", stability=np.zeros((1, 5)))
+    _, w_ref = blend("confidence", mv, mono, count, 4, weights="agreement")
+    np.testing.assert_allclose(w_n0[count == 0], w_ref[count == 0])
+    # w = 0.5 and stability 0.5: w / (w + (1 - w) * s) = 2/3
+    _, w = blend("confidence", mv[:, :1], mono[:, :1], count[:, :1], 4, stability=np.array([[0.5]]))
+    np.testing.assert_allclose(w, [[2.0 / 3.0]])
+    # the ablation modes ignore it
+    hard, _ = blend("splatslam", mv, mono, count, 4, stability=stability)
+    np.testing.assert_allclose(hard, blend("splatslam", mv, mono, count, 4)[0])
+
+
+def test_prior_stability_counts_neighbours_whose_prior_agrees():
+    """Three keyframes looking at a plane at depth 2 from slightly different places; keyframe 2's
+    prior is wrong on its left half, so keyframe 0 sees full agreement on the right half only."""
+    from fgslam.data.base import Camera
+    from fgslam.fusion import prior_stability
+    from fgslam.tracking.graph import KeyframeGraph
+    from fgslam.tracking.geometry import grid_intrinsics
+
+    camera = Camera(40.0, 40.0, 31.5, 23.5, 64, 48)
+    stride = 8
+    graph = KeyframeGraph(grid_intrinsics(camera.intrinsics, stride))
+    for k, x in enumerate((0.0, 0.01, -0.01)):
+        pose = np.eye(4)
+        pose[0, 3] = x
+        mono = np.full((6, 8), 2.0)          # relative depth: the prior of a fronto-parallel plane
+        if k == 2:
+            mono[:, :4] = 3.0
+        graph.add_keyframe(frame=k, timestamp=float(k), image=np.zeros((48, 64, 3), np.float32), pose=pose,
+                           disparity=np.full((6, 8), 0.5), mono=mono, scale_shift=np.array([1.0, 0.0]))
+    stability = prior_stability(graph, 0, [1, 2], stride, camera, eta=0.01)
+    assert stability.shape == (48, 64)
+    np.testing.assert_allclose(stability[:, 40:56], 1.0)     # both neighbours agree (right half)
+    np.testing.assert_allclose(stability[:, 4:24], 0.5)      # keyframe 2's wrong prior disagrees
+    graph.keyframes[0].mono = None
+    assert prior_stability(graph, 0, [1, 2], stride, camera, eta=0.01) is None

@@ -3,6 +3,7 @@ import importlib.util
 from pathlib import Path
 from types import SimpleNamespace
 
+import cv2
 import numpy as np
 import pytest
 
@@ -27,8 +28,10 @@ def _pose(x):
 def _scene(prior_depth):
     """A wall at tracker depth 2 (GT 2 * SCALE metres) seen by 5 keyframes moving sideways; the prior
     is used as it comes (DSPO scale/shift 1, 0)."""
+    grid_prior = cv2.resize(prior_depth.astype(np.float32), (W // STRIDE, H // STRIDE), interpolation=cv2.INTER_AREA)
     keyframes = [SimpleNamespace(frame=i, image=np.zeros((H, W, 3), np.float32), pose=_pose(0.02 * i),
-                                 disparity=np.full((H // STRIDE, W // STRIDE), 0.5), scale_shift=np.array([1.0, 0.0]))
+                                 disparity=np.full((H // STRIDE, W // STRIDE), 0.5), scale_shift=np.array([1.0, 0.0]),
+                                 mono=grid_prior.astype(np.float64))
                  for i in range(5)]
     frames = [SimpleNamespace(index=i, depth=np.full((H, W), 2.0 * SCALE, np.float32)) for i in range(5)]
     dataset = type("D", (), {"camera": CAMERA, "__getitem__": lambda self, i: frames[i]})()
@@ -52,6 +55,8 @@ def test_exact_geometry_scores_zero_and_a_wrong_prior_does_not():
     assert summary["confidence"]["l1_full_m"] == pytest.approx(0.0, abs=1e-5)
     assert summary["splatslam"]["l1_full_m"] == pytest.approx(0.0, abs=1e-5)
     assert summary["confidence"]["proxy_depth_l1_m"] < summary["confidence_linear"]["proxy_depth_l1_m"]
+    # the other fusion.mono_stability setting gets its own row; it too is exact where every view agrees
+    assert summary["confidence_stable"]["l1_full_m"] == pytest.approx(0.0, abs=1e-5)
 
 
 def test_local_alignment_rows_separate_weights_from_the_prior():
@@ -62,7 +67,7 @@ def test_local_alignment_rows_separate_weights_from_the_prior():
     acc, totals = bench.evaluate(dataset, cfg, result, prior, SCALE)
     _, summary = bench.table(acc, totals)
     assert set(summary) == {"confidence", "splatslam", "mv", "mono", "confidence_linear", "confidence_global",
-                            "splatslam_global", "mono_global", "confidence_linear_global"}
+                            "splatslam_global", "mono_global", "confidence_linear_global", "confidence_stable"}
     assert summary["mono"]["proxy_depth_l1_m"] < 0.05 * summary["mono_global"]["proxy_depth_l1_m"]
 
 

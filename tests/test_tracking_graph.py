@@ -130,6 +130,25 @@ def test_proximity_edges_find_the_revisit_with_nms_and_a_cap():
     assert 0 not in {i for i, _ in graph.proximity_pairs(new, 2, 6.0, 2, 2)}
 
 
+def test_parallax_edges_pick_the_longest_overlapping_baseline_not_the_largest_rotation():
+    """Older keyframes: small sideways steps, one pure rotation (large flow, no parallax) and one far
+    step beyond the flow limit. The picks are the farthest overlapping steps, NMS-separated."""
+    graph = KeyframeGraph(K_GRID)
+    poses = [_pose(t=(0.01 * k, 0.0, 0.0)) for k in range(8)]      # keyframes 0-7: 0..7 cm sideways
+    poses[3] = _pose(yaw=0.15)                                      # keyframe 3: rotated in place
+    poses[1] = _pose(t=(1.5, 0.0, 0.0))                             # keyframe 1: too far to overlap
+    poses.append(_pose(t=(0.0, 0.0, 0.0)))                          # new keyframe 8 at the origin
+    for k, pose in enumerate(poses):
+        graph.add_keyframe(frame=k, timestamp=float(k), image=np.zeros((240, 320, 3), np.float32), pose=pose,
+                           disparity=np.full((30, 40), 0.5))
+    assert graph.predicted_parallax(8, 3) < 1e-9 < graph.predicted_flow(8, 3)   # rotation: flow, no parallax
+    assert graph.predicted_parallax(8, 5) > graph.predicted_parallax(8, 4) > 0
+    pairs = graph.parallax_pairs(8, radius=2, max_flow=6.0, nms=1, max_edges=2)
+    picked = sorted({i for i, j in pairs if j == 8})
+    assert picked == [2, 5]          # 5 (5 cm) first, then the best beyond NMS of it: 2 (3 is a rotation)
+    assert set(pairs) == {(k, 8) for k in picked} | {(8, k) for k in picked}
+
+
 def test_motion_only_refinement_recovers_a_pose_from_exact_flow():
     rng = np.random.default_rng(1)
     disparity = 1.0 / rng.uniform(1.5, 3.0, size=(30, 40))

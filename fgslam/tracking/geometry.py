@@ -71,6 +71,14 @@ def predict_targets(pose_i: np.ndarray, pose_j: np.ndarray, disparity_i: np.ndar
     return np.where(valid[..., None], targets, pixels), valid
 
 
+def predict_rotation_targets(pose_i: np.ndarray, pose_j: np.ndarray, shape: tuple[int, int], intrinsics) -> np.ndarray:
+    """Where keyframe i's grid pixels would land in j under the rotation alone (points at infinity): (h,w,2)."""
+    rel = np.linalg.inv(pose_j) @ pose_i
+    rays = unproject_inverse_depth(pixel_grid(*shape), np.ones(shape), intrinsics)
+    targets, _ = project(rays @ rel[:3, :3].T, intrinsics)
+    return targets
+
+
 def mean_flow_magnitude(targets: np.ndarray, valid: np.ndarray | None = None) -> float:
     """Mean displacement (grid pixels) of targets from their source pixels; inf when nothing is valid."""
     magnitude = np.linalg.norm(targets - pixel_grid(*targets.shape[:2]), axis=-1)

@@ -10,7 +10,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from fgslam.tracking.geometry import mean_flow_magnitude, predict_targets
+from fgslam.tracking.geometry import mean_flow_magnitude, predict_rotation_targets, predict_targets
 
 
 @dataclass
@@ -65,16 +65,33 @@ class KeyframeGraph:
             pairs += [(k, new), (new, k)]
         return pairs
 
-    def predicted_flow(self, i: int, j: int) -> float:
-        """Mean grid flow that the current geometry predicts for edge (i, j); inf if i sees nothing of j."""
+    def _overlap(self, i: int, j: int) -> tuple[np.ndarray, np.ndarray] | None:
+        """Keyframe i's predicted grid targets in j and where they land inside j; None below half overlap."""
         a, b = self.keyframes[i], self.keyframes[j]
         targets, valid = predict_targets(a.pose, b.pose, a.disparity, self.intrinsics)
         h, w = a.disparity.shape
         inside = valid & (targets[..., 0] >= 0) & (targets[..., 0] <= w - 1) \
             & (targets[..., 1] >= 0) & (targets[..., 1] <= h - 1)
-        if inside.mean() < 0.5:
-            return float("inf")
-        return mean_flow_magnitude(targets, inside)
+        return None if inside.mean() < 0.5 else (targets, inside)
+
+    def predicted_flow(self, i: int, j: int) -> float:
+        """Mean grid flow that the current geometry predicts for edge (i, j); inf if i sees nothing of j."""
+        overlap = self._overlap(i, j)
+        return float("inf") if overlap is None else mean_flow_magnitude(*overlap)
+
+    def predicted_parallax(self, i: int, j: int) -> float:
+        """Mean grid displacement that edge (i, j)'s translation adds to its rotation; 0 without overlap.
+
+        This is the part of the flow that measures depth and scale: a pure rotation moves every pixel
+        the same whatever its depth.
+        """
+        overlap = self._overlap(i, j)
+        if overlap is None:
+            return 0.0
+        targets, inside = overlap
+        a, b = self.keyframes[i], self.keyframes[j]
+        rotated = predict_rotation_targets(a.pose, b.pose, a.disparity.shape, self.intrinsics)
+        return float(np.linalg.norm(targets - rotated, axis=-1)[inside].mean())
 
     def proximity_pairs(self, new: int, radius: int, max_flow: float, nms: int, max_edges: int) -> list[tuple[int, int]]:
         """Older keyframes beyond the temporal radius that `new` should see, closest predicted flow first.
@@ -87,8 +104,26 @@ class KeyframeGraph:
             flow = max(self.predicted_flow(new, k), self.predicted_flow(k, new))
             if flow < max_flow:
                 candidates.append((flow, k))
+        return self._pick(new, sorted(candidates), nms, max_edges)
+
+    def parallax_pairs(self, new: int, radius: int, max_flow: float, nms: int, max_edges: int) -> list[tuple[int, int]]:
+        """Older keyframes beyond the temporal radius with the most predicted parallax to `new`.
+
+        On handheld, rotation-heavy motion consecutive keyframes are millimetres apart, so temporal edges
+        pin the scale only weakly and it drifts; an edge to an older (held) keyframe that the camera has
+        since moved away from ties the new pose to geometry seen from a longer baseline. Candidates need
+        half overlap and a predicted flow below `max_flow` both ways; NMS as in `proximity_pairs`.
+        """
+        candidates = []
+        for k in range(0, new - radius):
+            if max(self.predicted_flow(new, k), self.predicted_flow(k, new)) < max_flow:
+                candidates.append((-min(self.predicted_parallax(new, k), self.predicted_parallax(k, new)), k))
+        return self._pick(new, sorted(candidates), nms, max_edges)
+
+    def _pick(self, new: int, ranked: list[tuple[float, int]], nms: int, max_edges: int) -> list[tuple[int, int]]:
+        """The first `max_edges` of `ranked` (score, k) that are new and at least `nms` ids from each other."""
         chosen: list[int] = []
-        for _, k in sorted(candidates):
+        for _, k in ranked:
             if len(chosen) >= max_edges:
                 break
             if all(abs(k - c) > nms for c in chosen) and (new, k) not in self.edges:

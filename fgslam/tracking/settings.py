@@ -20,6 +20,7 @@ class TrackerSettings:
     proximity_max_flow: float
     proximity_nms: int
     max_proximity_edges: int
+    parallax_edges: int
     refine_rounds: int
     warmup_rounds: int
     iterations: int

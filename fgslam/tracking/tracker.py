@@ -115,6 +115,10 @@ class Tracker:
         pairs = self.graph.temporal_pairs(kf.id, self.s.radius)
         pairs += self.graph.proximity_pairs(kf.id, self.s.radius, self.s.proximity_max_flow,
                                             self.s.proximity_nms, self.s.max_proximity_edges)
+        if self.s.parallax_edges:
+            pairs += [p for p in self.graph.parallax_pairs(kf.id, self.s.radius, self.s.proximity_max_flow,
+                                                           self.s.proximity_nms, self.s.parallax_edges)
+                      if p not in pairs]
         window = list(range(max(0, n - self.s.window), n))
         self._refine(pairs, window, set(window[:self.s.fixed_keyframes]), self.s.refine_rounds, self.s.iterations)
 

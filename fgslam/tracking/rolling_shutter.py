@@ -1,0 +1,169 @@
+"""Rolling-shutter rectification: each frame re-rendered as the global-shutter image of its timestamp.
+
+A rolling-shutter camera exposes row v at `t + readout * (r(v) - 1/2)`, r(v) the sensor row's centre as
+a fraction of the height, so under fast rotation the rows of one image see the scene from orientations up
+to `|omega| * readout` apart. Handheld 30 Hz video rotates at about 1 rad/s (TUM fr1/rpy: median 1.0,
+90th percentile 1.65 rad/s), a skew of several pixels that flow-based geometry reads as translation and
+depth, and that differs between two frames by the change of the angular velocity, so it grows with the
+time between them. Rectified, every pixel of a frame looks along the ray it would have at the timestamp
+(rotation only: the translation during one readout is sub-millimetre). Written here because OpenCV and
+the libraries we use have no rolling-shutter model.
+
+The angular velocities come from the given poses (`tracking.source` gt | file) or, for SLAM, from the
+rotation that best explains the DIS flow between consecutive frames (`flow_rotations`): handheld
+parallax between two frames 33 ms apart is a fraction of a pixel, so a pure-rotation fit is accurate,
+and it costs a few seconds per 200 frames instead of a second tracking pass.
+"""
+from __future__ import annotations
+
+import cv2
+import numpy as np
+from scipy.optimize import least_squares
+from scipy.spatial.transform import Rotation
+from tqdm import tqdm
+
+from fgslam.data.base import Camera, Frame
+
+
+def angular_velocities(timestamps: np.ndarray, poses: np.ndarray) -> np.ndarray:
+    """(N, 3) body-frame angular velocity (rad/s) of camera-to-world poses, by central differences
+    (one-sided at the ends). Needs at least two poses at distinct times."""
+    timestamps = np.asarray(timestamps, dtype=np.float64)
+    if len(timestamps) < 2 or poses.shape != (len(timestamps), 4, 4):
+        raise ValueError(f"angular_velocities: expected N >= 2 timestamps and (N, 4, 4) poses, "
+                         f"got {timestamps.shape} and {poses.shape}")
+    rotations = Rotation.from_matrix(poses[:, :3, :3])
+    before = np.maximum(np.arange(len(timestamps)) - 1, 0)
+    after = np.minimum(np.arange(len(timestamps)) + 1, len(timestamps) - 1)
+    dt = timestamps[after] - timestamps[before]
+    if np.any(dt <= 0):
+        raise ValueError("angular_velocities: timestamps must increase strictly")
+    return (rotations[before].inv() * rotations[after]).as_rotvec() / dt[:, None]
+
+
+def flow_rotation(flow: np.ndarray, confidence: np.ndarray, K: np.ndarray, step: int = 4, border: int = 16,
+                  min_confidence: float = 0.5) -> np.ndarray:
+    """Rotation matrix R_ba (rays of frame a into frame b) that best explains `flow` from a to b with every
+    point at infinity: a robust (Huber, 1 px) least-squares fit on a sparse grid of confident pixels."""
+    height, width = flow.shape[:2]
+    v, u = np.mgrid[border:height - border:step, border:width - border:step]
+    keep = confidence[v, u] >= min_confidence
+    if keep.sum() < 20:
+        return np.eye(3)
+    pixels = np.stack([u[keep], v[keep], np.ones(keep.sum())], axis=-1).astype(np.float64)
+    targets = pixels[:, :2] + flow[v[keep], u[keep]]
+    rays = pixels @ np.linalg.inv(K).T
+
+    def residuals(rotvec):
+        projected = (rays @ Rotation.from_rotvec(rotvec).as_matrix().T) @ K.T
+        return (projected[:, :2] / projected[:, 2:3] - targets).ravel()
+
+    return Rotation.from_rotvec(least_squares(residuals, np.zeros(3), loss="huber", f_scale=1.0).x).as_matrix()
+
+
+def flow_angular_velocities(dataset, progress: bool = True) -> np.ndarray:
+    """(N, 3) body angular velocities of `dataset`'s frames from DIS flow between consecutive frames.
+
+    Chaining the pairwise rotations gives camera-to-world orientations, which `angular_velocities`
+    differentiates (so frame i's rate averages its two neighbouring intervals)."""
+    from fgslam.flow.dis import DISFlow
+
+    flow = DISFlow("medium", fb_check=False)
+    K = dataset.camera.K
+    poses = np.tile(np.eye(4), (len(dataset), 1, 1))
+    previous = dataset[0].image
+    for i in tqdm(range(1, len(dataset)), desc="rolling shutter: rotation rates", unit="frame", disable=not progress):
+        image = dataset[i].image
+        result = flow(previous, image)
+        poses[i, :3, :3] = poses[i - 1, :3, :3] @ flow_rotation(result.flow, result.confidence, K).T
+        previous = image
+    return angular_velocities(np.asarray(dataset.timestamps, dtype=np.float64), poses)
+
+
+class RollingShutterRectifier:
+    """Remaps images of `camera` (the preprocessed one) taken with `readout` seconds from the first sensor
+    row to the last; `native` (the sensor's camera) maps image rows back to sensor rows, which is where
+    the exposure time is defined (resizing and centre cropping keep rows in order, undistortion almost)."""
+
+    def __init__(self, camera: Camera, native: Camera, readout: float):
+        if not np.isfinite(readout) or readout < 0:
+            raise ValueError(f"data.rolling_shutter: expected a readout time in seconds >= 0, got {readout!r}")
+        self.camera, self.readout = camera, float(readout)
+        self._K, self._K_inv = camera.K, np.linalg.inv(camera.K)
+        v, u = np.mgrid[0:camera.height, 0:camera.width].astype(np.float64)
+        self._pixels = np.stack([u, v, np.ones_like(u)], axis=-1)
+        self._rays = self._pixels @ self._K_inv.T
+        self._native_fy, self._native_cy, self._native_height = native.fy, native.cy, native.height
+
+    def row_time(self, v: np.ndarray) -> np.ndarray:
+        """Exposure time of image row(s) `v` relative to the timestamp (that of the middle sensor row)."""
+        sensor_row = self._native_cy + (v - self.camera.cy) * self._native_fy / self.camera.fy
+        return self.readout * ((sensor_row + 0.5) / self._native_height - 0.5)
+
+    def source_pixels(self, omega: np.ndarray) -> np.ndarray:
+        """(H, W, 2) where each rectified pixel's ray was recorded, for body angular velocity `omega`.
+
+        At time offset dt the camera is R(t) Exp(omega dt), so the ray b (camera frame at t) appears as
+        Exp(-omega dt) b; dt depends on the recorded row, found by fixed-point iteration from the
+        rectified one (the shift is a few pixels; three steps converge to well under 0.01 px).
+        """
+        omega = np.asarray(omega, dtype=np.float64).reshape(3)
+        rows = self._pixels[..., 1]
+        for _ in range(3):
+            rotations = Rotation.from_rotvec(-(self.row_time(rows)[..., None] * omega).reshape(-1, 3))
+            rays = rotations.apply(self._rays.reshape(-1, 3)).reshape(self._rays.shape)
+            pixels = rays @ self._K.T
+            source = pixels[..., :2] / pixels[..., 2:3]
+            rows = source[..., 1]
+        return source
+
+    def image(self, image: np.ndarray, omega: np.ndarray, interpolation: int = cv2.INTER_LINEAR) -> np.ndarray:
+        if self.readout == 0:
+            return image
+        source = self.source_pixels(omega).astype(np.float32)
+        return cv2.remap(image, source[..., 0], source[..., 1], interpolation, borderMode=cv2.BORDER_REPLICATE)
+
+
+class RectifiedDataset:
+    """`dataset` whose frames come rectified (images bilinearly, GT depth by nearest neighbour) with the
+    per-frame angular velocities `omegas` (N, 3); everything else is the wrapped dataset's."""
+
+    def __init__(self, dataset, omegas: np.ndarray, readout: float):
+        if np.shape(omegas) != (len(dataset), 3):
+            raise ValueError(f"RectifiedDataset: expected ({len(dataset)}, 3) angular velocities, got {np.shape(omegas)}")
+        self._dataset, self.omegas = dataset, np.asarray(omegas, dtype=np.float64)
+        self.rectifier = RollingShutterRectifier(dataset.camera, dataset.native_camera, readout)
+
+    def __getattr__(self, name):
+        return getattr(self._dataset, name)
+
+    def __len__(self) -> int:
+        return len(self._dataset)
+
+    def __getitem__(self, index: int) -> Frame:
+        frame = self._dataset[index]
+        omega = self.omegas[frame.index]
+        depth = None if frame.depth is None else self.rectifier.image(frame.depth, omega, cv2.INTER_NEAREST)
+        return Frame(frame.index, frame.timestamp, self.rectifier.image(frame.image, omega), depth, frame.pose)
+
+    def __iter__(self):
+        return (self[i] for i in range(len(self)))
+
+
+def rectified_dataset(dataset, cfg: dict, progress: bool = True):
+    """`dataset` rectified for `data.rolling_shutter` (seconds; 0 returns it unchanged).
+
+    The angular velocities come from the given poses when `tracking.source` is gt | file, otherwise
+    from the flow between consecutive frames (`flow_angular_velocities`)."""
+    readout = float(cfg["data"].get("rolling_shutter") or 0.0)
+    if readout == 0:
+        return dataset
+    RollingShutterRectifier(dataset.camera, dataset.native_camera, readout)   # validates the readout
+    from fgslam.tracking.pose_source import given_poses
+
+    poses = given_poses(cfg["tracking"], dataset)
+    if poses is None:
+        omegas = flow_angular_velocities(dataset, progress)
+    else:
+        omegas = angular_velocities(np.asarray(dataset.timestamps, dtype=np.float64), poses)
+    return RectifiedDataset(dataset, omegas, readout)
