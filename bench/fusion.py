@@ -66,14 +66,15 @@ def variants(fusion_cfg: dict) -> dict[str, tuple[str, str, str]]:
 def tracked(dataset, cfg: dict, prior, cache: Path | None):
     """The tracking result of `dataset`, read from / written to the pickle `cache` when given.
 
-    The cache stores the config it was made with; a different tracking or mono section is an error
+    The cache stores the config it was made with; a different data, tracking or mono section is an error
     rather than a silently stale result."""
-    key = {"data": dataset.name, "frames": len(dataset), "tracking": cfg["tracking"], "mono": cfg["mono"]}
+    key = {"data": dataset.name, "frames": len(dataset), "data_section": cfg["data"], "tracking": cfg["tracking"],
+           "mono": cfg["mono"]}
     if cache is not None and cache.is_file():
         with cache.open("rb") as f:
             stored = pickle.load(f)
         if stored["key"] != key:
-            raise ValueError(f"--cache {cache}: made with another dataset/tracking/mono config; delete it")
+            raise ValueError(f"--cache {cache}: made with another dataset/data/tracking/mono config; delete it")
         return stored["result"], stored["runtime_s"]
     start = time.perf_counter()
     result = run_tracking(dataset, cfg["tracking"], progress=False, device=cfg["device"], prior=prior)
@@ -194,7 +195,7 @@ def main(argv=None) -> int:
     d = cfg["data"]
     dataset = open_dataset(args.data, kind=d["kind"], size=d["size"], frames=d["frames"],
                            intrinsics=d["intrinsics"], distortion=d["distortion"], depth_scale=d["depth_scale"])
-    dataset = rectified_dataset(dataset, cfg, progress=False)   # data.rolling_shutter > 0: a first tracking pass
+    dataset = rectified_dataset(dataset, cfg, progress=False)   # data.rolling_shutter > 0: rates from consecutive-frame flow
     cache = Path(args.cache) if args.cache else None
     # Beside a tracking cache, the prior's per-frame outputs are cached too (<cache>.priors/mono_priors).
     prior = prior_from_config(cfg, None if cache is None else cache.with_suffix(".priors"))

@@ -48,7 +48,7 @@ def main() -> None:
     dataset = open_dataset(args.data, kind=None, size=d["size"], frames=d["frames"],
                            intrinsics=d["intrinsics"], distortion=d["distortion"])
     start = time.perf_counter()
-    dataset = rectified_dataset(dataset, cfg, progress=False)   # data.rolling_shutter > 0: a first pass
+    dataset = rectified_dataset(dataset, cfg, progress=False)   # data.rolling_shutter > 0: rates from consecutive-frame flow
     result = run_tracking(dataset, cfg["tracking"], progress=False, frames=_frames(dataset, args.black))
     runtime = time.perf_counter() - start
     if args.save:

@@ -13,8 +13,8 @@ data:
   distortion: null     # [k1, k2, p1, p2, k3]; null: per-sequence table or none
   depth_scale: null    # GT depth PNG scale; null: the dataset's default
   rolling_shutter: 0.0 # readout time (s) from the first sensor row to the last; > 0 rectifies every frame to the
-                       # global-shutter image of its timestamp (that of the middle row), angular velocities from a
-                       # first tracking pass or the given poses (fgslam/tracking/rolling_shutter.py); 0: global shutter
+                       # global-shutter image of its timestamp (that of the middle row), angular velocities from the
+                       # DIS flow between consecutive frames or the given poses (fgslam/tracking/rolling_shutter.py)
 
 tracking:
   source: slam         # slam | gt (dataset GT poses) | file (trajectory_file): gt/file hold every pose at the

@@ -316,7 +316,7 @@ def _grid_prior_depth(kf, stride: int, height: int, width: int) -> np.ndarray | 
         theta, gamma = (float(v) for v in kf.scale_shift)
     else:
         try:
-            theta, gamma = fit_scale_shift(kf.mono, 1.0 / kf.disparity, kf.disparity > 0)
+            theta, gamma = fit_scale_shift(kf.mono, disparity_to_depth(kf.disparity), kf.disparity > 0)
         except ValueError:
             return None
     disparity = theta / np.maximum(kf.mono, 1e-12) + gamma
@@ -356,7 +356,7 @@ def fusion_inputs(graph, k: int, fusion_cfg: dict, stride: int, camera, prior, f
     prior_depth = None if prior is None else np.asarray(prior(kf.image, frame).depth(), np.float64)
     count, n_key = count_agreement(mv, kf.pose, [depth(i) for i in neighbours], [kfs[i].pose for i in neighbours],
                                    intrinsics, fusion_cfg["eta"])
-    wanted = fusion_cfg.get("mono_stability", False) if stability is None else stability
+    wanted = fusion_cfg["mono_stability"] if stability is None else stability
     stable = prior_stability(graph, k, neighbours, stride, camera, fusion_cfg["eta"]) \
         if wanted and prior is not None else None
     return FusionInputs(mv, count, n_key, prior_depth, kf.scale_shift, stable)

@@ -55,8 +55,11 @@ def test_exact_geometry_scores_zero_and_a_wrong_prior_does_not():
     assert summary["confidence"]["l1_full_m"] == pytest.approx(0.0, abs=1e-5)
     assert summary["splatslam"]["l1_full_m"] == pytest.approx(0.0, abs=1e-5)
     assert summary["confidence"]["proxy_depth_l1_m"] < summary["confidence_linear"]["proxy_depth_l1_m"]
-    # the other fusion.mono_stability setting gets its own row; it too is exact where every view agrees
+    # the other fusion.mono_stability setting gets its own row; it too is exact where every view agrees,
+    # and where only some do it trusts this prior less: its ripple is fixed in the image, so the views'
+    # priors disagree
     assert summary["confidence_stable"]["l1_full_m"] == pytest.approx(0.0, abs=1e-5)
+    assert summary["confidence_stable"]["l1_partial_m"] < 0.8 * summary["confidence"]["l1_partial_m"]
 
 
 def test_local_alignment_rows_separate_weights_from_the_prior():

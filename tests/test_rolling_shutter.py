@@ -68,12 +68,12 @@ def test_wrong_sign_of_the_readout_makes_it_worse():
 
 
 def test_sensor_rows_come_from_the_native_camera():
-    """A 2x downscaled image: its row 29.75 is sensor row 59.5 of 0..119, the middle, exposed at the
-    timestamp; its row 0 is sensor row 0, exposed half a readout (less half a row) before."""
-    small = Camera(100.0, 100.0, 29.75, 29.75, 60, 60)
+    """A 2x downscaled image (as the preprocessing makes it): its middle is the sensor's middle, exposed at
+    the timestamp, and its first row covers sensor rows 0-1, exposed half a readout (less a row) before."""
+    small = CAMERA.scaled(0.5, 0.5)
     rectifier = RollingShutterRectifier(small, CAMERA, READOUT)
-    assert abs(rectifier.row_time(np.array(29.75))) < 1e-12
-    assert rectifier.row_time(np.array(0.0)) == pytest.approx(-READOUT * (0.5 - 0.5 / 120))
+    assert abs(rectifier.row_time(np.array((small.height - 1) / 2))) < 1e-12
+    assert rectifier.row_time(np.array(0.0)) == pytest.approx(-READOUT * (0.5 - 1.0 / CAMERA.height))
 
 
 class _Frames:
@@ -126,3 +126,28 @@ def test_rotation_rates_from_flow_match_the_true_rate():
     """The SLAM path: no poses, the rates come from DIS flow between consecutive frames."""
     omegas = flow_angular_velocities(_Frames(n=6, readout=0.0), progress=False)
     np.testing.assert_allclose(omegas, np.tile(OMEGA, (6, 1)), atol=0.01 * np.linalg.norm(OMEGA))
+
+
+def test_a_run_with_a_readout_rectifies_what_it_tracks_and_evaluates(tmp_path):
+    """`fgslam run` end to end with `data.rolling_shutter` set: the run and its evaluation both open the
+    rectified frames (their rates from flow, as in SLAM). The scene is global-shutter, so a short readout
+    only perturbs it: the trajectory stays close (3.8 cm without, 4.2 cm with, static camera 53 cm)."""
+    import json
+
+    from fgslam.config import CONFIG_DIR, load_config
+    from fgslam.pipeline import open_configured_dataset, run
+    from fgslam.synth import generate
+
+    scene = generate(tmp_path / "scene", frames=24, size=(128, 96), seed=1)
+    overrides = [f"data.path={scene}", f"out={tmp_path / 'run'}", "data.rolling_shutter=0.005", "tracking.warmup=4",
+                 "viz.rerun=off"]
+    cfg = load_config(CONFIG_DIR / "synthetic.yaml", overrides)
+    dataset = open_configured_dataset(cfg)
+    assert isinstance(dataset, RectifiedDataset) and np.abs(dataset.omegas).max() > 0.5
+    assert not np.array_equal(dataset[8].image, dataset._dataset[8].image)
+    run_dir = run(cfg, tracking_only=True, progress=False)
+    metrics = json.loads((run_dir / "metrics.json").read_text())
+    assert metrics["ate_rmse_m"] < 0.15 * metrics["ate_static_m"]
+    assert "rolling_shutter: 0.005" in (run_dir / "config.yaml").read_text()
+    with pytest.raises(ValueError, match="data.rolling_shutter"):
+        open_configured_dataset(load_config(CONFIG_DIR / "synthetic.yaml", overrides[:1] + ["data.rolling_shutter=-1"]))

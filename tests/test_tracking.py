@@ -130,6 +130,14 @@ def test_black_frame_is_skipped_counted_and_tracking_goes_on():
     assert stats["ate_rmse_m"] < 0.02, stats
 
 
+def test_parallax_edges_join_older_keyframes_and_keep_the_trajectory(clean_run):
+    frames, _ = clean_run
+    result = _track(frames, _settings(parallax_edges=1, max_proximity_edges=0))   # no proximity edges
+    long_edges = {(i, j) for (i, j) in result.graph.edges if abs(i - j) > 2}
+    assert long_edges and all((j, i) in long_edges for i, j in long_edges)   # beyond the radius, both ways
+    assert _ate(result, frames)["ate_rmse_m"] < 0.01
+
+
 class _AffinePrior:
     """A mono prior that is GT up to an affine map in inverse depth (what DSPO's scale/shift absorbs)."""
 

@@ -147,6 +147,10 @@ def test_parallax_edges_pick_the_longest_overlapping_baseline_not_the_largest_ro
     picked = sorted({i for i, j in pairs if j == 8})
     assert picked == [2, 5]          # 5 (5 cm) first, then the best beyond NMS of it: 2 (3 is a rotation)
     assert set(pairs) == {(k, 8) for k in picked} | {(8, k) for k in picked}
+    # keyframes picked already (as proximity edges) suppress their neighbours too (4); no parallax is never
+    # picked, even with free slots (0 sits where the new keyframe is, 3 only rotates)
+    again = graph.parallax_pairs(8, radius=2, max_flow=6.0, nms=1, max_edges=3, exclude=(5,))
+    assert sorted({i for i, j in again if j == 8}) == [2]
 
 
 def test_motion_only_refinement_recovers_a_pose_from_exact_flow():

@@ -106,26 +106,32 @@ class KeyframeGraph:
                 candidates.append((flow, k))
         return self._pick(new, sorted(candidates), nms, max_edges)
 
-    def parallax_pairs(self, new: int, radius: int, max_flow: float, nms: int, max_edges: int) -> list[tuple[int, int]]:
+    def parallax_pairs(self, new: int, radius: int, max_flow: float, nms: int, max_edges: int,
+                       exclude: tuple[int, ...] = ()) -> list[tuple[int, int]]:
         """Older keyframes beyond the temporal radius with the most predicted parallax to `new`.
 
         On handheld, rotation-heavy motion consecutive keyframes are millimetres apart, so temporal edges
         pin the scale only weakly and it drifts; an edge to an older (held) keyframe that the camera has
         since moved away from ties the new pose to geometry seen from a longer baseline. Candidates need
-        half overlap and a predicted flow below `max_flow` both ways; NMS as in `proximity_pairs`.
+        half overlap, a predicted flow below `max_flow` both ways and some parallax (a pure rotation has
+        none); NMS as in `proximity_pairs`, also against the keyframes in `exclude` (picked already).
         """
         candidates = []
         for k in range(0, new - radius):
             if max(self.predicted_flow(new, k), self.predicted_flow(k, new)) < max_flow:
-                candidates.append((-min(self.predicted_parallax(new, k), self.predicted_parallax(k, new)), k))
-        return self._pick(new, sorted(candidates), nms, max_edges)
+                parallax = min(self.predicted_parallax(new, k), self.predicted_parallax(k, new))
+                if parallax > 1e-6:
+                    candidates.append((-parallax, k))
+        return self._pick(new, sorted(candidates), nms, max_edges, exclude)
 
-    def _pick(self, new: int, ranked: list[tuple[float, int]], nms: int, max_edges: int) -> list[tuple[int, int]]:
-        """The first `max_edges` of `ranked` (score, k) that are new and at least `nms` ids from each other."""
+    def _pick(self, new: int, ranked: list[tuple[float, int]], nms: int, max_edges: int,
+              exclude: tuple[int, ...] = ()) -> list[tuple[int, int]]:
+        """The first `max_edges` of `ranked` (score, k) that are new and more than `nms` ids from each
+        other and from `exclude`."""
         chosen: list[int] = []
         for _, k in ranked:
             if len(chosen) >= max_edges:
                 break
-            if all(abs(k - c) > nms for c in chosen) and (new, k) not in self.edges:
+            if all(abs(k - c) > nms for c in [*chosen, *exclude]) and (new, k) not in self.edges:
                 chosen.append(k)
         return [pair for k in sorted(chosen) for pair in ((k, new), (new, k))]

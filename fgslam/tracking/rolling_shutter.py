@@ -10,7 +10,7 @@ time between them. Rectified, every pixel of a frame looks along the ray it woul
 the libraries we use have no rolling-shutter model.
 
 The angular velocities come from the given poses (`tracking.source` gt | file) or, for SLAM, from the
-rotation that best explains the DIS flow between consecutive frames (`flow_rotations`): handheld
+rotation that best explains the DIS flow between consecutive frames (`flow_angular_velocities`): handheld
 parallax between two frames 33 ms apart is a fraction of a pixel, so a pure-rotation fit is accurate,
 and it costs a few seconds per 200 frames instead of a second tracking pass.
 """
@@ -117,16 +117,23 @@ class RollingShutterRectifier:
             rows = source[..., 1]
         return source
 
-    def image(self, image: np.ndarray, omega: np.ndarray, interpolation: int = cv2.INTER_LINEAR) -> np.ndarray:
-        if self.readout == 0:
-            return image
+    def image(self, image: np.ndarray, omega: np.ndarray) -> np.ndarray:
+        """The rectified image (bilinear; rows whose rays were recorded outside the frame repeat the edge)."""
         source = self.source_pixels(omega).astype(np.float32)
-        return cv2.remap(image, source[..., 0], source[..., 1], interpolation, borderMode=cv2.BORDER_REPLICATE)
+        return cv2.remap(image, source[..., 0], source[..., 1], cv2.INTER_LINEAR, borderMode=cv2.BORDER_REPLICATE)
+
+    def depth(self, depth: np.ndarray, omega: np.ndarray) -> np.ndarray:
+        """The rectified depth map: nearest neighbour, 0 (invalid) where the ray was recorded outside the
+        frame. Values are moved, not re-projected: the rotation within a readout changes a point's depth by
+        under 1% at the image edge."""
+        source = self.source_pixels(omega).astype(np.float32)
+        return cv2.remap(depth, source[..., 0], source[..., 1], cv2.INTER_NEAREST, borderMode=cv2.BORDER_CONSTANT,
+                         borderValue=0)
 
 
 class RectifiedDataset:
-    """`dataset` whose frames come rectified (images bilinearly, GT depth by nearest neighbour) with the
-    per-frame angular velocities `omegas` (N, 3); everything else is the wrapped dataset's."""
+    """`dataset` whose frames come rectified (`RollingShutterRectifier.image` / `.depth`) with the per-frame
+    angular velocities `omegas` (N, 3); everything else is the wrapped dataset's."""
 
     def __init__(self, dataset, omegas: np.ndarray, readout: float):
         if np.shape(omegas) != (len(dataset), 3):
@@ -135,6 +142,8 @@ class RectifiedDataset:
         self.rectifier = RollingShutterRectifier(dataset.camera, dataset.native_camera, readout)
 
     def __getattr__(self, name):
+        if name.startswith("_"):    # private names (and copy/pickle probes before __init__) are not delegated
+            raise AttributeError(name)
         return getattr(self._dataset, name)
 
     def __len__(self) -> int:
@@ -143,7 +152,7 @@ class RectifiedDataset:
     def __getitem__(self, index: int) -> Frame:
         frame = self._dataset[index]
         omega = self.omegas[frame.index]
-        depth = None if frame.depth is None else self.rectifier.image(frame.depth, omega, cv2.INTER_NEAREST)
+        depth = None if frame.depth is None else self.rectifier.depth(frame.depth, omega)
         return Frame(frame.index, frame.timestamp, self.rectifier.image(frame.image, omega), depth, frame.pose)
 
     def __iter__(self):
@@ -154,8 +163,13 @@ def rectified_dataset(dataset, cfg: dict, progress: bool = True):
     """`dataset` rectified for `data.rolling_shutter` (seconds; 0 returns it unchanged).
 
     The angular velocities come from the given poses when `tracking.source` is gt | file, otherwise
-    from the flow between consecutive frames (`flow_angular_velocities`)."""
-    readout = float(cfg["data"].get("rolling_shutter") or 0.0)
+    from the flow between consecutive frames (`flow_angular_velocities`; deterministic, so a run's
+    evaluation re-derives the same ones). A config written before the key existed means a global shutter."""
+    value = cfg["data"].get("rolling_shutter") or 0.0
+    try:
+        readout = float(value)
+    except (TypeError, ValueError):
+        raise ValueError(f"data.rolling_shutter: expected a readout time in seconds, got {value!r}") from None
     if readout == 0:
         return dataset
     RollingShutterRectifier(dataset.camera, dataset.native_camera, readout)   # validates the readout

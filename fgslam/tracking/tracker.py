@@ -1,7 +1,7 @@
 """The streaming tracker: frames in, keyframe graph + a pose for every frame out.
 
 Per frame: flow from the last keyframe (motion filter). Per new keyframe: place it by motion-only
-refinement on that flow, add temporal and proximity edges, then `refine_rounds` times predict each
+refinement on that flow, add temporal, proximity and (optionally) parallax edges, then `refine_rounds` times predict each
 new edge's flow from the current geometry, let the flow method refine it (init_flow) and re-run the
 window optimisation (DESIGN: geometry-initialised flow stands in for DROID's learned update).
 
@@ -113,12 +113,12 @@ class Tracker:
             self._initialise()
             return
         pairs = self.graph.temporal_pairs(kf.id, self.s.radius)
-        pairs += self.graph.proximity_pairs(kf.id, self.s.radius, self.s.proximity_max_flow,
-                                            self.s.proximity_nms, self.s.max_proximity_edges)
+        proximity = self.graph.proximity_pairs(kf.id, self.s.radius, self.s.proximity_max_flow,
+                                               self.s.proximity_nms, self.s.max_proximity_edges)
+        pairs += proximity
         if self.s.parallax_edges:
-            pairs += [p for p in self.graph.parallax_pairs(kf.id, self.s.radius, self.s.proximity_max_flow,
-                                                           self.s.proximity_nms, self.s.parallax_edges)
-                      if p not in pairs]
+            pairs += self.graph.parallax_pairs(kf.id, self.s.radius, self.s.proximity_max_flow, self.s.proximity_nms,
+                                               self.s.parallax_edges, exclude=tuple(k for k, j in proximity if j == kf.id))
         window = list(range(max(0, n - self.s.window), n))
         self._refine(pairs, window, set(window[:self.s.fixed_keyframes]), self.s.refine_rounds, self.s.iterations)
 
