@@ -6,7 +6,7 @@ from scipy.spatial.transform import Rotation
 
 from fgslam.data.base import Camera, Frame
 from fgslam.tracking.rolling_shutter import (RectifiedDataset, RollingShutterRectifier, angular_velocities,
-                                             flow_angular_velocities, rectified_dataset)
+                                             estimate_readout, flow_angular_velocities, rectified_dataset)
 
 CAMERA = Camera(200.0, 200.0, 79.5, 59.5, 160, 120)
 OMEGA = np.array([0.4, -1.5, 0.3])          # rad/s, body frame: a fast handheld pan
@@ -151,3 +151,10 @@ def test_a_run_with_a_readout_rectifies_what_it_tracks_and_evaluates(tmp_path):
     assert "rolling_shutter: 0.005" in (run_dir / "config.yaml").read_text()
     with pytest.raises(ValueError, match="data.rolling_shutter"):
         open_configured_dataset(load_config(CONFIG_DIR / "synthetic.yaml", overrides[:1] + ["data.rolling_shutter=-1"]))
+
+
+def test_readout_is_recovered_from_the_video_alone():
+    frames = _Frames(n=6)                          # rendered with READOUT = 30 ms
+    best, table = estimate_readout(frames, (0.0, 0.015, 0.03, 0.045), progress=False)
+    assert best == pytest.approx(READOUT)
+    assert table[0.0] > table[0.015] > 1.1 * table[READOUT] and table[0.045] > 1.1 * table[READOUT]

@@ -23,6 +23,7 @@ from scipy.spatial.transform import Rotation
 from tqdm import tqdm
 
 from fgslam.data.base import Camera, Frame
+from fgslam.flow.dis import DISFlow
 
 
 def angular_velocities(timestamps: np.ndarray, poses: np.ndarray) -> np.ndarray:
@@ -42,14 +43,15 @@ def angular_velocities(timestamps: np.ndarray, poses: np.ndarray) -> np.ndarray:
 
 
 def flow_rotation(flow: np.ndarray, confidence: np.ndarray, K: np.ndarray, step: int = 4, border: int = 16,
-                  min_confidence: float = 0.5) -> np.ndarray:
+                  min_confidence: float = 0.5) -> tuple[np.ndarray, np.ndarray]:
     """Rotation matrix R_ba (rays of frame a into frame b) that best explains `flow` from a to b with every
-    point at infinity: a robust (Huber, 1 px) least-squares fit on a sparse grid of confident pixels."""
+    point at infinity, and the fit's residuals (px): a robust (Huber, 1 px) least-squares fit on a sparse
+    grid of confident pixels (identity and no residuals when fewer than 20 are confident)."""
     height, width = flow.shape[:2]
     v, u = np.mgrid[border:height - border:step, border:width - border:step]
     keep = confidence[v, u] >= min_confidence
     if keep.sum() < 20:
-        return np.eye(3)
+        return np.eye(3), np.zeros(0)
     pixels = np.stack([u[keep], v[keep], np.ones(keep.sum())], axis=-1).astype(np.float64)
     targets = pixels[:, :2] + flow[v[keep], u[keep]]
     rays = pixels @ np.linalg.inv(K).T
@@ -58,7 +60,30 @@ def flow_rotation(flow: np.ndarray, confidence: np.ndarray, K: np.ndarray, step:
         projected = (rays @ Rotation.from_rotvec(rotvec).as_matrix().T) @ K.T
         return (projected[:, :2] / projected[:, 2:3] - targets).ravel()
 
-    return Rotation.from_rotvec(least_squares(residuals, np.zeros(3), loss="huber", f_scale=1.0).x).as_matrix()
+    fit = least_squares(residuals, np.zeros(3), loss="huber", f_scale=1.0)
+    return Rotation.from_rotvec(fit.x).as_matrix(), np.linalg.norm(fit.fun.reshape(-1, 2), axis=1)
+
+
+def readout_residual(dataset, omegas: np.ndarray, readout: float, pair_step: int = 2) -> float:
+    """Mean residual (px) of pure-rotation fits to the flow between consecutive frames after rectifying
+    them for `readout`: the self-calibration objective of `estimate_readout` (no GT needed)."""
+    frames = RectifiedDataset(dataset, omegas, readout) if readout > 0 else dataset
+    flow, K, residuals = DISFlow("medium", fb_check=False), dataset.camera.K, []
+    for i in range(0, len(dataset) - 1, pair_step):
+        result = flow(frames[i].image, frames[i + 1].image)
+        residuals.append(flow_rotation(result.flow, result.confidence, K)[1])
+    return float(np.concatenate(residuals).mean())
+
+
+def estimate_readout(dataset, candidates=tuple(np.arange(0.0, 0.0501, 0.005)), progress: bool = True):
+    """The readout (s) among `candidates` whose rectification best turns consecutive frames into pure
+    rotations, and every candidate's residual: a GT-free calibration for handheld, rotation-dominated
+    video (its parallax between two consecutive frames is a fraction of a pixel, so what a rotation
+    cannot explain is mostly the rolling shutter and the flow's own noise)."""
+    omegas = flow_angular_velocities(dataset, progress)
+    table = {float(r): readout_residual(dataset, omegas, float(r))
+             for r in tqdm(candidates, desc="rolling shutter: readouts", disable=not progress)}
+    return min(table, key=table.get), table
 
 
 def flow_angular_velocities(dataset, progress: bool = True) -> np.ndarray:
@@ -66,8 +91,6 @@ def flow_angular_velocities(dataset, progress: bool = True) -> np.ndarray:
 
     Chaining the pairwise rotations gives camera-to-world orientations, which `angular_velocities`
     differentiates (so frame i's rate averages its two neighbouring intervals)."""
-    from fgslam.flow.dis import DISFlow
-
     flow = DISFlow("medium", fb_check=False)
     K = dataset.camera.K
     poses = np.tile(np.eye(4), (len(dataset), 1, 1))
@@ -75,7 +98,7 @@ def flow_angular_velocities(dataset, progress: bool = True) -> np.ndarray:
     for i in tqdm(range(1, len(dataset)), desc="rolling shutter: rotation rates", unit="frame", disable=not progress):
         image = dataset[i].image
         result = flow(previous, image)
-        poses[i, :3, :3] = poses[i - 1, :3, :3] @ flow_rotation(result.flow, result.confidence, K).T
+        poses[i, :3, :3] = poses[i - 1, :3, :3] @ flow_rotation(result.flow, result.confidence, K)[0].T
         previous = image
     return angular_velocities(np.asarray(dataset.timestamps, dtype=np.float64), poses)
 

@@ -1,0 +1,52 @@
+"""Rolling-shutter readout of a camera from its video alone: which `data.rolling_shutter` makes consecutive
+frames pure rotations (`fgslam.tracking.rolling_shutter.estimate_readout`; handheld, rotation-heavy video).
+
+    .venv/bin/python bench/rolling_shutter.py --data PATH [--config CFG] [--readouts 0,0.005,...] [--json] [k=v ...]
+
+Prints the mean residual (px) of the pure-rotation fits for every candidate readout (seconds) and the best
+one; with `--json` the last line is `{"best_s": .., "residual_px": {"0.0": .., ...}}`. Overrides are config
+keys as on the CLI (e.g. data.frames=0:200 data.size=[320,240]).
+"""
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+from pathlib import Path
+
+# bench/ leads sys.path when run as a script: put the repo first (bench/factors.py shadows `factors`)
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+from fgslam.config import load_config
+from fgslam.data import open_dataset
+from fgslam.tracking.rolling_shutter import estimate_readout
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--data", required=True)
+    parser.add_argument("--config", default=None)
+    parser.add_argument("--readouts", default="0,0.005,0.01,0.015,0.02,0.025,0.03,0.035,0.04,0.05",
+                        help="candidate readout times in seconds, comma-separated")
+    parser.add_argument("--json", action="store_true")
+    parser.add_argument("overrides", nargs="*")
+    args = parser.parse_args(argv)
+    try:
+        candidates = [float(v) for v in args.readouts.split(",")]
+    except ValueError:
+        parser.error(f"--readouts: expected comma-separated seconds, got {args.readouts!r}")
+    cfg = load_config(args.config, args.overrides)
+    d = cfg["data"]
+    dataset = open_dataset(args.data, kind=d["kind"], size=d["size"], frames=d["frames"],
+                           intrinsics=d["intrinsics"], distortion=d["distortion"], depth_scale=d["depth_scale"])
+    best, table = estimate_readout(dataset, candidates, progress=True)
+    print(f"{dataset.name}: {len(dataset)} frames at {dataset.camera.width}x{dataset.camera.height}")
+    print("readout (ms) | mean pure-rotation residual (px)")
+    for readout, residual in table.items():
+        print(f"{readout * 1000:12.1f} | {residual:.4f}{'  <- best' if readout == best else ''}")
+    if args.json:
+        print(json.dumps({"best_s": best, "residual_px": {str(k): v for k, v in table.items()}}))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
