@@ -1,10 +1,12 @@
-"""Side-by-side comparison on the same frames: fgslam tracking (each flow backend), the full pipeline
-(`--full`), COLMAP through pycolmap, and the static baseline (a camera that never moves).
+"""Side-by-side comparison on the same frames: fgslam's frontend (each flow backend), its SLAM trajectory
+(`fgslam run --tracking-only`: frontend, loop closure and global BA), the full pipeline (`--full`), COLMAP
+through pycolmap, and the static baseline (a camera that never moves).
 
     .venv/bin/python bench/peers.py --data PATH [--frames A:B] [--full] [--json] [--only M1,M2]
                                     [--config CFG] [k=v ...]
 
-Methods: `static`, `fgslam-dis`, `fgslam-spynet`, `fgslam-raft`, `fgslam-full` (with `--full`), `colmap`.
+Methods: `static`, `fgslam-dis`, `fgslam-spynet`, `fgslam-raft` (frontend only), `fgslam-slam` (the configured
+flow), `fgslam-full` (with `--full`), `colmap`.
 Overrides are config keys as on the CLI (e.g. data.size=null) and apply to every method.
 
 Every method runs in its own child process (this script with `--worker`), so its wall time and peak
@@ -41,7 +43,7 @@ if sys.path and Path(sys.path[0]).resolve() == Path(__file__).resolve().parent:
     sys.path.pop(0)
 
 FLOWS = ("dis", "spynet", "raft")
-METHODS = ("static", *(f"fgslam-{flow}" for flow in FLOWS), "fgslam-full", "colmap")
+METHODS = ("static", *(f"fgslam-{flow}" for flow in FLOWS), "fgslam-slam", "fgslam-full", "colmap")
 JSON_KEYS = ("method", "registered", "frames", "ate_rmse_m", "are_rmse_deg", "wall_s", "peak_mb")
 MIN_POSES_FOR_SIM3 = 3
 
@@ -126,8 +128,9 @@ def prepare_tracking(cfg: dict, scratch: Path, flow: str) -> Callable[[], Estima
     return run
 
 
-def prepare_full(cfg: dict, scratch: Path) -> Callable[[], Estimate]:
-    """`fgslam run` end to end (mapping, exports and evaluation included), rerun logging off."""
+def prepare_full(cfg: dict, scratch: Path, tracking_only: bool = False) -> Callable[[], Estimate]:
+    """`fgslam run` end to end (mapping, exports and evaluation included; with `tracking_only`, as
+    `--tracking-only`: no mapping), rerun logging off."""
     from fgslam.config import merge
     from fgslam.data import read_tum_trajectory
     from fgslam.pipeline import run as run_pipeline
@@ -135,9 +138,10 @@ def prepare_full(cfg: dict, scratch: Path) -> Callable[[], Estimate]:
     run_cfg = merge(cfg, {"out": str(scratch / "run"), "viz": {"rerun": "off"}}, "bench/peers.py")
 
     def run() -> Estimate:
-        run_dir = run_pipeline(run_cfg, progress=False)
+        run_dir = run_pipeline(run_cfg, tracking_only=tracking_only, progress=False)
         stamps, poses = read_tum_trajectory(run_dir / "trajectory.txt")
-        return Estimate(stamps, poses, f"flow {cfg['tracking']['flow']}, mapping {cfg['mapping']['backend']}")
+        mapping = "no mapping" if tracking_only else f"mapping {cfg['mapping']['backend']}"
+        return Estimate(stamps, poses, f"flow {cfg['tracking']['flow']}, {mapping}")
     return run
 
 
@@ -219,6 +223,7 @@ def cam_from_world_to_T_wc(cam_from_world: np.ndarray) -> np.ndarray:
 PREPARE: dict[str, Callable[..., Callable[[], Estimate]]] = {
     "static": prepare_static,
     **{f"fgslam-{flow}": partial(prepare_tracking, flow=flow) for flow in FLOWS},
+    "fgslam-slam": partial(prepare_full, tracking_only=True),
     "fgslam-full": prepare_full,
     "colmap": prepare_colmap,
 }
