@@ -1,9 +1,12 @@
 """Proxy-depth fusion ablation: L1 of the four fusion modes against GT depth, split by the count n.
 
-    .venv/bin/python bench/fusion.py --data PATH --config CONFIG [--cache FILE] [--scale keyframe] [--json] [k=v ...]
+    .venv/bin/python bench/fusion.py --data PATH --config CONFIG [--cache FILE] [--slam] [--scale keyframe]
+                                     [--json] [k=v ...]
 
-Tracking runs once (or is read back from `--cache`, a pickle written on the first run, so fusion can
-be iterated on without re-tracking); then, per keyframe, the proxy depth of every mode is computed
+Tracking runs once, or is read back from `--cache` (a pickle written on the first run, so fusion can be
+iterated on without re-tracking). It is the frontend alone, or with `--slam` what `fgslam run
+--tracking-only` does, loop closure and global BA included: the geometry the pipeline's fusion has at the
+end of a run. Then, per keyframe, the proxy depth of every mode is computed
 from the final graph exactly as the pipeline's fusion does (`fgslam.fusion.fusion_inputs`, then the
 configured `fusion.prior_align` and `fusion.weights`), scaled by the global Sim(3) scale of the
 keyframe trajectory against GT, and compared with GT depth.
@@ -29,6 +32,7 @@ import argparse
 import json
 import pickle
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -63,21 +67,39 @@ def variants(fusion_cfg: dict) -> dict[str, tuple[str, str, str]]:
     return rows
 
 
-def tracked(dataset, cfg: dict, prior, cache: Path | None):
-    """The tracking result of `dataset`, read from / written to the pickle `cache` when given.
+def slam_result(dataset, cfg: dict):
+    """The tracker's graph after `fgslam run --tracking-only` (frontend, loop closure, final global BA): what
+    the pipeline's fusion sees at the end of a run. Its outputs go to a temporary folder."""
+    from fgslam.config import merge
+    from fgslam.session import Session
 
-    The cache stores the config it was made with; a different data, tracking or mono section is an error
-    rather than a silently stale result."""
+    run_cfg = merge(cfg, {"mapping": {"enabled": False}, "viz": {"rerun": "off"}}, "bench/fusion.py --slam")
+    with tempfile.TemporaryDirectory() as run_dir:
+        session = Session(run_cfg, dataset, run_dir, progress=False)
+        session.process_frames()
+        session.finish()
+        return session.tracker.result()
+
+
+def tracked(dataset, cfg: dict, prior, cache: Path | None, slam: bool = False):
+    """The tracking result of `dataset` (frontend only, or with `slam` the backend too), read from / written
+    to the pickle `cache` when given.
+
+    The cache stores the config it was made with; a different data, tracking, mono or (with `slam`) backend
+    section is an error rather than a silently stale result."""
     key = {"data": dataset.name, "frames": len(dataset), "data_section": cfg["data"], "tracking": cfg["tracking"],
-           "mono": cfg["mono"]}
+           "mono": cfg["mono"], "backend": cfg["backend"] if slam else None}
     if cache is not None and cache.is_file():
         with cache.open("rb") as f:
             stored = pickle.load(f)
         if stored["key"] != key:
-            raise ValueError(f"--cache {cache}: made with another dataset/data/tracking/mono config; delete it")
+            raise ValueError(f"--cache {cache}: made with another dataset/data/tracking/mono/backend config; delete it")
         return stored["result"], stored["runtime_s"]
     start = time.perf_counter()
-    result = run_tracking(dataset, cfg["tracking"], progress=False, device=cfg["device"], prior=prior)
+    if slam:
+        result = slam_result(dataset, cfg)
+    else:
+        result = run_tracking(dataset, cfg["tracking"], progress=False, device=cfg["device"], prior=prior)
     runtime = time.perf_counter() - start
     if cache is not None:
         tmp = cache.with_suffix(".tmp")
@@ -185,6 +207,8 @@ def main(argv=None) -> int:
     ap.add_argument("--data", required=True, help="dataset folder with GT depth and poses")
     ap.add_argument("--config", default=None, help="dataset config (configs/*.yaml)")
     ap.add_argument("--cache", default=None, help="pickle of the tracking result (written if absent)")
+    ap.add_argument("--slam", action="store_true",
+                    help="track as `fgslam run --tracking-only` does (with loop closure and global BA)")
     ap.add_argument("--scale", choices=("trajectory", "keyframe"), default="trajectory",
                     help="to metres by the trajectory's Sim(3) scale (default) or per keyframe (diagnostic)")
     ap.add_argument("--json", action="store_true", help="print a JSON summary as the last line")
@@ -199,11 +223,12 @@ def main(argv=None) -> int:
     cache = Path(args.cache) if args.cache else None
     # Beside a tracking cache, the prior's per-frame outputs are cached too (<cache>.priors/mono_priors).
     prior = prior_from_config(cfg, None if cache is None else cache.with_suffix(".priors"))
-    result, runtime = tracked(dataset, cfg, prior, cache)
+    result, runtime = tracked(dataset, cfg, prior, cache, slam=args.slam)
     scale = trajectory_scale(dataset, result)
     acc, totals = evaluate(dataset, cfg, result, prior, scale if args.scale == "trajectory" else None)
     lines, summary = table(acc, totals)
-    print(f"{dataset.name}: {len(result.graph.keyframes)} keyframes, tracking {runtime:.0f} s, "
+    print(f"{dataset.name}: {len(result.graph.keyframes)} keyframes, tracking {runtime:.0f} s "
+          f"({'frontend + backend' if args.slam else 'frontend'}), "
           f"Sim(3) scale {scale:.4f}, prior {cfg['mono']['kind']}, neighbours {cfg['fusion']['neighbours']}, "
           f"weights {cfg['fusion']['weights']}, prior alignment {cfg['fusion']['prior_align']}, "
           f"L1 after the {args.scale} scale")
