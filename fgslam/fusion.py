@@ -294,31 +294,33 @@ def aligned_prior(inputs: FusionInputs, align: str) -> np.ndarray | None:
         raise ValueError(f"fusion.prior_align must be one of {', '.join(ALIGNMENTS)}, got '{align}'")
     if inputs.prior_depth is None:
         return None
-    if inputs.scale_shift is not None and np.all(np.isfinite(inputs.scale_shift)):
-        theta, gamma = (float(v) for v in inputs.scale_shift)
-    else:
-        try:
-            theta, gamma = fit_scale_shift(inputs.prior_depth, inputs.mv_depth, inputs.mv_depth > 0)
-        except ValueError:
-            return None
-    mono = scale_mono(inputs.prior_depth, theta, gamma)
+    fit = _prior_scale_shift(inputs.scale_shift, inputs.prior_depth, inputs.mv_depth)
+    if fit is None:
+        return None
+    mono = scale_mono(inputs.prior_depth, *fit)
     if align == "local":
         mono = locally_aligned(mono, inputs.mv_depth, inputs.count >= SPLATSLAM_MIN_COUNT)
     return mono
 
 
-def _grid_prior_depth(kf, stride: int, height: int, width: int) -> np.ndarray | None:
-    """Keyframe's grid prior aligned by DSPO's (theta, gamma), or fitted to its own depths when DSPO did
-    not fit them, upsampled like the multi-view depth; None without a prior."""
-    if kf.mono is None:
+def _prior_scale_shift(scale_shift, prior_depth: np.ndarray, mv_depth: np.ndarray) -> tuple[float, float] | None:
+    """DSPO's (theta, gamma) when the tracker fitted them, else a least-squares fit of the prior to the
+    multi-view depth; None when neither exists."""
+    if scale_shift is not None and np.all(np.isfinite(scale_shift)):
+        return float(scale_shift[0]), float(scale_shift[1])
+    try:
+        return fit_scale_shift(prior_depth, mv_depth, mv_depth > 0)
+    except ValueError:
         return None
-    if kf.scale_shift is not None and np.all(np.isfinite(kf.scale_shift)):
-        theta, gamma = (float(v) for v in kf.scale_shift)
-    else:
-        try:
-            theta, gamma = fit_scale_shift(kf.mono, disparity_to_depth(kf.disparity), kf.disparity > 0)
-        except ValueError:
-            return None
+
+
+def _grid_prior_depth(kf, stride: int, height: int, width: int) -> np.ndarray | None:
+    """Keyframe's grid prior aligned as `aligned_prior` does globally, upsampled like the multi-view depth;
+    None without a prior or a fit."""
+    fit = None if kf.mono is None else _prior_scale_shift(kf.scale_shift, kf.mono, disparity_to_depth(kf.disparity))
+    if fit is None:
+        return None
+    theta, gamma = fit
     disparity = theta / np.maximum(kf.mono, 1e-12) + gamma
     return disparity_to_depth(upsample_disparity(disparity, stride, height, width))
 
