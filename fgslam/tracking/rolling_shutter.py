@@ -117,6 +117,7 @@ class RollingShutterRectifier:
         self._pixels = np.stack([u, v, np.ones_like(u)], axis=-1)
         self._rays = self._pixels @ self._K_inv.T
         self._native_fy, self._native_cy, self._native_height = native.fy, native.cy, native.height
+        self._last: tuple[np.ndarray, np.ndarray] | None = None
 
     def row_time(self, v: np.ndarray) -> np.ndarray:
         """Exposure time of image row(s) `v` relative to the timestamp (that of the middle sensor row)."""
@@ -131,6 +132,8 @@ class RollingShutterRectifier:
         rectified one (the shift is a few pixels; three steps converge to well under 0.01 px).
         """
         omega = np.asarray(omega, dtype=np.float64).reshape(3)
+        if self._last is not None and np.array_equal(self._last[0], omega):
+            return self._last[1]            # a frame's image and depth share one map (~20 ms at 320x240)
         rows = self._pixels[..., 1]
         for _ in range(3):
             rotations = Rotation.from_rotvec(-(self.row_time(rows)[..., None] * omega).reshape(-1, 3))
@@ -138,6 +141,7 @@ class RollingShutterRectifier:
             pixels = rays @ self._K.T
             source = pixels[..., :2] / pixels[..., 2:3]
             rows = source[..., 1]
+        self._last = (omega, source)
         return source
 
     def image(self, image: np.ndarray, omega: np.ndarray) -> np.ndarray:
