@@ -2,11 +2,12 @@
 data:
   kind: tum
   size: [320, 240]
-  # The Kinect's colour camera has a rolling shutter. 27 ms from the first row to the last fits fr1/rpy
-  # frames 0-199 best against GT depth and poses (flow error median 1.18 -> 0.96 px), and GT-free
-  # (bench/rolling_shutter.py) 20-27 ms is the flat minimum. Measured on fr1 only. fr1/rpy through
-  # `fgslam run --tracking-only`: ATE 2.88 -> 1.61-1.83 cm, rotation 1.90 -> 1.31-1.47 deg (session 3).
-  rolling_shutter: 0.027
+  # The Kinect's colour camera has a rolling shutter: 20 ms from the first row to the last is what fr1/rpy's
+  # own video says, without GT (bench/rolling_shutter.py: mean pure-rotation residual 0.634 px at 0, 0.577 at
+  # 20 ms, 0.582 at 27 ms). Measured on fr1 only. fr1/rpy 200 frames through `fgslam run --tracking-only`
+  # (session 3), frames k:200 for k = 0, 1, 2: ATE 1.89 / 1.93 / 1.68 cm, rotation 1.63 / 1.63 / 1.60 deg;
+  # without it 2.88 cm, 1.90 deg. A fit against GT depth and poses prefers 25-27 ms (27 ms: 1.61-1.83 cm).
+  rolling_shutter: 0.02
 tracking:
   # 30 Hz handheld sequences: fewer, further-apart keyframes give each edge more parallax, which is what
   # limits translation accuracy here (fr1/rpy 200 frames, session 1: ATE 2.84 cm at 2.0 vs 3.57 cm at the
