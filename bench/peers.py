@@ -17,10 +17,10 @@ scores every method the same way on the frames it posed: ATE RMSE after Sim(3) a
 and the ATE of a motionless camera over those same frames (`ate_static_m`, the floor to clear there).
 
 COLMAP sees the images fgslam sees: the dataset's preprocessed frames (undistorted, resized and
-cropped to `data.size`), but never rolling-shutter rectified (`data.rolling_shutter` applies to the fgslam
-rows only, whose timed run includes the rate pass), written as PNG to a temporary folder, one PINHOLE camera whose intrinsics are the
-dataset's and stay fixed (SIFT features, sequential matching, incremental mapping). Its largest model is
-scored; frames it did not register count as missing.
+cropped to `data.size`), but never rolling-shutter rectified (`data.rolling_shutter` applies to the
+fgslam rows only, whose timed run includes the rate pass), written as PNG to a temporary folder, one
+PINHOLE camera whose intrinsics are the dataset's and stay fixed (SIFT features, sequential matching,
+incremental mapping). Its largest model is scored; frames it did not register count as missing.
 """
 from __future__ import annotations
 

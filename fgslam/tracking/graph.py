@@ -85,13 +85,17 @@ class KeyframeGraph:
         This is the part of the flow that measures depth and scale: a pure rotation moves every pixel
         the same whatever its depth.
         """
+        return self._flow_and_parallax(i, j)[1]
+
+    def _flow_and_parallax(self, i: int, j: int) -> tuple[float, float]:
+        """(`predicted_flow`, `predicted_parallax`) of edge (i, j) from one prediction."""
         overlap = self._overlap(i, j)
         if overlap is None:
-            return 0.0
+            return float("inf"), 0.0
         targets, inside = overlap
         a, b = self.keyframes[i], self.keyframes[j]
         rotated = predict_rotation_targets(a.pose, b.pose, a.disparity.shape, self.intrinsics)
-        return float(np.linalg.norm(targets - rotated, axis=-1)[inside].mean())
+        return mean_flow_magnitude(targets, inside), float(np.linalg.norm(targets - rotated, axis=-1)[inside].mean())
 
     def proximity_pairs(self, new: int, radius: int, max_flow: float, nms: int, max_edges: int) -> list[tuple[int, int]]:
         """Older keyframes beyond the temporal radius that `new` should see, closest predicted flow first.
@@ -118,10 +122,10 @@ class KeyframeGraph:
         """
         candidates = []
         for k in range(0, new - radius):
-            if max(self.predicted_flow(new, k), self.predicted_flow(k, new)) < max_flow:
-                parallax = min(self.predicted_parallax(new, k), self.predicted_parallax(k, new))
-                if parallax > 1e-6:
-                    candidates.append((-parallax, k))
+            (flow_to, parallax_to), (flow_from, parallax_from) = self._flow_and_parallax(new, k), self._flow_and_parallax(k, new)
+            parallax = min(parallax_to, parallax_from)
+            if max(flow_to, flow_from) < max_flow and parallax > 1e-6:
+                candidates.append((-parallax, k))
         return self._pick(new, sorted(candidates), nms, max_edges, exclude)
 
     def _pick(self, new: int, ranked: list[tuple[float, int]], nms: int, max_edges: int,
