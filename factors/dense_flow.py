@@ -17,6 +17,7 @@ import numpy as np
 from threadpoolctl import ThreadpoolController
 
 from .prior import MonoPrior
+from .kernels import ROBUST_CODES, linear_blocks, solve_depths
 from .reprojection import MIN_DISPARITY_RATIO, FlowBundle, FlowEdge
 from .robust import RobustKernel
 
@@ -24,6 +25,7 @@ from .robust import RobustKernel
 # The factor's BLAS products are small (at most ~32 x 6000): extra BLAS threads only contend for the
 # cores (measured 5-8x slower per call on the shared 2-core machine), so calls run single-threaded.
 _BLAS = ThreadpoolController()
+_NO_PRIOR = np.zeros(0)
 
 
 @dataclass
@@ -34,7 +36,7 @@ class _Solution:
     disparity: np.ndarray      # (P,)
     information: np.ndarray    # (P,) H_dd
     cost: float
-    rays_j: np.ndarray         # (E, 3, P) rotated rays
+    rot: np.ndarray            # (E, 3, 3) R_ji
     t: np.ndarray              # (E, 3)
     adjoint: np.ndarray        # (E, 6, 6) Ad(T_ji)
     prior_disparity: np.ndarray | None
@@ -96,6 +98,9 @@ class DenseFlowFactor:
         median_disparity = float(np.median(disparity))
         self._min_disparity = MIN_DISPARITY_RATIO * median_disparity
         self._flow = FlowBundle(edges, intrinsics, self.shape, near_ratio / median_disparity)
+        self._intrinsics = np.array([self._flow.fx, self._flow.fy, self._flow.cx, self._flow.cy])
+        self._robust = ((ROBUST_CODES[None], 1.0) if robust is None
+                        else (ROBUST_CODES[robust.kind], float(robust.threshold)))
         if prior is not None:
             self._alpha = prior.alpha().ravel()
             self._inverse_mono = prior.inverse_mono().ravel()
@@ -206,62 +211,29 @@ class DenseFlowFactor:
             self._last = self._solve(fingerprint, poses, scale)
         return self._last
 
-    def _robust_weights(self, r: np.ndarray) -> np.ndarray | None:
-        if self.robust is None:
-            return None
-        return self.robust.weight(np.hypot(r[:, 0], r[:, 1]))
-
     def _solve(self, fingerprint: bytes, poses: np.ndarray, scale: np.ndarray) -> _Solution:
-        """Per-pixel 1-D Gauss-Newton on the inverse depths, all pixels at once."""
+        """Per-pixel 1-D Gauss-Newton on the inverse depths (kernels.solve_depths)."""
         rot, t, adjoint = _relative_poses(poses)
-        rays_j = self._flow.rotate_rays(rot)
-        prior_d = None
+        prior_d, alpha2 = _NO_PRIOR, _NO_PRIOR
         if self.prior is not None:
             prior_d = scale[0] * self._inverse_mono + scale[1]
             alpha2 = self._alpha ** 2
-        d = self._anchor.copy()
-        for iteration in range(self._iterations):
-            r, jd = self._flow.terms(rays_j, t, d, pose_jacobians=False)
-            hdd_e = jd[:, 0] * jd[:, 0] + jd[:, 1] * jd[:, 1]
-            gd_e = jd[:, 0] * r[:, 0] + jd[:, 1] * r[:, 1]
-            weights = self._robust_weights(r)
-            if weights is not None:     # IRLS: monotone for Huber and Cauchy, linear convergence
-                hdd_e *= weights
-                gd_e *= weights
-            hdd, gd = hdd_e.sum(axis=0), gd_e.sum(axis=0)
-            if prior_d is not None:
-                hdd = hdd + alpha2
-                gd = gd + alpha2 * (d - prior_d)
-            step = np.divide(-gd, hdd, out=np.zeros_like(gd), where=hdd > 0)
-            new_d = np.clip(d + step, np.maximum(0.5 * d, self._min_disparity), 2.0 * d)
-            if iteration == self._iterations - 1 or np.all(np.abs(new_d - d) <= self._tolerance * d):
-                break
-            d = new_d
-        cost = self._flow_cost(r)
-        if prior_d is not None:
-            cost += 0.5 * float(np.sum(alpha2 * (d - prior_d) ** 2))
-        return _Solution(fingerprint, d, hdd, cost, rays_j, t, adjoint, prior_d)
+        d, information, cost = solve_depths(
+            rot, self._flow.rays, t, self._anchor, *self._kernel_flow(), prior_d, alpha2, self._min_disparity,
+            self._iterations, self._tolerance)
+        return _Solution(fingerprint, d, information, cost, rot, t, adjoint,
+                         None if self.prior is None else prior_d)
 
-    def _flow_cost(self, r: np.ndarray) -> float:
-        if self.robust is None:
-            return 0.5 * float(np.sum(r * r))
-        return float(np.sum(self.robust.loss(np.hypot(r[:, 0], r[:, 1]))))
+    def _kernel_flow(self):
+        """The observation arguments the kernels share."""
+        f = self._flow
+        return (f.target, f.weight, f.observed, self._intrinsics, f.near_depth) + self._robust
 
     def _linearise(self, s: _Solution):
         """Reduced Gauss-Newton system at the solved depths, returned as pseudo residual and Jacobian."""
         d = s.disparity
-        r, jd, jj = self._flow.terms(s.rays_j, s.t, d, pose_jacobians=True)
-        weights = self._robust_weights(r)
-        if weights is not None:
-            root = np.sqrt(weights)[:, None]
-            r, jd, jj = r * root, jd * root, jj * root[:, None]
-        num_edges, num_pixels = r.shape[0], r.shape[2]
-        jr = jj.reshape(num_edges, 6, 2 * num_pixels)
-        h_jj = jr @ jr.transpose(0, 2, 1)
-        g_j = (jr @ r.reshape(num_edges, 2 * num_pixels, 1))[..., 0]
-        b_j = jj[:, :, 0] * jd[:, None, 0] + jj[:, :, 1] * jd[:, None, 1]
-        hdd = np.sum(jd[:, 0] * jd[:, 0] + jd[:, 1] * jd[:, 1], axis=0)
-        gd = np.sum(jd[:, 0] * r[:, 0] + jd[:, 1] * r[:, 1], axis=0)
+        h_jj, g_j, b_j, hdd, gd = linear_blocks(s.rot, self._flow.rays, s.t, d, *self._kernel_flow())
+        num_edges, num_pixels = b_j.shape[0], b_j.shape[2]
 
         n = 6 * (num_edges + 1) + (2 if self._scale_key is not None else 0)
         h = np.zeros((n, n))

@@ -75,6 +75,9 @@ class FlowBundle:
     lies more than `near_depth` in front of camera j; invalid pixels have zero residual and Jacobian.
     Validity deliberately does not depend on where the point currently projects: a depth solve could
     otherwise "explain" an observation by pushing its prediction out of the image.
+
+    `terms` is the readable, vectorised definition; DenseFlowFactor runs the fused kernels of
+    kernels.py, which tests/test_factors.py checks against it.
     """
 
     def __init__(self, edges: list[FlowEdge], intrinsics, shape: tuple[int, int], near_depth: float):

@@ -44,13 +44,13 @@ def load_map(run_dir: Path, mapping_cfg: dict):
 
 
 class Evaluation:
-    def __init__(self, run_dir: Path, progress: bool):
+    def __init__(self, run_dir: Path, progress: bool, dataset=None):
         from fgslam.pipeline import open_configured_dataset
 
         self.run_dir, self.progress = run_dir, progress
         self.cfg = yaml.safe_load((run_dir / "config.yaml").read_text())
         self.info = json.loads((run_dir / "run_info.json").read_text())
-        self.dataset = open_configured_dataset(self.cfg)
+        self.dataset = open_configured_dataset(self.cfg) if dataset is None else dataset
         self.metrics: dict = {key: None for key in METRIC_KEYS}
         self.reasons: dict[str, str] = {}
         self.kf_frames = self.info["keyframe_frames"]
@@ -205,15 +205,19 @@ def _masked_l1(est: np.ndarray, gt: np.ndarray, scale: float) -> float:
     return depth_metrics.depth_l1(np.where(mask, est, 0), np.where(mask, gt, 0), scale)
 
 
-def evaluate_run_dir(run_dir: Path, progress: bool = True) -> dict:
-    """Recompute and write `metrics.json` and `report.md` of `run_dir`; returns the metrics."""
+def evaluate_run_dir(run_dir: Path, progress: bool = True, dataset=None) -> dict:
+    """Recompute and write `metrics.json` and `report.md` of `run_dir`; returns the metrics.
+
+    `dataset`: the run's own dataset as `open_configured_dataset` gave it, when the caller still holds
+    it (the run itself: re-opening would redo the rolling-shutter rate pass); else it is opened from
+    the run's config.yaml."""
     from fgslam.report import write_report
 
     run_dir = Path(run_dir)
     for name in ("config.yaml", "run_info.json", "trajectory.txt"):
         if not (run_dir / name).exists():
             raise FileNotFoundError(f"{run_dir / name}: missing, not a complete fgslam run directory")
-    evaluation = Evaluation(run_dir, progress)
+    evaluation = Evaluation(run_dir, progress, dataset)
     metrics = evaluation.run()
     write_json(run_dir / "metrics.json", metrics)
     write_report(run_dir, metrics, evaluation)

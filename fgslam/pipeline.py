@@ -66,7 +66,7 @@ def run(cfg: dict, tracking_only: bool = False, progress: bool = True) -> Path:
         interrupted = True
         print(f"\ninterrupted: writing the partial run (frames so far) to {run_dir}")
     session.finish(interrupted=interrupted)
-    metrics = evaluate_run_dir(run_dir, progress=progress)
+    metrics = evaluate_run_dir(run_dir, progress=progress, dataset=dataset)
     print(summary_line(run_dir, metrics, interrupted))
     if interrupted:
         raise SystemExit(130)

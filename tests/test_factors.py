@@ -6,6 +6,7 @@ import pytest
 from factors import (DenseFlowFactor, FlowEdge, MonoPrior, RobustKernel, build_reference_graph,
                      init_scale_shift)
 from factors.dense_flow import _relative_poses
+from factors.kernels import ROBUST_CODES, linear_blocks, solve_depths
 from factors.reprojection import FlowBundle
 from factors.synthetic import make_window, perturb_pose
 
@@ -81,6 +82,49 @@ def test_flow_residual_jacobians_match_finite_differences(window):
     numeric_i = tangent_fd(lambda v: evaluate(v)[0][0], values, i, 6)                 # (E, 2, P, 6)
     analytic_i = -np.einsum("ekcp,ekl->ecpl", jj, adjoint)
     assert relative_error(analytic_i, numeric_i) < 1e-6
+
+
+@pytest.mark.parametrize("robust", [None, RobustKernel("huber", 0.5), RobustKernel("cauchy", 0.5)])
+def test_kernels_match_the_vectorised_terms(window, robust):
+    """The numba kernels (the factor's hot path) against FlowBundle.terms + RobustKernel, invalid pixels included."""
+    i, values = 1, noisy_values(window, seed=4)
+    edges = list(window.edges[i])
+    weight = edges[0].weight.copy()
+    weight[::3] = 0.0                                    # unobserved rows
+    edges[0] = FlowEdge(edges[0].j_key, edges[0].target, weight)
+    bundle = FlowBundle(edges, window.intrinsics, SHAPE, near_depth=0.03)
+    poses = np.stack([values.atPose3(k).matrix() for k in [i] + [e.j_key for e in edges]])
+    rot, t, _ = _relative_poses(poses)
+    q = bundle.rotate_rays(rot)
+    d = window.disparities[i].ravel() * np.random.default_rng(0).uniform(0.9, 1.1, SHAPE[0] * SHAPE[1])
+    code, threshold = (ROBUST_CODES[None], 1.0) if robust is None else (ROBUST_CODES[robust.kind], robust.threshold)
+    shared = (bundle.target, bundle.weight, bundle.observed, np.array(window.intrinsics, dtype=float),
+              bundle.near_depth, code, threshold)
+
+    r, jd, jj = bundle.terms(q, t, d, pose_jacobians=True)
+    norm = np.hypot(r[:, 0], r[:, 1])
+    w = np.ones_like(norm) if robust is None else robust.weight(norm)
+    h_jj, g_j, b_j, hdd, gd = linear_blocks(rot, bundle.rays, t, d, *shared)
+    jr = (jj * np.sqrt(w)[:, None, None]).reshape(len(edges), 6, -1)
+    assert np.allclose(h_jj, jr @ jr.transpose(0, 2, 1), rtol=1e-10, atol=1e-12)
+    assert np.allclose(g_j, np.einsum("ekcp,ecp->ek", jj, w[:, None] * r), rtol=1e-10, atol=1e-12)
+    assert np.allclose(b_j, np.einsum("ekcp,ecp->ekp", jj, w[:, None] * jd), rtol=1e-10, atol=1e-12)
+    assert np.allclose(hdd, np.sum(w[:, None] * jd * jd, axis=(0, 1)), rtol=1e-10, atol=1e-12)
+    assert np.allclose(gd, np.sum(w[:, None] * jd * r, axis=(0, 1)), rtol=1e-10, atol=1e-12)
+    assert np.count_nonzero(hdd) > 0.5 * hdd.size
+
+    # the solve stops at a stationary point of each pixel's cost, and reports that cost
+    solved, information, cost = solve_depths(rot, bundle.rays, t, d, *shared, np.zeros(0), np.zeros(0), 1e-4, 200, 1e-12)
+    r, jd = bundle.terms(q, t, solved, pose_jacobians=False)
+    norm = np.hypot(r[:, 0], r[:, 1])
+    w = np.ones_like(norm) if robust is None else robust.weight(norm)
+    gradient = np.sum(w[:, None] * jd * r, axis=(0, 1))
+    interior = solved > 1e-4 * (1 + 1e-9)             # at the lower bound the fit wants a point beyond infinity
+    assert interior.mean() > 0.9
+    assert np.abs(gradient[interior]).max() < 1e-6 * np.abs(np.sum(w[:, None] * jd * jd, axis=(0, 1))).max()
+    loss = 0.5 * np.sum(r * r) if robust is None else np.sum(robust.loss(norm))
+    assert cost == pytest.approx(loss, rel=1e-12)
+    assert np.allclose(information, np.sum(w[:, None] * jd * jd, axis=(0, 1)), rtol=1e-10)
 
 
 @pytest.mark.parametrize("robust", [None, RobustKernel("huber", 0.5), RobustKernel("cauchy", 0.5)])

@@ -204,7 +204,7 @@ class Backend:
         if not self._isam.started:
             normalise_scale(self.graph)
             self._gauge = choose_gauge(self.graph)
-        problem = build_problem(self.graph, self._gauge, self.s.robust)
+        problem = build_problem(self.graph, self._gauge, self.s.robust, reuse=self._isam.active())
         cost_before = problem.graph().error(problem.values)
         try:
             result = self._isam.update(problem, self.s.isam_iterations)

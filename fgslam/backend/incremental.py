@@ -27,6 +27,10 @@ class IncrementalSolver:
         self.factors: dict = {}                          # source keyframe -> active DenseFlowFactor
         self.started = False
 
+    def active(self) -> dict[int, tuple[bytes, object]]:
+        """Source keyframe -> (signature, factor) of the factors the solver holds (`build_problem(reuse=)`)."""
+        return {kf: (slot[1], self.factors[kf]) for kf, slot in self._slots.items()}
+
     def update(self, problem: GlobalProblem, extra_iterations: int) -> gtsam.Values:
         """Bring the solver's factors in line with `problem` and return the new estimate.
         The first call after a reset adds everything (with the problem's gauge) as one batch."""

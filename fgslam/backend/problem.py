@@ -98,8 +98,14 @@ def edge_signature(edges: list[Edge]) -> bytes:
     return digest.digest()
 
 
-def build_problem(graph: KeyframeGraph, gauge: Gauge, robust: float) -> GlobalProblem:
-    """Factors and initial values for every keyframe of `graph` at its current poses and depths."""
+def build_problem(graph: KeyframeGraph, gauge: Gauge, robust: float,
+                  reuse: dict[int, tuple[bytes, DenseFlowFactor]] | None = None) -> GlobalProblem:
+    """Factors and initial values for every keyframe of `graph` at its current poses and depths.
+
+    `reuse` (source keyframe -> (signature, factor), built with the same `robust`): a factor whose
+    out-edges are unchanged is taken as it is, keeping its solved depths (iSAM2 holds it already, and
+    its cost at the current poses is then known without a new solve); where the tracker has since
+    re-optimised that keyframe's depths, they become its warm start."""
     values = gtsam.Values()
     for kf in graph.keyframes:
         values.insert(pose_key(kf.id), matrix_to_pose3(kf.pose))
@@ -109,9 +115,16 @@ def build_problem(graph: KeyframeGraph, gauge: Gauge, robust: float) -> GlobalPr
         edges = graph.out_edges(kf.id)
         if not edges:
             continue
-        flow_edges = [FlowEdge(pose_key(e.j), e.target, e.weight) for e in edges]
-        factors[kf.id] = DenseFlowFactor(pose_key(kf.id), flow_edges, graph.intrinsics, kf.disparity, robust=kernel)
-        signatures[kf.id] = edge_signature(edges)
+        signature = edge_signature(edges)
+        known = (reuse or {}).get(kf.id)
+        if known is not None and known[0] == signature:
+            factor = known[1]
+            if not np.array_equal(factor.disparity, kf.disparity):
+                factor.set_disparity(kf.disparity)
+        else:
+            flow_edges = [FlowEdge(pose_key(e.j), e.target, e.weight) for e in edges]
+            factor = DenseFlowFactor(pose_key(kf.id), flow_edges, graph.intrinsics, kf.disparity, robust=kernel)
+        factors[kf.id], signatures[kf.id] = factor, signature
     return GlobalProblem(factors, signatures, gauge_factors(gauge), values)
 
 

@@ -51,13 +51,17 @@ def pool_flow(flow: np.ndarray, confidence: np.ndarray, stride: int,
         confidence = np.where(border_mask(flow, border), confidence, 0.0)
     height, width = flow.shape[:2]
     h, w = height // stride, width // stride
-    flow = flow[:h * stride, :w * stride].astype(np.float64).reshape(h, stride, w, stride, 2)
-    conf = np.clip(confidence[:h * stride, :w * stride].astype(np.float64), 0, 1).reshape(h, stride, w, stride)
-    mass = conf.sum(axis=(1, 3))
-    mean_flow = np.where(mass[..., None] > 1e-9,
-                         (flow * conf[..., None]).sum(axis=(1, 3)) / np.maximum(mass, 1e-9)[..., None],
-                         flow.mean(axis=(1, 3)))
-    return pixel_grid(h, w) + mean_flow / stride, mass / (stride * stride)
+    flow = flow[:h * stride, :w * stride].astype(np.float64)
+    conf = np.clip(confidence[:h * stride, :w * stride].astype(np.float64), 0, 1)
+
+    def block_mean(field):      # INTER_AREA at an integer factor is the exact block mean
+        return cv2.resize(field, (w, h), interpolation=cv2.INTER_AREA)
+
+    mean_conf = block_mean(conf)
+    weighted = mean_conf[..., None] > 1e-9 / (stride * stride)
+    mean_flow = np.where(weighted, block_mean(flow * conf[..., None]) / np.where(weighted, mean_conf[..., None], 1.0),
+                         block_mean(flow))
+    return pixel_grid(h, w) + mean_flow / stride, mean_conf
 
 
 def predict_targets(pose_i: np.ndarray, pose_j: np.ndarray, disparity_i: np.ndarray,

@@ -134,11 +134,20 @@ class RollingShutterRectifier:
         omega = np.asarray(omega, dtype=np.float64).reshape(3)
         if self._last is not None and np.array_equal(self._last[0], omega):
             return self._last[1]            # a frame's image and depth share one map (~20 ms at 320x240)
+        rate = float(np.linalg.norm(omega))
+        if rate == 0.0 or self.readout == 0.0:
+            source = self._pixels[..., :2].copy()
+            self._last = (omega, source)
+            return source
+        # Rodrigues about the one axis omega / |omega|: only the angle differs between pixels
+        axis = omega / rate
+        rays = self._rays
+        along = (rays @ axis)[..., None] * axis
+        across, normal = rays - along, np.cross(axis, rays)
         rows = self._pixels[..., 1]
         for _ in range(3):
-            rotations = Rotation.from_rotvec(-(self.row_time(rows)[..., None] * omega).reshape(-1, 3))
-            rays = rotations.apply(self._rays.reshape(-1, 3)).reshape(self._rays.shape)
-            pixels = rays @ self._K.T
+            angle = (-rate * self.row_time(rows))[..., None]
+            pixels = (along + np.cos(angle) * across + np.sin(angle) * normal) @ self._K.T
             source = pixels[..., :2] / pixels[..., 2:3]
             rows = source[..., 1]
         self._last = (omega, source)
