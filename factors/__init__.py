@@ -27,8 +27,8 @@ Invalid observations (zero weight, non-finite target or target outside the image
 near_ratio * median depth in front of camera j) contribute nothing.
 
 Depths are solved by per-pixel Gauss-Newton to `depth_tolerance` (IRLS with a robust kernel, which
-converges linearly: raise depth_iterations where exact depths matter), clamped to >= 1e-3 x the initial
-median inverse depth. BLAS runs single-threaded inside the factor (its products are small).
+converges linearly: raise depth_iterations where exact depths matter), clamped to [1e-3, 1e3] x the
+initial median inverse depth. BLAS runs single-threaded inside the factor (its products are small).
 
 DSPO modes: stage 1 (poses + depths) is a factor without prior or with a fixed-theta_gamma prior;
 stage 2 passes every pose in `fixed_poses` and optimises the scale key (depths are always inside);

@@ -18,7 +18,7 @@ from threadpoolctl import ThreadpoolController
 
 from .prior import MonoPrior
 from .kernels import ROBUST_CODES, linear_blocks, solve_depths
-from .reprojection import MIN_DISPARITY_RATIO, FlowBundle, FlowEdge
+from .reprojection import MAX_DISPARITY_RATIO, MIN_DISPARITY_RATIO, FlowBundle, FlowEdge
 from .robust import RobustKernel
 
 
@@ -97,6 +97,7 @@ class DenseFlowFactor:
         self._eigen_tolerance = eigen_tolerance
         median_disparity = float(np.median(disparity))
         self._min_disparity = MIN_DISPARITY_RATIO * median_disparity
+        self._max_disparity = MAX_DISPARITY_RATIO * median_disparity
         self._flow = FlowBundle(edges, intrinsics, self.shape, near_ratio / median_disparity)
         self._intrinsics = np.array([self._flow.fx, self._flow.fy, self._flow.cx, self._flow.cy])
         self._robust = ((ROBUST_CODES[None], 1.0) if robust is None
@@ -219,7 +220,7 @@ class DenseFlowFactor:
             prior_d = scale[0] * self._inverse_mono + scale[1]
             alpha2 = self._alpha ** 2
         d, information, cost = solve_depths(
-            rot, self._flow.rays, t, self._anchor, *self._kernel_flow(), prior_d, alpha2, self._min_disparity,
+            rot, self._flow.rays, t, self._anchor, *self._kernel_flow(), prior_d, alpha2, self._min_disparity, self._max_disparity,
             self._iterations, self._tolerance)
         return _Solution(fingerprint, d, information, cost, rot, t, adjoint,
                          None if self.prior is None else prior_d)
@@ -263,9 +264,11 @@ class DenseFlowFactor:
 
         cols = self._columns
         h, g, m = h[np.ix_(cols, cols)], g[cols], m[cols]
-        # a depth held at its lower bound (the fit wants it beyond infinity) stays fixed to first order:
-        # it is not eliminated, and the reduced gradient is then the true one of the depth-minimised cost
-        at_bound = (d <= self._min_disparity * (1 + 1e-9)) & (gd > 0)
+        # a depth held at a bound (the fit wants it beyond infinity, or behind camera i's centre) stays
+        # fixed to first order: it is not eliminated, and the reduced gradient is then the true one of the
+        # depth-minimised cost
+        at_bound = (((d <= self._min_disparity * (1 + 1e-9)) & (gd > 0))
+                    | ((d >= self._max_disparity * (1 - 1e-9)) & (gd < 0)))
         eliminated = (hdd > 1e-12 * hdd.max()) & ~at_bound
         h_inv = np.divide(1.0, hdd, out=np.zeros_like(hdd), where=eliminated)
         reduced = h - (m * h_inv) @ m.T

@@ -62,11 +62,11 @@ def _observation(rot, rays, t, target, weight, observed, intrinsics, near_depth,
 
 @njit(cache=True)
 def solve_depths(rot, rays, t, d0, target, weight, observed, intrinsics, near_depth, robust_code, threshold,
-                 prior_d, alpha2, min_disparity, iterations, tolerance):
+                 prior_d, alpha2, min_disparity, max_disparity, iterations, tolerance):
     """Per-pixel 1-D Gauss-Newton (IRLS) on the inverse depths; returns (d, H_dd, cost).
 
     rot (E, 3, 3) rotations R_ji, rays (3, P) K^-1 [p; 1], t (E, 3) translations t_ji, d0 (P,) warm start; prior_d / alpha2 (P,) or empty arrays for no
-    prior. Each step is clamped to [max(d/2, min_disparity), 2d]; a pixel stops when its step is below
+    prior. Each step is clamped to [max(d/2, min_disparity), min(2d, max_disparity)]; a pixel stops when its step is below
     `tolerance * d` or after `iterations` evaluations, keeping the depth it was last evaluated at, so that
     the returned information and cost belong to the returned depths.
     """
@@ -94,7 +94,7 @@ def solve_depths(rot, rays, t, d0, target, weight, observed, intrinsics, near_de
                 gd += alpha2[p] * residual
                 pixel_cost += 0.5 * alpha2[p] * residual * residual
             step = -gd / hdd if hdd > 0.0 else 0.0
-            new_d = min(max(d + step, max(0.5 * d, min_disparity)), 2.0 * d)
+            new_d = min(max(d + step, max(0.5 * d, min_disparity)), min(2.0 * d, max_disparity))
             if iteration == iterations - 1 or abs(new_d - d) <= tolerance * d:
                 break
             d = new_d

@@ -16,7 +16,7 @@ import gtsam
 import numpy as np
 
 from .prior import MonoPrior
-from .reprojection import MIN_DISPARITY_RATIO, FlowEdge, pixel_rays
+from .reprojection import MAX_DISPARITY_RATIO, MIN_DISPARITY_RATIO, FlowEdge, pixel_rays
 from .robust import RobustKernel
 
 
@@ -54,7 +54,7 @@ def _robust_scales(robust: RobustKernel | None, r: np.ndarray):
     return residual_scale, jacobian_scale
 
 
-def _flow_factor(i_key, j_key, depth_key, rays, target, weight, intrinsics, shape, near, min_disparity,
+def _flow_factor(i_key, j_key, depth_key, rays, target, weight, intrinsics, shape, near, bounds,
                  fixed, robust):
     fx, fy, cx, cy = intrinsics
     keys = [k for k in (i_key, j_key) if k not in fixed] + [depth_key]
@@ -64,8 +64,9 @@ def _flow_factor(i_key, j_key, depth_key, rays, target, weight, intrinsics, shap
 
     def error(_factor, values, jacobians):
         pose_i, pose_j = _pose(values, fixed, i_key), _pose(values, fixed, j_key)
-        free = values.atVector(depth_key) > min_disparity       # below the bound d acts as the bound
-        d = np.where(free, values.atVector(depth_key), min_disparity)
+        value = values.atVector(depth_key)
+        free = (value > bounds[0]) & (value < bounds[1])         # beyond a bound d acts as the bound
+        d = np.clip(value, *bounds)
         relative = pose_j.between(pose_i)                        # T_j^-1 T_i
         rot, t = relative.rotation().matrix(), relative.translation()
         x_i = (rays / d).T                                       # (n, 3) points in camera i
@@ -127,7 +128,7 @@ def build_reference_graph(pose_key_i: int, edges: list[FlowEdge], intrinsics, di
     fixed = dict(fixed_poses or {})
     rays = pixel_rays(intrinsics, shape)
     near = near_ratio / float(np.median(disparity))
-    min_disparity = MIN_DISPARITY_RATIO * float(np.median(disparity))
+    bounds = (MIN_DISPARITY_RATIO * float(np.median(disparity)), MAX_DISPARITY_RATIO * float(np.median(disparity)))
     flat = disparity.ravel()
     graph, initial, depth_keys = gtsam.NonlinearFactorGraph(), gtsam.Values(), []
     for c, start in enumerate(range(0, flat.size, chunk)):
@@ -138,7 +139,7 @@ def build_reference_graph(pose_key_i: int, edges: list[FlowEdge], intrinsics, di
         for edge in edges:
             graph.add(_flow_factor(pose_key_i, edge.j_key, depth_key, rays[:, pixels],
                                    edge.target.reshape(-1, 2)[pixels], edge.weight.reshape(-1, 2)[pixels],
-                                   intrinsics, shape, near, min_disparity, fixed, robust))
+                                   intrinsics, shape, near, bounds, fixed, robust))
         if prior is not None:
             graph.add(_prior_factor(depth_key, prior, prior.alpha().ravel()[pixels],
                                     prior.inverse_mono().ravel()[pixels]))

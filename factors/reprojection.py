@@ -18,6 +18,10 @@ import numpy as np
 # Inverse depths are kept >= this fraction of the keyframe's initial median (points at most 1000x the
 # median depth away): a fit that wants a point "beyond infinity" stops there instead of flipping behind.
 MIN_DISPARITY_RATIO = 1e-3
+# ... and <= this multiple of it (points at least 1/1000 of the median depth away). A pixel whose flow
+# is best explained by a point at camera i's centre (a target near the epipole) otherwise doubles its
+# inverse depth every iteration: TUM fr1/rpy reached 5e31, which wrecked the mean-depth normalisation.
+MAX_DISPARITY_RATIO = 1e3
 
 
 @dataclass

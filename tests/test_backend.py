@@ -11,7 +11,7 @@ import pytest
 
 from fgslam.backend import Backend, BackendSettings, BackendUpdate
 from fgslam.backend.loops import loop_candidates
-from fgslam.backend.problem import build_problem, choose_gauge, normalise_scale
+from fgslam.backend.problem import build_problem, choose_gauge
 from fgslam.backend.update import GraphState, diff_update
 from fgslam.config import load_config
 from fgslam.eval.trajectory import ate
@@ -75,13 +75,16 @@ def _ate(graph, scene) -> float:
     return ate((stamps, graph.poses), (stamps, np.asarray(scene[0])))["ate_rmse_m"]
 
 
-def test_normalisation_keeps_the_cost_and_sets_mean_inverse_depth_to_one(scene):
+def test_normalisation_keeps_the_cost_and_sets_median_inverse_depth_to_one(scene):
     graph = _drifted_graph(scene)
+    graph.keyframes[2].disparity.flat[0] = 1e30     # a runaway pixel must not set the scale
     problem = build_problem(graph, choose_gauge(graph), robust=0.5)
     cost = sum(f.cost(problem.values) for f in problem.factors.values())
-    scale = normalise_scale(graph)
-    assert scale == pytest.approx(np.mean([d.mean() for d in scene[2]]))
-    assert np.mean([kf.disparity.mean() for kf in graph.keyframes]) == pytest.approx(1.0)
+    expected = np.median([np.median(kf.disparity) for kf in graph.keyframes])
+    assert expected == pytest.approx(np.median([np.median(d) for d in scene[2]]), rel=0.05)
+    scale = graph.normalise_scale()
+    assert scale == pytest.approx(expected)
+    assert np.median([np.median(kf.disparity) for kf in graph.keyframes]) == pytest.approx(1.0)
     problem = build_problem(graph, choose_gauge(graph), robust=0.5)
     assert sum(f.cost(problem.values) for f in problem.factors.values()) == pytest.approx(cost, rel=1e-6)
 

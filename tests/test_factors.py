@@ -7,7 +7,7 @@ from factors import (DenseFlowFactor, FlowEdge, MonoPrior, RobustKernel, build_r
                      init_scale_shift)
 from factors.dense_flow import _relative_poses
 from factors.kernels import ROBUST_CODES, linear_blocks, solve_depths
-from factors.reprojection import FlowBundle
+from factors.reprojection import MAX_DISPARITY_RATIO, FlowBundle, pixel_rays
 from factors.synthetic import make_window, perturb_pose
 
 SHAPE = (12, 16)
@@ -114,7 +114,7 @@ def test_kernels_match_the_vectorised_terms(window, robust):
     assert np.count_nonzero(hdd) > 0.5 * hdd.size
 
     # the solve stops at a stationary point of each pixel's cost, and reports that cost
-    solved, information, cost = solve_depths(rot, bundle.rays, t, d, *shared, np.zeros(0), np.zeros(0), 1e-4, 200, 1e-12)
+    solved, information, cost = solve_depths(rot, bundle.rays, t, d, *shared, np.zeros(0), np.zeros(0), 1e-4, 1e4, 200, 1e-12)
     r, jd = bundle.terms(q, t, solved, pose_jacobians=False)
     norm = np.hypot(r[:, 0], r[:, 1])
     w = np.ones_like(norm) if robust is None else robust.weight(norm)
@@ -236,6 +236,29 @@ def test_invalid_pixels_contribute_nothing_and_stay_finite(window):
         jacobian, b = factor.factor.linearize(crowded).jacobian()
         assert np.all(np.isfinite(jacobian)) and np.all(np.isfinite(b))
         assert np.all(np.isfinite(factor.disparity)) and np.all(factor.disparity > 0)
+
+
+def test_a_point_pulled_onto_camera_i_stops_at_the_disparity_bound():
+    """A target at the epipole is best explained by a point at camera i's centre: its inverse depth must
+    stop at MAX_DISPARITY_RATIO x the median instead of doubling every iteration (TUM reached 5e31)."""
+    shape, intrinsics = (6, 8), (8.0, 8.0, 3.5, 2.5)
+    rays = pixel_rays(intrinsics, shape)
+    points_j = 2.0 * rays + np.array([[0.0], [0.0], [1.0]])        # depth 2 in i; j sits 1 behind i
+    target = np.stack([8.0 * points_j[0] / points_j[2] + 3.5, 8.0 * points_j[1] / points_j[2] + 2.5], axis=1)
+    target = target.reshape(shape + (2,))
+    target[2, 3] = (3.5, 2.5)                                          # the epipole
+    values = gtsam.Values()
+    values.insert(0, gtsam.Pose3())
+    values.insert(1, gtsam.Pose3(gtsam.Rot3(), np.array([0.0, 0.0, -1.0])))
+    factor = DenseFlowFactor(0, [FlowEdge(1, target, np.ones(shape))], intrinsics, np.full(shape, 0.4),
+                             fixed_poses={0: values.atPose3(0)})
+    disparity, information = factor.depths_at(values)
+    assert disparity[2, 3] == pytest.approx(MAX_DISPARITY_RATIO * 0.4)
+    others = np.ones(shape, dtype=bool)
+    others[2, 3] = False
+    assert np.allclose(disparity[others], 0.5, rtol=1e-6)
+    jacobian, b = factor.factor.linearize(values).jacobian()
+    assert np.all(np.isfinite(information)) and np.all(np.isfinite(jacobian)) and np.all(np.isfinite(b))
 
 
 def test_depth_accessors_follow_the_solve(window):

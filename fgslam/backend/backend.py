@@ -23,7 +23,7 @@ from dataclasses import asdict, dataclass
 
 from fgslam.backend.incremental import IncrementalSolver
 from fgslam.backend.loops import loop_candidates, measure_edge, reprojection_inliers
-from fgslam.backend.problem import (build_problem, check_solution, choose_gauge, normalise_scale, solve_lm,
+from fgslam.backend.problem import (build_problem, check_solution, choose_gauge, solve_lm,
                                     write_back)
 from fgslam.backend.settings import BackendSettings
 from fgslam.backend.update import BackendUpdate, GraphState, diff_update
@@ -185,7 +185,7 @@ class Backend:
     def _global_ba(self, iterations: int) -> bool:
         """Normalised LM over every keyframe; False (graph untouched) if the result is not sound."""
         state = GraphState.of(self.graph)
-        normalise_scale(self.graph)
+        self.graph.normalise_scale()
         problem = build_problem(self.graph, choose_gauge(self.graph), self.s.robust)
         result, cost_before, cost_after, done = solve_lm(problem, iterations)
         self.counters.ba_runs += 1
@@ -202,7 +202,7 @@ class Backend:
     def _incremental(self, _iterations: int) -> bool:
         """iSAM2 update with the graph's current factors; False (graph untouched) if it fails."""
         if not self._isam.started:
-            normalise_scale(self.graph)
+            self.graph.normalise_scale()
             self._gauge = choose_gauge(self.graph)
         problem = build_problem(self.graph, self._gauge, self.s.robust, reuse=self._isam.active())
         cost_before = problem.graph().error(problem.values)

@@ -49,22 +49,6 @@ class GlobalProblem:
         return nonlinear
 
 
-def normalise_scale(graph: KeyframeGraph) -> float:
-    """GlORIE-SLAM's normalisation: mean inverse depth 1 over all keyframes, translations and the mono
-    prior's scale/shift rescaled to match (the flow cost is unchanged). Returns the factor applied to
-    the translations (= the mean inverse depth before)."""
-    scale = float(np.mean([kf.disparity.mean() for kf in graph.keyframes]))
-    if not (np.isfinite(scale) and scale > 0):
-        raise ValueError(f"normalise_scale: mean inverse depth must be finite and > 0, got {scale}")
-    for kf in graph.keyframes:
-        kf.disparity = kf.disparity / scale
-        kf.pose = kf.pose.copy()
-        kf.pose[:3, 3] *= scale
-        if kf.scale_shift is not None:
-            kf.scale_shift = kf.scale_shift / scale
-    return scale
-
-
 def choose_gauge(graph: KeyframeGraph) -> Gauge:
     """Keyframe 0's pose and the scale anchor (module docstring)."""
     if len(graph.keyframes) < 2:

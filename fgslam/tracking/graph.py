@@ -55,6 +55,23 @@ class KeyframeGraph:
     def disparities(self) -> np.ndarray:
         return np.stack([kf.disparity for kf in self.keyframes])
 
+    def normalise_scale(self) -> float:
+        """Median inverse depth 1 (GlORIE-SLAM's normalisation, with medians): translations and the mono
+        prior's scale/shift are rescaled to match, so the flow cost is unchanged. Returns the factor applied
+        to the translations (the median inverse depth before). Medians, per keyframe and over keyframes,
+        because a mean follows a few runaway pixels: on TUM fr1/rpy one keyframe's mean reached 5e31 and
+        a mean-normalised global BA collapsed every translation to zero."""
+        scale = float(np.median([np.median(kf.disparity) for kf in self.keyframes]))
+        if not (np.isfinite(scale) and scale > 0):
+            raise ValueError(f"normalise_scale: median inverse depth must be finite and > 0, got {scale}")
+        for kf in self.keyframes:
+            kf.disparity = kf.disparity / scale
+            kf.pose = kf.pose.copy()
+            kf.pose[:3, 3] *= scale
+            if kf.scale_shift is not None:
+                kf.scale_shift = kf.scale_shift / scale
+        return scale
+
     def out_edges(self, i: int) -> list[Edge]:
         return [e for (a, _), e in sorted(self.edges.items()) if a == i]
 

@@ -6,7 +6,7 @@ new edge's flow from the current geometry, let the flow method refine it (init_f
 window optimisation (DESIGN: geometry-initialised flow stands in for DROID's learned update).
 
 Gauge: during warm-up keyframe 0 is held and, once it is optimised, inverse depths are normalised to
-mean 1 (poses rescaled to match), which fixes the monocular scale; afterwards the `fixed_keyframes`
+median 1 (poses rescaled to match), which fixes the monocular scale; afterwards the `fixed_keyframes`
 oldest keyframes of the sliding window are held, so pose, orientation and scale are all pinned by
 already-estimated geometry (two held poses fix the scale through their distance).
 """
@@ -141,14 +141,8 @@ class Tracker:
         self.initialised = True
 
     def _normalise_scale(self) -> None:
-        """Mean inverse depth 1 over all keyframes; translations (and the prior's scale/shift) follow."""
-        scale = float(np.mean([kf.disparity.mean() for kf in self.graph.keyframes]))
-        for kf in self.graph.keyframes:
-            kf.disparity = kf.disparity / scale
-            kf.pose = kf.pose.copy()
-            kf.pose[:3, 3] *= scale
-            if kf.scale_shift is not None:
-                kf.scale_shift = kf.scale_shift / scale
+        """Fix the monocular scale: median inverse depth 1 (KeyframeGraph.normalise_scale)."""
+        self.graph.normalise_scale()
 
     # --------------------------------------------------------------------------- flow + optimisation
 
