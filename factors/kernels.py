@@ -33,24 +33,29 @@ def _irls(code, threshold, s):
 
 
 @njit(cache=True)
-def _rotated_ray(rot, rays, e, p, c):
-    """Component c of pixel p's ray rotated into camera j of edge e (R_ji K^-1 [p; 1])."""
-    return rot[e, c, 0] * rays[0, p] + rot[e, c, 1] * rays[1, p] + rot[e, c, 2] * rays[2, p]
+def _rotate_rays(rot, rays):
+    """(E, 3, P) rays rotated into each camera j: R_ji K^-1 [p; 1]."""
+    q = np.empty((rot.shape[0], 3, rays.shape[1]))
+    for e in range(rot.shape[0]):
+        for c in range(3):
+            for p in range(rays.shape[1]):
+                q[e, c, p] = rot[e, c, 0] * rays[0, p] + rot[e, c, 1] * rays[1, p] + rot[e, c, 2] * rays[2, p]
+    return q
 
 
 @njit(cache=True)
-def _observation(rot, rays, t, target, weight, observed, intrinsics, near_depth, e, p, d):
+def _observation(q, t, target, weight, observed, intrinsics, near_depth, e, p, d):
     """Weighted residual (ru, rv), depth Jacobian (ju, jv) and the projection (x, y, 1/Z_j, fu, fv) of
     pixel p on edge e at inverse depth d; `valid` False means the observation contributes nothing."""
     if not observed[e, p]:
         return False, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
     fx, fy, cx, cy = intrinsics[0], intrinsics[1], intrinsics[2], intrinsics[3]
-    zh = _rotated_ray(rot, rays, e, p, 2) + t[e, 2] * d
+    zh = q[e, 2, p] + t[e, 2] * d
     if not zh > near_depth * d:
         return False, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0
     izh = 1.0 / zh
-    x = (_rotated_ray(rot, rays, e, p, 0) + t[e, 0] * d) * izh
-    y = (_rotated_ray(rot, rays, e, p, 1) + t[e, 1] * d) * izh
+    x = (q[e, 0, p] + t[e, 0] * d) * izh
+    y = (q[e, 1, p] + t[e, 1] * d) * izh
     wu, wv = weight[e, 0, p], weight[e, 1, p]
     ru = wu * (target[e, 0, p] - (fx * x + cx))
     rv = wv * (target[e, 1, p] - (fy * y + cy))
@@ -71,6 +76,7 @@ def solve_depths(rot, rays, t, d0, target, weight, observed, intrinsics, near_de
     the returned information and cost belong to the returned depths.
     """
     num_edges, num_pixels = rot.shape[0], rays.shape[1]
+    q = _rotate_rays(rot, rays)
     has_prior = prior_d.size > 0
     d_out = np.empty(num_pixels)
     information = np.empty(num_pixels)
@@ -81,7 +87,7 @@ def solve_depths(rot, rays, t, d0, target, weight, observed, intrinsics, near_de
             hdd, gd, pixel_cost = 0.0, 0.0, 0.0
             for e in range(num_edges):
                 valid, ru, rv, ju, jv, _x, _y, _izt, _fu, _fv = _observation(
-                    rot, rays, t, target, weight, observed, intrinsics, near_depth, e, p, d)
+                    q, t, target, weight, observed, intrinsics, near_depth, e, p, d)
                 if not valid:
                     continue
                 w, loss = _irls(robust_code, threshold, np.sqrt(ru * ru + rv * rv))
@@ -110,6 +116,7 @@ def linear_blocks(rot, rays, t, d, target, weight, observed, intrinsics, near_de
     H_jj (E, 6, 6) and g_j (E, 6) of each pose j, the pose-depth couplings B_j (E, 6, P), and the
     depth diagonal H_dd (P,) and gradient g_d (P,)."""
     num_edges, num_pixels = rot.shape[0], rays.shape[1]
+    q = _rotate_rays(rot, rays)
     h_jj = np.zeros((num_edges, 6, 6))
     g_j = np.zeros((num_edges, 6))
     b_j = np.zeros((num_edges, 6, num_pixels))
@@ -120,7 +127,7 @@ def linear_blocks(rot, rays, t, d, target, weight, observed, intrinsics, near_de
     for e in range(num_edges):
         for p in range(num_pixels):
             valid, ru, rv, ju, jv, x, y, izt, fu, fv = _observation(
-                rot, rays, t, target, weight, observed, intrinsics, near_depth, e, p, d[p])
+                q, t, target, weight, observed, intrinsics, near_depth, e, p, d[p])
             if not valid:
                 continue
             w, _loss = _irls(robust_code, threshold, np.sqrt(ru * ru + rv * rv))
