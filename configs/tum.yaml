@@ -4,9 +4,9 @@ data:
   size: [320, 240]
   # The Kinect's colour camera has a rolling shutter: 20 ms from the first row to the last is what fr1/rpy's
   # own video says, without GT (bench/rolling_shutter.py: mean pure-rotation residual 0.634 px at 0, 0.577 at
-  # 20 ms, 0.582 at 27 ms). Measured on fr1 only. fr1/rpy 200 frames through `fgslam run --tracking-only`
-  # (session 3), frames k:200 for k = 0, 1, 2: ATE 1.89 / 1.93 / 1.68 cm, rotation 1.63 / 1.63 / 1.60 deg;
-  # without it 2.88 cm, 1.90 deg. A fit against GT depth and poses prefers 25-27 ms (27 ms: 1.61-1.83 cm).
+  # 20 ms, 0.582 at 27 ms). Measured on fr1 only. fr1/rpy 200 frames through `fgslam run --tracking-only`,
+  # frames k:200 for k = 0, 1, 2: ATE 1.86 / 2.12 / 1.87 cm, rotation 1.64 / 1.69 / 1.61 deg (session 4;
+  # session 3: 1.89 / 1.93 / 1.68 cm); without it 2.88 cm, 1.90 deg. A fit against GT depth and poses prefers 25-27 ms (27 ms: 1.61-1.83 cm).
   rolling_shutter: 0.02
 tracking:
   # 30 Hz handheld sequences: fewer, further-apart keyframes give each edge more parallax, which is what
