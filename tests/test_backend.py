@@ -89,6 +89,26 @@ def test_normalisation_keeps_the_cost_and_sets_median_inverse_depth_to_one(scene
     assert sum(f.cost(problem.values) for f in problem.factors.values()) == pytest.approx(cost, rel=1e-6)
 
 
+def test_build_problem_reuses_the_factors_of_unchanged_keyframes(scene):
+    """iSAM2's path: a keyframe whose out-edges are unchanged keeps its factor (and its solved depths);
+    one whose edges changed gets a new factor; depths the tracker changed become the warm start."""
+    graph = _drifted_graph(scene)
+    gauge = choose_gauge(graph)
+    first = build_problem(graph, gauge, robust=0.5)
+    cost = sum(f.cost(first.values) for f in first.factors.values())
+    graph.set_edge(Edge(3, 4, graph.edges[(3, 4)].target + 0.1, graph.edges[(3, 4)].weight))
+    graph.keyframes[5].disparity = graph.keyframes[5].disparity * 1.01
+    reuse = {k: (first.signatures[k], f) for k, f in first.factors.items()}
+    second = build_problem(graph, gauge, robust=0.5, reuse=reuse)
+    assert second.factors[3] is not first.factors[3]
+    assert all(second.factors[k] is first.factors[k] for k in first.factors if k != 3)
+    assert np.array_equal(second.factors[5].disparity, graph.keyframes[5].disparity)
+    fresh = build_problem(graph, gauge, robust=0.5)
+    reused_cost = sum(f.cost(second.values) for f in second.factors.values())
+    assert reused_cost == pytest.approx(sum(f.cost(fresh.values) for f in fresh.factors.values()), rel=1e-9)
+    assert reused_cost != pytest.approx(cost, rel=1e-9)
+
+
 def test_loop_candidates_are_the_revisit_and_spread_by_nms(scene):
     graph = _drifted_graph(scene)
     recent = range(NUM_KF - 4, NUM_KF)
