@@ -220,8 +220,8 @@ class DenseFlowFactor:
             prior_d = scale[0] * self._inverse_mono + scale[1]
             alpha2 = self._alpha ** 2
         d, information, cost = solve_depths(
-            rot, self._flow.rays, t, self._anchor, *self._kernel_flow(), prior_d, alpha2, self._min_disparity, self._max_disparity,
-            self._iterations, self._tolerance)
+            rot, self._flow.rays, t, self._anchor, *self._kernel_flow(), prior_d, alpha2,
+            self._min_disparity, self._max_disparity, self._iterations, self._tolerance)
         return _Solution(fingerprint, d, information, cost, rot, t, adjoint,
                          None if self.prior is None else prior_d)
 

@@ -70,10 +70,11 @@ def solve_depths(rot, rays, t, d0, target, weight, observed, intrinsics, near_de
                  prior_d, alpha2, min_disparity, max_disparity, iterations, tolerance):
     """Per-pixel 1-D Gauss-Newton (IRLS) on the inverse depths; returns (d, H_dd, cost).
 
-    rot (E, 3, 3) rotations R_ji, rays (3, P) K^-1 [p; 1], t (E, 3) translations t_ji, d0 (P,) warm start; prior_d / alpha2 (P,) or empty arrays for no
-    prior. Each step is clamped to [max(d/2, min_disparity), min(2d, max_disparity)]; a pixel stops when its step is below
-    `tolerance * d` or after `iterations` evaluations, keeping the depth it was last evaluated at, so that
-    the returned information and cost belong to the returned depths.
+    rot (E, 3, 3) rotations R_ji, rays (3, P) K^-1 [p; 1], t (E, 3) translations t_ji, d0 (P,) warm start;
+    prior_d / alpha2 (P,), or empty arrays for no prior. Each step is clamped to
+    [max(d/2, min_disparity), min(2d, max_disparity)]; a pixel stops when its step is below `tolerance * d`
+    or after `iterations` evaluations, keeping the depth it was last evaluated at, so that the returned
+    information and cost belong to the returned depths.
     """
     num_edges, num_pixels = rot.shape[0], rays.shape[1]
     q = _rotate_rays(rot, rays)

@@ -114,7 +114,8 @@ def test_kernels_match_the_vectorised_terms(window, robust):
     assert np.count_nonzero(hdd) > 0.5 * hdd.size
 
     # the solve stops at a stationary point of each pixel's cost, and reports that cost
-    solved, information, cost = solve_depths(rot, bundle.rays, t, d, *shared, np.zeros(0), np.zeros(0), 1e-4, 1e4, 200, 1e-12)
+    none = np.zeros(0)
+    solved, information, cost = solve_depths(rot, bundle.rays, t, d, *shared, none, none, 1e-4, 1e4, 200, 1e-12)
     r, jd = bundle.terms(q, t, solved, pose_jacobians=False)
     norm = np.hypot(r[:, 0], r[:, 1])
     w = np.ones_like(norm) if robust is None else robust.weight(norm)
