@@ -17,7 +17,7 @@ import numpy as np
 from threadpoolctl import ThreadpoolController
 
 from .prior import MonoPrior
-from .kernels import ROBUST_CODES, linear_blocks, solve_depths
+from .kernels import linear_blocks, robust_arguments, solve_depths
 from .reprojection import MAX_DISPARITY_RATIO, MIN_DISPARITY_RATIO, FlowBundle, FlowEdge
 from .robust import RobustKernel
 
@@ -100,8 +100,7 @@ class DenseFlowFactor:
         self._max_disparity = MAX_DISPARITY_RATIO * median_disparity
         self._flow = FlowBundle(edges, intrinsics, self.shape, near_ratio / median_disparity)
         self._intrinsics = np.array([self._flow.fx, self._flow.fy, self._flow.cx, self._flow.cy])
-        self._robust = ((ROBUST_CODES[None], 1.0) if robust is None
-                        else (ROBUST_CODES[robust.kind], float(robust.threshold)))
+        self._robust = robust_arguments(robust)
         if prior is not None:
             self._alpha = prior.alpha().ravel()
             self._inverse_mono = prior.inverse_mono().ravel()

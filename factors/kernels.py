@@ -9,7 +9,7 @@ blocks without materialising the (E, 6, 2, P) pose Jacobians. Single-threaded: G
 at a time and the machine's cores are better spent elsewhere.
 
 Residual, Jacobians, validity and the robust IRLS weights are exactly those of `FlowBundle.terms` and
-`RobustKernel` (reprojection.py, robust.py); `ROBUST_CODES` maps a kernel's kind to the code used here.
+`RobustKernel` (reprojection.py, robust.py); `robust_arguments` maps a kernel to the code used here.
 """
 from __future__ import annotations
 
@@ -17,6 +17,11 @@ import numpy as np
 from numba import njit
 
 ROBUST_CODES = {None: 0, "huber": 1, "cauchy": 2}
+
+
+def robust_arguments(robust) -> tuple[int, float]:
+    """(code, threshold) the kernels take for a `RobustKernel` or None (plain least squares)."""
+    return (ROBUST_CODES[None], 1.0) if robust is None else (ROBUST_CODES[robust.kind], float(robust.threshold))
 
 
 @njit(cache=True)

@@ -6,7 +6,7 @@ import pytest
 from factors import (DenseFlowFactor, FlowEdge, MonoPrior, RobustKernel, build_reference_graph,
                      init_scale_shift)
 from factors.dense_flow import _relative_poses
-from factors.kernels import ROBUST_CODES, linear_blocks, solve_depths
+from factors.kernels import linear_blocks, robust_arguments, solve_depths
 from factors.reprojection import MAX_DISPARITY_RATIO, FlowBundle, pixel_rays
 from factors.synthetic import make_window, perturb_pose
 
@@ -97,9 +97,8 @@ def test_kernels_match_the_vectorised_terms(window, robust):
     rot, t, _ = _relative_poses(poses)
     q = bundle.rotate_rays(rot)
     d = window.disparities[i].ravel() * np.random.default_rng(0).uniform(0.9, 1.1, SHAPE[0] * SHAPE[1])
-    code, threshold = (ROBUST_CODES[None], 1.0) if robust is None else (ROBUST_CODES[robust.kind], robust.threshold)
     shared = (bundle.target, bundle.weight, bundle.observed, np.array(window.intrinsics, dtype=float),
-              bundle.near_depth, code, threshold)
+              bundle.near_depth, *robust_arguments(robust))
 
     r, jd, jj = bundle.terms(q, t, d, pose_jacobians=True)
     norm = np.hypot(r[:, 0], r[:, 1])
