@@ -135,6 +135,9 @@ backend:
   global_ba: true        # LM global BA over all keyframes every `every` keyframes and at the end
   incremental: true      # a loop found between scheduled BAs is absorbed by iSAM2 (false: LM)
   every: 10              # keyframes between scheduled global BAs
+  window: 40             # a streaming BA (scheduled or after a loop) moves the newest this-many keyframes and holds
+                         # the keyframes they share edges with, so its cost does not grow with the video; 0: every
+                         # keyframe each time (cost per keyframe grows with the graph). The final BA is always global.
   iterations: 6          # LM iterations of a scheduled global BA
   final_iterations: 10   # LM iterations of the final global BA
   final_loop_rounds: 2   # then re-measure every loop edge from the corrected geometry and re-run it, this many times

@@ -40,6 +40,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--frames", type=int, default=120)
     p.add_argument("--size", default="320x240", help="WxH")
     p.add_argument("--loop", action="store_true", help="camera path returns to its start")
+    p.add_argument("--laps", type=int, default=None, help="K full laps of the loop path in the N frames")
     p.add_argument("--seed", type=int, default=0)
 
     p = sub.add_parser("view", help="open a run's recording.rrd in the rerun viewer")
@@ -69,7 +70,8 @@ def _parse_size(text: str) -> tuple[int, int]:
 
 def _cmd_synth(args) -> None:
     from fgslam.synth import generate
-    out = generate(args.out, frames=args.frames, size=_parse_size(args.size), loop=args.loop, seed=args.seed)
+    out = generate(args.out, frames=args.frames, size=_parse_size(args.size), loop=args.loop, seed=args.seed,
+                   laps=args.laps, progress=True)
     print(f"synthetic scene written to {out}")
 
 

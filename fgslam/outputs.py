@@ -15,6 +15,7 @@ import numpy as np
 
 from fgslam.data.trajectory import write_tum_trajectory
 from fgslam.runio import atomic_path, save_npy, write_json
+from fgslam.profiling import peak_rss_mb
 
 SAMPLE_RENDERS = 6
 
@@ -101,4 +102,6 @@ def run_info(session, result, interrupted: bool) -> dict:
         "backend": backend,
         "mono_simulated": bool(getattr(session.prior, "simulated", False)),
         "fused_keyframes": sorted(session.fused),
+        "peak_rss_mb": peak_rss_mb(),
+        **session.frame_log.as_dict(),
     }

@@ -25,6 +25,7 @@ from tqdm import tqdm
 
 from fgslam.fusion import FusedDepth, proxy_depths
 from fgslam.geometry import rotation_angle_deg
+from fgslam.profiling import FrameLog
 from fgslam.tracking.pose_source import given_poses
 from fgslam.tracking.posed import PosedTracker
 from fgslam.tracking.settings import TrackerSettings
@@ -121,6 +122,7 @@ class Session:
         self.timings: dict[str, float] = {}
         self.viz = make_logger(cfg, self.run_dir, self.camera)
         self.frames_done = 0
+        self.frame_log = FrameLog()
         self.start = time.perf_counter()
         self.lock = threading.RLock()   # the tracker's geometry, shared with the mapping thread
         self.submitted: set[int] = set()
@@ -161,17 +163,24 @@ class Session:
     def process_frames(self) -> None:
         bar = tqdm(range(len(self.dataset)), unit="frame", desc="slam", disable=not self.progress)
         for index in bar:
-            frame = self._timed("loading", self.dataset.__getitem__, index)
-            before = len(self.tracker.graph.keyframes)
-            # Tracking's linear algebra is many tiny problems: one BLAS thread is faster (run.py).
-            with self.lock, threadpool_limits(limits=1, user_api="blas"):
-                self._timed("tracking", self.tracker.track, frame)
-            self.frames_done = index + 1
-            if len(self.tracker.graph.keyframes) > before:
-                self._on_new_keyframe()
-                if self.viz is not None:
-                    self._timed("viz", self._log_keyframe_state, index, frame)
+            since, stages = time.perf_counter(), dict(self.timings)
+            self._process_frame(index)
+            self.frame_log.record(time.perf_counter() - since, stages, self.timings,
+                                  len(self.tracker.graph.keyframes), self._num_gaussians())
             bar.set_postfix(kf=len(self.tracker.graph.keyframes), gauss=self._num_gaussians(), refresh=False)
+
+    def _process_frame(self, index: int) -> None:
+        """Track frame `index`; a new keyframe runs the backend and the mapping it makes due."""
+        frame = self._timed("loading", self.dataset.__getitem__, index)
+        before = len(self.tracker.graph.keyframes)
+        # Tracking's linear algebra is many tiny problems: one BLAS thread is faster (run.py).
+        with self.lock, threadpool_limits(limits=1, user_api="blas"):
+            self._timed("tracking", self.tracker.track, frame)
+        self.frames_done = index + 1
+        if len(self.tracker.graph.keyframes) > before:
+            self._on_new_keyframe()
+            if self.viz is not None:
+                self._timed("viz", self._log_keyframe_state, index, frame)
 
     def _on_new_keyframe(self) -> None:
         if self.backend is not None:

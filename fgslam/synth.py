@@ -21,6 +21,7 @@ import cv2
 import numpy as np
 import open3d as o3d
 import yaml
+from tqdm import tqdm
 
 from fgslam.data.trajectory import write_tum_trajectory
 from fgslam.runio import write_text
@@ -232,11 +233,16 @@ def build_scene(seed: int) -> list[tuple[o3d.geometry.TriangleMesh, Material]]:
 # ------------------------------------------------------------------------------------------ trajectory
 
 
-def camera_path(frames: int, loop: bool = False) -> np.ndarray:
+def camera_path(frames: int, loop: bool = False, laps: int | None = None) -> np.ndarray:
     """Smooth camera poses ``T_wc`` (N, 4, 4) on an ellipse of 1.8 x 1.2 m at eye height, turning
     +-40 degrees in yaw with some pitch and roll. ``loop`` runs the full ellipse back to the exact start
-    pose (the start view is revisited); otherwise half of it (1.2 m apart, 2.4 m travelled)."""
-    s = np.linspace(0.0, 2.0 * np.pi if loop else np.pi, frames)
+    pose (the start view is revisited); otherwise half of it (1.2 m apart, 2.4 m travelled). ``laps``
+    runs the full ellipse that many times in ``frames`` frames (long sequences that keep revisiting
+    the room, so loops keep being found)."""
+    if laps is not None and laps < 1:
+        raise ValueError(f"laps={laps}: need at least 1 lap")
+    turns = laps if laps is not None else (1.0 if loop else 0.5)
+    s = np.linspace(0.0, 2.0 * np.pi * turns, frames)
     position = np.stack([0.9 * np.sin(s), -0.6 + 0.6 * (1 - np.cos(s)), 1.35 + 0.1 * np.sin(2 * s)], axis=1)
     yaw = np.radians(90.0 + 40.0 * np.sin(s))
     pitch = np.radians(-12.0 + 6.0 * np.sin(2 * s))
@@ -323,9 +329,11 @@ def default_intrinsics(width: int, height: int) -> tuple[float, float, float, fl
     return focal, focal, (width - 1) / 2.0, (height - 1) / 2.0
 
 
-def generate(out_dir, frames: int = 120, size=(320, 240), loop: bool = False, seed: int = 0) -> Path:
+def generate(out_dir, frames: int = 120, size=(320, 240), loop: bool = False, seed: int = 0,
+             laps: int | None = None, progress: bool = False) -> Path:
     """Render the scene into ``out_dir`` in the TUM layout (``rgb/``, ``depth/`` scale 5000,
-    ``rgb.txt``, ``depth.txt``, ``groundtruth.txt``) plus ``camera.yaml`` and ``mesh.ply``."""
+    ``rgb.txt``, ``depth.txt``, ``groundtruth.txt``) plus ``camera.yaml`` and ``mesh.ply``;
+    ``laps`` as in `camera_path`."""
     if frames < 2:
         raise ValueError(f"frames={frames}: need at least 2 frames")
     width, height = (int(v) for v in size)
@@ -337,10 +345,10 @@ def generate(out_dir, frames: int = 120, size=(320, 240), loop: bool = False, se
     scene = build_scene(seed)
     intrinsics = default_intrinsics(width, height)
     renderer = Renderer(scene, intrinsics, width, height)
-    poses = camera_path(frames, loop)
+    poses = camera_path(frames, loop, laps)
     timestamps = np.arange(frames) / FPS
     rgb_lines, depth_lines = ["# color images\n# timestamp filename\n"], ["# depth maps\n# timestamp filename\n"]
-    for t, T_wc in zip(timestamps, poses):
+    for t, T_wc in tqdm(list(zip(timestamps, poses)), unit="frame", desc="synth", disable=not progress):
         image, depth = renderer.render(T_wc)
         name = f"{t:.6f}.png"
         cv2.imwrite(str(out / "rgb" / name), cv2.cvtColor(image, cv2.COLOR_RGB2BGR))

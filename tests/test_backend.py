@@ -144,7 +144,7 @@ def test_loop_closure_cuts_the_drift(scene):
 def test_a_loop_between_scheduled_runs_goes_through_isam2(scene):
     graph = _drifted_graph(scene)
     drifted_ate = _ate(graph, scene)
-    backend = Backend(graph, DISFlow(), _settings(global_ba=False, incremental=True))
+    backend = Backend(graph, DISFlow(), _settings(global_ba=False, incremental=True, window=0))
     assert backend.maybe_run(NUM_KF - 12) is None           # nothing to close yet, no BA scheduled
     update = backend.maybe_run(NUM_KF)
     assert update.kind == "loop" and update.loops
@@ -215,3 +215,33 @@ def test_the_final_ba_re_measures_the_loop_edges_from_the_corrected_geometry(sce
     observed = graph.edges[(i, j)].weight > 0
     assert np.median(np.abs(graph.edges[(i, j)].target - good.target)[observed]) < 0.5
     assert _ate(graph, scene) <= 1.1 * closed_ate
+
+
+def test_a_streaming_ba_moves_only_its_window_and_still_closes_the_loop(scene):
+    """With `window` below the graph's length, a loop is absorbed by LM over the newest keyframes: the
+    older ones keep their poses and depths exactly, and the loop still corrects the drifted window."""
+    graph = _drifted_graph(scene)
+    window = NUM_KF // 2
+    before = [(kf.pose.copy(), kf.disparity.copy()) for kf in graph.keyframes]
+    tail_error = _tail_error(graph, scene, window)
+    backend = Backend(graph, DISFlow(), _settings(global_ba=False, window=window))
+    update = backend.maybe_run(NUM_KF)
+    assert update.kind == "loop" and update.loops
+    assert backend.counters.ba_runs >= 1 and backend.counters.isam_updates == 0
+    for kf, (pose, disparity) in zip(graph.keyframes[: NUM_KF - window], before):
+        np.testing.assert_array_equal(kf.pose, pose)
+        np.testing.assert_array_equal(kf.disparity, disparity)
+    assert set(update.keyframes) <= set(range(NUM_KF - window, NUM_KF))
+    assert _tail_error(graph, scene, window) <= 0.7 * tail_error
+
+
+def _tail_error(graph, scene, window: int) -> float:
+    """RMS position error of the newest `window` keyframes in the frame of the oldest ones (which a
+    local BA holds): the true poses mapped by the Sim(3) that aligns the held part."""
+    from evo.core.geometry import umeyama_alignment
+    est = graph.poses[:, :3, 3]
+    true = np.asarray(scene[0])[: len(est), :3, 3]
+    head = slice(0, len(est) - window)
+    rotation, translation, scale = umeyama_alignment(true[head].T, est[head].T, True)
+    mapped = scale * true @ rotation.T + translation
+    return float(np.sqrt(np.mean(np.sum((est[-window:] - mapped[-window:]) ** 2, axis=1))))

@@ -64,7 +64,7 @@ class Backend:
         loops = self._measure_loops(range(max(0, n - self.s.loop_recent), n)) if self.s.loop else []
         if self.s.global_ba and n - self._last_ba >= self.s.every:
             self._last_ba = n
-            kept = self._optimise(loops, self._global_ba, self.s.iterations, scheduled=True)
+            kept = self._optimise(loops, self._streaming_ba, self.s.iterations, scheduled=True)
             kind = "global_ba"
         elif loops:
             kept = self._optimise(loops, self._loop_solver(), self.s.iterations, scheduled=False)
@@ -124,8 +124,8 @@ class Backend:
     def _reject(self, i: int, j: int) -> None:
         self.counters.loops_rejected += 1
         self._rejected_pairs.add((i, j))
-        for key in ((i, j), (j, i)):
-            self.graph.edges.pop(key, None)
+        self.graph.remove_edge(i, j)
+        self.graph.remove_edge(j, i)
 
     def _failing_loops(self, loops) -> list[tuple[int, int]]:
         """Residual test on the optimised graph: both directions must have enough inliers."""
@@ -180,23 +180,39 @@ class Backend:
                 return []
 
     def _loop_solver(self):
+        if self.s.window:
+            return self._streaming_ba
         return self._incremental if self.s.incremental else self._global_ba
 
-    def _global_ba(self, iterations: int) -> bool:
-        """Normalised LM over every keyframe; False (graph untouched) if the result is not sound."""
+    def _streaming_ba(self, iterations: int) -> bool:
+        """The BA a streaming update runs: over the newest `window` keyframes, the keyframes they share an
+        edge with held (a local BA: its cost is the window's, whatever the length of the video); over
+        every keyframe while the graph is not longer than the window, or with `window: 0`."""
+        n = len(self.graph.keyframes)
+        if not self.s.window or n <= self.s.window:
+            return self._global_ba(iterations)
+        return self._global_ba(iterations, active=range(n - self.s.window, n))
+
+    def _global_ba(self, iterations: int, active=None) -> bool:
+        """LM over the `active` keyframes (default: all, after scale normalisation; a local BA keeps the
+        scale its held keyframes have); False (graph untouched) if the result is not sound."""
         state = GraphState.of(self.graph)
-        self.graph.normalise_scale()
-        problem = build_problem(self.graph, choose_gauge(self.graph), self.s.robust)
+        if active is None:
+            self.graph.normalise_scale()
+            problem = build_problem(self.graph, choose_gauge(self.graph), self.s.robust)
+        else:
+            active = set(active)
+            problem = build_problem(self.graph, None, self.s.robust, active=active)
         result, cost_before, cost_after, done = solve_lm(problem, iterations)
         self.counters.ba_runs += 1
         self.counters.lm_iterations += done
-        self._isam.reset()                 # its linearisation points belong to the old scale
+        self._isam.reset()                 # its linearisation points belong to the old state
         if check_solution(problem.factors, cost_before, cost_after, self.s.max_cost_ratio,
                           self.s.min_valid_fraction):
             self.counters.rejected_updates += 1
             state.restore(self.graph)
             return False
-        write_back(self.graph, problem.factors, result)
+        write_back(self.graph, problem.factors, result, active)
         return True
 
     def _incremental(self, _iterations: int) -> bool:

@@ -20,10 +20,11 @@ def loop_candidates(graph: KeyframeGraph, sources, min_gap: int, max_flow: float
     """(recent i, old j) pairs, j < i - min_gap, whose predicted mean grid flow (worse direction) is below
     `max_flow`, best first, after non-maximum suppression in (i, j): an accepted pair suppresses every
     pair within `nms` ids on both axes, so the loops spread over the revisit. Pairs already joined by an
-    edge, or in `exclude` (rejected before), are skipped."""
+    edge, or in `exclude` (rejected before), are skipped; each source tests its nearest views only
+    (`KeyframeGraph.nearest_views`), so the search costs the same however many keyframes there are."""
     scored = []
     for i in sorted(set(sources)):
-        for j in range(0, i - min_gap):
+        for j in graph.nearest_views(i, range(0, i - min_gap)):
             if (i, j) in graph.edges or (j, i) in graph.edges or (i, j) in exclude:
                 continue
             flow = max(graph.predicted_flow(i, j), graph.predicted_flow(j, i))

@@ -82,21 +82,56 @@ def edge_signature(edges: list[Edge]) -> bytes:
     return digest.digest()
 
 
-def build_problem(graph: KeyframeGraph, gauge: Gauge, robust: float,
-                  reuse: dict[int, tuple[bytes, DenseFlowFactor]] | None = None) -> GlobalProblem:
-    """Factors and initial values for every keyframe of `graph` at its current poses and depths.
+def held_neighbours(graph: KeyframeGraph, active) -> list[int]:
+    """Keyframes outside `active` that share an edge with it: held at their poses in a local BA."""
+    active = set(active)
+    linked = {e.j for i in active for e in graph.out_edges(i)}
+    linked |= {i for (i, j) in graph.edges if j in active}
+    return sorted(linked - active)
+
+
+def local_gauge(held: list[int], graph: KeyframeGraph) -> gtsam.NonlinearFactorGraph:
+    """Tight pose priors on the held keyframes: with two or more (apart), they fix pose and scale."""
+    factors = gtsam.NonlinearFactorGraph()
+    noise = gtsam.noiseModel.Isotropic.Sigma(6, GAUGE_SIGMA)
+    for k in held:
+        factors.add(gtsam.PriorFactorPose3(pose_key(k), matrix_to_pose3(graph.keyframes[k].pose), noise))
+    return factors
+
+
+def build_problem(graph: KeyframeGraph, gauge: Gauge | None, robust: float,
+                  reuse: dict[int, tuple[bytes, DenseFlowFactor]] | None = None,
+                  active=None) -> GlobalProblem:
+    """Factors and initial values for the keyframes of `graph` at their current poses and depths.
+
+    `active` (default: every keyframe) bounds the problem: only those keyframes move, and the keyframes
+    they share an edge with are held at their poses by tight priors (they are the gauge then: pass
+    `gauge=None`). Every edge with an active end is in, so the cost of a local BA depends on the window,
+    not on the length of the video.
 
     `reuse` (source keyframe -> (signature, factor), built with the same `robust`): a factor whose
     out-edges are unchanged is taken as it is, keeping its solved depths (iSAM2 holds it already, and
     its cost at the current poses is then known without a new solve); where the tracker has since
     re-optimised that keyframe's depths, they become its warm start."""
+    if active is None:
+        involved, held = [kf.id for kf in graph.keyframes], []
+        gauge_graph = gauge_factors(gauge)
+    else:
+        active = set(active)
+        held = held_neighbours(graph, active)
+        involved = sorted(active | set(held))
+        gauge_graph = local_gauge(held, graph)
     values = gtsam.Values()
-    for kf in graph.keyframes:
-        values.insert(pose_key(kf.id), matrix_to_pose3(kf.pose))
+    for k in involved:
+        values.insert(pose_key(k), matrix_to_pose3(graph.keyframes[k].pose))
     kernel = RobustKernel("huber", robust)
     factors, signatures = {}, {}
-    for kf in graph.keyframes:
-        edges = graph.out_edges(kf.id)
+    inside = set(involved)
+    for k in involved:
+        kf = graph.keyframes[k]
+        edges = graph.out_edges(k)
+        if active is not None:
+            edges = [e for e in edges if e.j in inside and (k in active or e.j in active)]
         if not edges:
             continue
         signature = edge_signature(edges)
@@ -109,7 +144,7 @@ def build_problem(graph: KeyframeGraph, gauge: Gauge, robust: float,
             flow_edges = [FlowEdge(pose_key(e.j), e.target, e.weight) for e in edges]
             factor = DenseFlowFactor(pose_key(kf.id), flow_edges, graph.intrinsics, kf.disparity, robust=kernel)
         factors[kf.id], signatures[kf.id] = factor, signature
-    return GlobalProblem(factors, signatures, gauge_factors(gauge), values)
+    return GlobalProblem(factors, signatures, gauge_graph, values)
 
 
 def check_solution(factors: dict[int, DenseFlowFactor], cost_before: float, cost_after: float,
@@ -139,9 +174,13 @@ def solve_lm(problem: GlobalProblem, iterations: int) -> tuple[gtsam.Values, flo
     return result, cost_before, nonlinear.error(result), int(optimizer.iterations())
 
 
-def write_back(graph: KeyframeGraph, factors: dict[int, DenseFlowFactor], result: gtsam.Values) -> None:
-    """Poses from `result` and each factor's depths solved at `result` into the keyframe graph."""
+def write_back(graph: KeyframeGraph, factors: dict[int, DenseFlowFactor], result: gtsam.Values,
+               active=None) -> None:
+    """Poses from `result` and each factor's depths solved at `result` into the keyframe graph, for the
+    `active` keyframes (default: all; a local BA's held keyframes keep their state)."""
     for kf in graph.keyframes:
+        if active is not None and kf.id not in active:
+            continue
         kf.pose = pose3_to_matrix(result.atPose3(pose_key(kf.id)))
         if kf.id in factors:
             disparity, _ = factors[kf.id].depths_at(result)

@@ -13,6 +13,9 @@ import numpy as np
 from fgslam.tracking.geometry import mean_flow_magnitude, predict_rotation_targets, predict_targets
 
 
+NEAREST_VIEWS = 64     # keyframes a candidate search tests per source keyframe (KeyframeGraph.nearest_views)
+
+
 @dataclass
 class Keyframe:
     id: int                       # position in the graph (0, 1, ...)
@@ -37,7 +40,12 @@ class Edge:
 class KeyframeGraph:
     intrinsics: tuple[float, float, float, float]     # of the grid
     keyframes: list[Keyframe] = field(default_factory=list)
-    edges: dict[tuple[int, int], Edge] = field(default_factory=dict)
+    edges: dict[tuple[int, int], Edge] = field(default_factory=dict)   # change through set_edge / remove_edge
+    _out: dict[int, dict[int, Edge]] = field(default_factory=dict, init=False, repr=False)   # i -> j -> edge
+
+    def __post_init__(self) -> None:
+        for edge in self.edges.values():
+            self._out.setdefault(edge.i, {})[edge.j] = edge
 
     def add_keyframe(self, **fields) -> Keyframe:
         kf = Keyframe(id=len(self.keyframes), **fields)
@@ -46,6 +54,12 @@ class KeyframeGraph:
 
     def set_edge(self, edge: Edge) -> None:
         self.edges[(edge.i, edge.j)] = edge
+        self._out.setdefault(edge.i, {})[edge.j] = edge
+
+    def remove_edge(self, i: int, j: int) -> None:
+        """Drop edge (i, j) if it exists."""
+        if self.edges.pop((i, j), None) is not None:
+            del self._out[i][j]
 
     @property
     def poses(self) -> np.ndarray:
@@ -73,7 +87,8 @@ class KeyframeGraph:
         return scale
 
     def out_edges(self, i: int) -> list[Edge]:
-        return [e for (a, _), e in sorted(self.edges.items()) if a == i]
+        """Keyframe i's edges, by target id (an index: the graph's whole edge list is never scanned)."""
+        return [edge for _, edge in sorted(self._out.get(i, {}).items())]
 
     def temporal_pairs(self, new: int, radius: int) -> list[tuple[int, int]]:
         """Both directions between `new` and the `radius` keyframes before it."""
@@ -114,6 +129,23 @@ class KeyframeGraph:
         rotated = predict_rotation_targets(a.pose, b.pose, a.disparity.shape, self.intrinsics)
         return mean_flow_magnitude(targets, inside), float(np.linalg.norm(targets - rotated, axis=-1)[inside].mean())
 
+    def nearest_views(self, i: int, candidates, count: int = NEAREST_VIEWS) -> list[int]:
+        """The `count` keyframes of `candidates` whose views are closest to keyframe i's, by the angle
+        between optical axes (rad) plus the distance between centres over i's median depth, in id order.
+
+        Candidate searches (proximity, parallax and loop pairs) predict the flow of each pair they test,
+        about 0.1 ms a pair; testing only the nearest views keeps a search's cost fixed however long the
+        video is. A pair that would pass a flow test sees the same scene from nearby, so it ranks high."""
+        candidates = np.asarray(list(candidates), dtype=np.int64)
+        if len(candidates) <= count:
+            return candidates.tolist()
+        poses = np.stack([self.keyframes[k].pose for k in candidates])
+        ref = self.keyframes[i]
+        cos = np.clip(poses[:, :3, 2] @ ref.pose[:3, 2], -1.0, 1.0)
+        depth = 1.0 / max(float(np.median(ref.disparity)), 1e-12)
+        score = np.arccos(cos) + np.linalg.norm(poses[:, :3, 3] - ref.pose[:3, 3], axis=1) / depth
+        return np.sort(candidates[np.argsort(score, kind="stable")[:count]]).tolist()
+
     def proximity_pairs(self, new: int, radius: int, max_flow: float, nms: int, max_edges: int) -> list[tuple[int, int]]:
         """Older keyframes beyond the temporal radius that `new` should see, closest predicted flow first.
 
@@ -121,7 +153,7 @@ class KeyframeGraph:
         spread over distinct revisits instead of piling onto one. Returns both directions per pick.
         """
         candidates = []
-        for k in range(0, new - radius):
+        for k in self.nearest_views(new, range(0, new - radius)):
             flow = max(self.predicted_flow(new, k), self.predicted_flow(k, new))
             if flow < max_flow:
                 candidates.append((flow, k))
@@ -138,7 +170,7 @@ class KeyframeGraph:
         none); NMS as in `proximity_pairs`, also against the keyframes in `exclude` (picked already).
         """
         candidates = []
-        for k in range(0, new - radius):
+        for k in self.nearest_views(new, range(0, new - radius)):
             (flow_to, parallax_to), (flow_from, parallax_from) = self._flow_and_parallax(new, k), self._flow_and_parallax(k, new)
             parallax = min(parallax_to, parallax_from)
             if max(flow_to, flow_from) < max_flow and parallax > 1e-6:
