@@ -5,6 +5,7 @@ import numpy as np
 import open3d as o3d
 import pytest
 
+from conftest import REPLICA, needs_replica, tum_sources
 from fgslam.data import (
     Camera,
     DatasetError,
@@ -18,14 +19,8 @@ from fgslam.data import (
 from fgslam.data.tum import associate, lookup_poses
 from fgslam.geometry import depth_to_points, project, relative_pose, transform_points
 
-SHARED = Path(__file__).resolve().parents[1].parent / "shared"
-TUM_RPY = SHARED / "data" / "tum" / "rgbd_dataset_freiburg1_rpy_frames000-199"
-REPLICA = SHARED / "data" / "replica" / "office0_frames000-003"
 FR1 = Camera(517.3, 516.5, 318.6, 255.3, 640, 480)
 FR1_DISTORTION = np.array([0.2624, -0.9531, -0.0054, 0.0026, 1.1633])
-
-needs_tum = pytest.mark.skipif(not TUM_RPY.is_dir(), reason="shared TUM frames not present")
-needs_replica = pytest.mark.skipif(not REPLICA.is_dir(), reason="shared Replica frames not present")
 
 
 def reprojection_agreement(ds, i, j):
@@ -79,24 +74,25 @@ def assert_one_line_error(error: pytest.ExceptionInfo, *needles: str) -> None:
 # ---------------------------------------------------------------------------------------------- TUM
 
 
-@needs_tum
-def test_tum_shared_frames_all_associated():
-    ds = open_dataset(TUM_RPY, size=[320, 240])
+# static baseline: 0.0443 m on frames 0-199, 0.0070 m on the committed frames 0-7
+@pytest.mark.parametrize("tum, frames, static_m", tum_sources((8, 0.0070), (200, 0.0443)))
+def test_tum_shared_frames_all_associated(tum, frames, static_m):
+    ds = open_dataset(tum, size=[320, 240])
     info = dataset_info(ds)
-    assert info["kind"] == "tum" and info["frames"] == 200 and info["image_size"] == [320, 240]
-    assert info["frames_with_gt_pose"] == 200 and info["frames_with_gt_depth"] == 200
+    assert info["kind"] == "tum" and info["frames"] == frames and info["image_size"] == [320, 240]
+    assert info["frames_with_gt_pose"] == frames and info["frames_with_gt_depth"] == frames
     assert info["has_gt_pose"] and info["has_gt_depth"]
     frame = ds[0]
     assert frame.image.shape == (240, 320, 3) and frame.image.dtype == np.float32
     assert 0.0 <= frame.image.min() and frame.image.max() <= 1.0
     assert frame.depth.shape == (240, 320) and 0.3 < np.median(frame.depth[frame.depth > 0]) < 5.0
-    gt_times, gt_poses = read_tum_trajectory(TUM_RPY / "groundtruth.txt")
+    gt_times, gt_poses = read_tum_trajectory(tum / "groundtruth.txt")
     # Each frame's pose sits between GT samples no more than 0.02 s away.
     nearest = np.abs(gt_times[None, :] - ds.timestamps[:, None]).min(axis=1)
     assert nearest.max() < 0.02
     # The motionless-camera baseline of the issue (positions' RMS about their centroid).
     centres = ds.gt_poses()[:, :3, 3]
-    assert np.sqrt(np.mean(np.sum((centres - centres.mean(0)) ** 2, axis=1))) == pytest.approx(0.0443, abs=2e-4)
+    assert np.sqrt(np.mean(np.sum((centres - centres.mean(0)) ** 2, axis=1))) == pytest.approx(static_m, abs=2e-4)
     # Undistorted, resized GT depth reprojects consistently with the GT poses (pose convention T_wc).
     assert reprojection_agreement(ds, 0, 3) < 0.02
 
@@ -216,13 +212,13 @@ def test_frame_ranges():
         assert_one_line_error(error, "data.frames")
 
 
-@needs_tum
-def test_frame_selection_on_dataset():
-    ds = open_dataset(TUM_RPY, frames="10:20:5")
-    full = open_dataset(TUM_RPY)
-    assert len(ds) == 2 and np.allclose(ds.timestamps, full.timestamps[[10, 15]])
-    assert ds[1].index == 1 and np.allclose(ds[1].pose, full[15].pose)
-    assert np.allclose(ds.gt_poses(), full.gt_poses()[[10, 15]])
+@pytest.mark.parametrize("tum, spec, picked", tum_sources(("1:7:3", [1, 4]), ("10:20:5", [10, 15])))
+def test_frame_selection_on_dataset(tum, spec, picked):
+    ds = open_dataset(tum, frames=spec)
+    full = open_dataset(tum)
+    assert len(ds) == 2 and np.allclose(ds.timestamps, full.timestamps[picked])
+    assert ds[1].index == 1 and np.allclose(ds[1].pose, full[picked[1]].pose)
+    assert np.allclose(ds.gt_poses(), full.gt_poses()[picked])
 
 
 # ------------------------------------------------------------------------------------ other readers

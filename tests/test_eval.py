@@ -11,12 +11,10 @@ import open3d as o3d
 import pytest
 from scipy.spatial.transform import Rotation
 
+from conftest import OFFICE_MESH, needs_office_mesh, tum_sources
 from fgslam.eval import depth, image, mesh, trajectory
 from fgslam.geometry import Sim3
 
-SHARED = Path(__file__).resolve().parents[1].parent / "shared"
-TUM = SHARED / "data" / "tum" / "rgbd_dataset_freiburg1_rpy_frames000-199"
-OFFICE_MESH = SHARED / "data" / "replica" / "office0_mesh.ply"
 EVO_APE = Path(sys.executable).parent / "evo_ape"
 
 
@@ -36,8 +34,8 @@ def write_tum(path, stamps, poses):
     return path
 
 
-def rgb_stamps():
-    return np.array([float(line.split()[0]) for line in (TUM / "rgb.txt").read_text().splitlines()
+def rgb_stamps(tum):
+    return np.array([float(line.split()[0]) for line in (tum / "rgb.txt").read_text().splitlines()
                      if line and not line.startswith("#")])
 
 
@@ -64,7 +62,7 @@ def sim3_of_gt_with_noise(gt_poses, rng, noise_rms_m, rot_noise_deg):
 
 
 def evo_cli_stats(gt_file, est_file, *flags):
-    out = gt_file.parent / f"evo{'_'.join(flags)}.zip"
+    out = est_file.parent / f"evo{'_'.join(flags)}.zip"   # beside the estimate (tmp_path), never in the data
     subprocess.run([str(EVO_APE), "tum", str(gt_file), str(est_file), "--t_max_diff", "0.02", "--no_warnings",
                     "--save_results", str(out), *flags], check=True, capture_output=True)
     with zipfile.ZipFile(out) as z:
@@ -96,14 +94,15 @@ def test_aligned_trajectories_reproduce_the_ate():
     assert np.sqrt(np.mean(errors**2)) == pytest.approx(trajectory.ate((stamps, est), (stamps, gt))["ate_rmse_m"])
 
 
+@pytest.mark.parametrize("tum, frames", tum_sources((8,), (200,)))
 @pytest.mark.parametrize("align, flags", [("sim3", ("--align", "--correct_scale")), ("se3", ("--align",))])
-def test_equals_evo_cli_on_real_tum_timestamps(tmp_path, align, flags):
+def test_equals_evo_cli_on_real_tum_timestamps(tmp_path, align, flags, tum, frames):
     """GT at 100 Hz against an estimate at the camera's rgb.txt timestamps: association included."""
-    gt_file = TUM / "groundtruth.txt"
+    gt_file = tum / "groundtruth.txt"
     gt_traj = trajectory.load_trajectory(gt_file)
-    nearest = np.abs(gt_traj.timestamps[None, :] - rgb_stamps()[:, None]).argmin(axis=1)
+    nearest = np.abs(gt_traj.timestamps[None, :] - rgb_stamps(tum)[:, None]).argmin(axis=1)
     est, _ = sim3_of_gt_with_noise(np.array(gt_traj.poses_se3)[nearest], np.random.default_rng(2), 0.01, 2.0)
-    est_file = write_tum(tmp_path / "est.txt", rgb_stamps(), est)
+    est_file = write_tum(tmp_path / "est.txt", rgb_stamps(tum), est)
 
     ours = trajectory.ate(est_file, gt_file, align=align)
     evo_trans = evo_cli_stats(gt_file, est_file, *flags)
@@ -112,22 +111,24 @@ def test_equals_evo_cli_on_real_tum_timestamps(tmp_path, align, flags):
     assert ours["ate_mean_m"] == pytest.approx(evo_trans["mean"], rel=1e-9)
     assert ours["ate_median_m"] == pytest.approx(evo_trans["median"], rel=1e-9)
     assert ours["are_rmse_deg"] == pytest.approx(evo_rot["rmse"], rel=1e-9)
-    assert ours["num_pairs"] == 200
+    assert ours["num_pairs"] == frames
 
 
-def test_motionless_estimate_scores_exactly_the_static_baseline_on_tum():
-    stamps = rgb_stamps()
+# GT positions' RMS about their centroid at the frames (nearest GT sample): 0.697 cm on frames 0-7, 4.435 on 0-199
+@pytest.mark.parametrize("tum, frames, static_cm", tum_sources((8, 0.70), (200, 4.44)))
+def test_motionless_estimate_scores_exactly_the_static_baseline_on_tum(tum, frames, static_cm):
+    stamps = rgb_stamps(tum)
     still = np.tile(np.eye(4), (len(stamps), 1, 1))
     still[:, :3, 3] = [0.3, -2.0, 5.0]
     for align in ("sim3", "se3"):
-        result = trajectory.ate((stamps, still), TUM / "groundtruth.txt", align=align)
-        assert result["num_pairs"] == 200
-        assert round(result["ate_static_m"] * 100, 2) == 4.44
+        result = trajectory.ate((stamps, still), tum / "groundtruth.txt", align=align)
+        assert result["num_pairs"] == frames
+        assert round(result["ate_static_m"] * 100, 2) == static_cm
         assert result["ate_rmse_m"] == pytest.approx(result["ate_static_m"], rel=1e-12)
     assert result["scale"] == 1.0
-    assert trajectory.ate((stamps, still), TUM / "groundtruth.txt")["scale"] is None
+    assert trajectory.ate((stamps, still), tum / "groundtruth.txt")["scale"] is None
     # Without alignment the fixed camera sits far from the GT path and scores worse than the baseline.
-    unaligned = trajectory.ate((stamps, still), TUM / "groundtruth.txt", align="none")
+    unaligned = trajectory.ate((stamps, still), tum / "groundtruth.txt", align="none")
     assert unaligned["ate_rmse_m"] > unaligned["ate_static_m"]
 
 
@@ -235,7 +236,8 @@ def test_scale_and_shift_fits_recover_known_values():
 
 @pytest.fixture(scope="module")
 def office():
-    assert OFFICE_MESH.is_file(), f"shared GT mesh missing: {OFFICE_MESH}"
+    if not OFFICE_MESH.is_file():
+        pytest.skip(needs_office_mesh.kwargs["reason"])
     gt = mesh.load_mesh(OFFICE_MESH)
     gt.compute_vertex_normals()
     gt.compute_triangle_normals()
@@ -295,10 +297,12 @@ def test_half_a_mesh_is_accurate_but_half_complete(office):
 
 
 def test_mesh_bad_input(tmp_path):
+    gt = tmp_path / "box.ply"      # any valid GT mesh: the errors are about the prediction
+    assert o3d.io.write_triangle_mesh(str(gt), o3d.geometry.TriangleMesh.create_box())
     with pytest.raises(FileNotFoundError, match="nothing.ply"):
-        mesh.mesh_metrics(tmp_path / "nothing.ply", OFFICE_MESH)
+        mesh.mesh_metrics(tmp_path / "nothing.ply", gt)
     with pytest.raises(ValueError, match="predicted mesh"):
-        mesh.mesh_metrics(o3d.geometry.TriangleMesh(), OFFICE_MESH)
+        mesh.mesh_metrics(o3d.geometry.TriangleMesh(), gt)
 
 
 def test_orientation_error_is_independent_of_the_world_rotation():

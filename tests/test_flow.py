@@ -11,16 +11,13 @@ import numpy as np
 import pytest
 import torch
 
+from conftest import SPYNET, needs_spynet, tum_sources
 from fgslam.config import load_config
 from fgslam.data import open_dataset
 from fgslam.flow import FlowResult, make_flow, make_flow_from_config, warp
 from fgslam.flow.dis import DISFlow
 from fgslam.flow.spynet import pyramid_depth
 
-SHARED = Path(__file__).resolve().parents[1].parent / "shared"
-SPYNET = SHARED / "weights" / "spynet"
-TUM_RPY = SHARED / "data" / "tum" / "rgbd_dataset_freiburg1_rpy_frames000-199"
-needs_spynet = pytest.mark.skipif(not (SPYNET / "modelL6_F.t7").is_file(), reason="no SPyNet weights in ../shared")
 needs_torchvision = pytest.mark.skipif(importlib.util.find_spec("torchvision") is None, reason="no torchvision")
 
 
@@ -98,13 +95,13 @@ def test_dis_needs_the_initial_flow_for_large_motion():
     assert median_epe(est(img1, img2, init), flow) < 0.5
 
 
-@pytest.mark.skipif(not TUM_RPY.is_dir(), reason="shared TUM frames not present")
-def test_dis_calls_do_not_depend_on_earlier_calls():
+@pytest.mark.parametrize("tum, pairs", tum_sources(((0, 3, 1, 7),), ((10, 13, 50, 56),)))
+def test_dis_calls_do_not_depend_on_earlier_calls(tum, pairs):
     """OpenCV's DIS object carries state from an earlier seeded call into later calls given no
     initial flow (on real frames: a third of the pixels moved by > 1 px); each call must give what a
     fresh estimator gives."""
-    ds = open_dataset(TUM_RPY, size=[320, 240])
-    img1, img2, other1, other2 = (ds[i].image for i in (10, 13, 50, 56))
+    ds = open_dataset(tum, size=[320, 240])
+    img1, img2, other1, other2 = (ds[i].image for i in pairs)
     est = make_flow("dis", fb_check=False)
     alone = est(img1, img2).flow
     est(other1, other2, np.zeros(other1.shape[:2] + (2,), np.float32))

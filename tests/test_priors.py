@@ -12,19 +12,13 @@ import pytest
 import yaml
 from scipy.stats import spearmanr
 
+from conftest import PYDNET, REPO, TUM_SHARED, TUM_SUBSET, needs_tum_shared, tum_sources
 from fgslam.data.base import Frame
 from fgslam.priors import (CachedPrior, MissingPackageError, PriorOutput, align_to_depth,
                            best_constant_depth, depth_errors, fit_scale_shift, make_prior,
                            prior_from_config, temporal_stability)
 from fgslam.priors.simulated import SimulatedDistortion
 
-REPO = Path(__file__).resolve().parents[1]
-SHARED = REPO.parent / "shared"
-TUM = SHARED / "data" / "tum" / "rgbd_dataset_freiburg1_rpy_frames000-199"
-PYDNET = SHARED / "weights" / "pydnet" / "optimized_pydnet++.tflite"
-needs_tum = pytest.mark.skipif(not TUM.is_dir(), reason=f"shared TUM frames missing at {TUM}")
-needs_pydnet = pytest.mark.skipif(not (PYDNET.is_file() and TUM.is_dir()),
-                                  reason="PyDNet++ weights or TUM frames missing in ../shared")
 BASE = yaml.safe_load((REPO / "configs" / "base.yaml").read_text())
 INTR = (200.0, 200.0, 79.5, 59.5)   # 160x120 test camera
 
@@ -67,9 +61,9 @@ def room_frame(index: int, T=None) -> Frame:
     return Frame(index, 0.1 * index, image, depth, T)
 
 
-def tum_frames(step: int):
+def tum_frames(tum: Path, frames: str):
     from fgslam.data import open_dataset
-    ds = open_dataset(TUM, frames=f"0:200:{step}")
+    ds = open_dataset(tum, frames=frames)
     return [ds[i] for i in range(len(ds))]
 
 
@@ -110,10 +104,23 @@ def test_best_constant_depth_minimises_absrel():
 
 # ---------------------------------------------------------------- pydnet
 
-@needs_pydnet
+def test_pydnet_runs_on_the_committed_frames():
+    prior = make_prior("pydnet", weights=PYDNET)
+    frame = tum_frames(TUM_SUBSET, "0:1")[0]
+    small = cv2.resize(frame.image, (320, 240), interpolation=cv2.INTER_AREA)
+    out = prior(small, frame)
+    assert out.value.shape == (240, 320) and out.value.dtype == np.float32
+    assert out.kind == "disparity" and not out.metric and not out.simulated
+    assert prior(frame.image, frame).value.shape == frame.depth.shape
+    np.testing.assert_array_equal(prior(small).value, prior(small).value)
+
+
+# The sign is a property of the sequence, not of any few frames: on frames 0-7 (the committed ones) the
+# output ranks depth backwards (Spearman -0.4 to -0.6 on each), over frames 0-199 it rises with depth.
+@needs_tum_shared
 def test_pydnet_declares_reciprocal_of_its_depth_like_output_as_disparity():
-    prior = make_prior("pydnet")
-    frames = tum_frames(20)
+    prior = make_prior("pydnet", weights=PYDNET)
+    frames = tum_frames(TUM_SHARED, "0:200:20")
     small = cv2.resize(frames[0].image, (320, 240), interpolation=cv2.INTER_AREA)
     out = prior(small, frames[0])
     assert out.value.shape == (240, 320) and out.value.dtype == np.float32
@@ -127,14 +134,14 @@ def test_pydnet_declares_reciprocal_of_its_depth_like_output_as_disparity():
     np.testing.assert_array_equal(prior(small).value, prior(small).value)
 
 
-@needs_pydnet
-def test_bench_pydnet_beats_constant_depth():
+@pytest.mark.parametrize("tum, selection, count", tum_sources(("0:8", 8), ("0:200:20", 10)))
+def test_bench_pydnet_beats_constant_depth(tum, selection, count):
     tail = subprocess.run(
-        [sys.executable, str(REPO / "bench" / "mono_prior.py"), "--data", str(TUM), "--kind",
-         "pydnet", "--frames", "0:200:20", "--json"], capture_output=True, text=True, check=True,
-        cwd=REPO).stdout.strip().splitlines()[-1]
+        [sys.executable, str(REPO / "bench" / "mono_prior.py"), "--data", str(tum), "--kind",
+         "pydnet", "--weights", str(PYDNET), "--frames", selection, "--json"], capture_output=True,
+        text=True, check=True, cwd=REPO).stdout.strip().splitlines()[-1]
     res = json.loads(tail)
-    assert res["kind"] == "pydnet" and res["frames"] == 10 and res["space"] == "disparity"
+    assert res["kind"] == "pydnet" and res["frames"] == count and res["space"] == "disparity"
     assert res["absrel"] < res["absrel_constant"]
 
 
@@ -156,8 +163,6 @@ def test_pydnet_rejects_a_file_that_is_not_the_model(tmp_path):
                                           ("dpt", "transformers")])
 def test_missing_optional_package_names_the_extra(kind, module, monkeypatch, tmp_path):
     weights = PYDNET if kind == "pydnet" else tmp_path
-    if kind == "pydnet" and not PYDNET.is_file():
-        pytest.skip("PyDNet++ weights missing")
     monkeypatch.setitem(sys.modules, module, None)     # makes `import module` fail
     with pytest.raises(MissingPackageError, match=r"pip install fgslam\[models\]"):
         make_prior(kind, weights=weights)
@@ -301,10 +306,10 @@ def test_simulated_error_lands_in_configured_target_on_synthetic_room():
     assert lo <= err <= hi, err
 
 
-@needs_tum
-def test_simulated_error_lands_in_configured_target_on_tum():
+@pytest.mark.parametrize("tum, selection", tum_sources(("0:8",), ("0:200:25",)))
+def test_simulated_error_lands_in_configured_target_on_tum(tum, selection):
     lo, hi = simulated_options()["absrel_target"]
-    err = aligned_absrel(make_prior("simulated", **simulated_options()), tum_frames(25))
+    err = aligned_absrel(make_prior("simulated", **simulated_options()), tum_frames(tum, selection))
     assert lo <= err <= hi, err
 
 
@@ -374,10 +379,10 @@ def test_temporal_stability_of_consistent_and_broken_priors():
         temporal_stability(di, dj[:-1], Ti, Tj, INTR)
 
 
-@needs_tum
-def test_temporal_stability_of_gt_depth_on_tum_confirms_pose_convention():
+@pytest.mark.parametrize("tum, selection", tum_sources(("0:3",), ("10:13",)))
+def test_temporal_stability_of_gt_depth_on_tum_confirms_pose_convention(tum, selection):
     from fgslam.data import open_dataset
-    ds = open_dataset(TUM, frames="10:13")
+    ds = open_dataset(tum, frames=selection)
     f0, f2 = ds[0], ds[2]
     intr = ds.camera.intrinsics
     _, score = temporal_stability(f0.depth, f2.depth, f0.pose, f2.pose, intr)
