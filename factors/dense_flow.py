@@ -66,9 +66,28 @@ class DenseFlowFactor:
     prior.scale_key]` minus the keys of `fixed_poses` (poses held constant, e.g. DSPO's second stage) and
     minus the scale key when there is none. Keys of `fixed_poses` that the factor does not use are
     ignored, so a window-wide dict can be passed. `disparity` is the initial inverse depth (warm start).
+    Everything else (`disparity`, `information`, `depths_at`, `set_disparity`, `cost`, ...) is the
+    solver's (`_DenseFlowSolver`).
 
     Each solve warm-starts from the depths of the last linearisation (not from rejected LM trials).
+
+    Why two objects: the CustomFactor holds its error callback in C++, out of sight of Python's garbage
+    collector. A callback bound to an object that also holds the CustomFactor makes a cycle that is
+    never freed (every factor of every window and BA stayed in memory: ~28 MB per keyframe on a long
+    run). The solver holds the callback's state and never the CustomFactor, so no such cycle exists.
     """
+
+    def __init__(self, *args, **kwargs):
+        self._solver = _DenseFlowSolver(*args, **kwargs)
+        self.factor = gtsam.CustomFactor(gtsam.noiseModel.Unit.Create(self._solver.residual_dim),
+                                         self._solver.keys, self._solver._error_function)
+
+    def __getattr__(self, name):
+        return getattr(self.__dict__["_solver"], name)
+
+
+class _DenseFlowSolver:
+    """The state and the error function behind a `DenseFlowFactor` (its docstring says why apart)."""
 
     def __init__(self, pose_key_i: int, edges: list[FlowEdge], intrinsics, disparity: np.ndarray,
                  prior: MonoPrior | None = None, robust: RobustKernel | None = None,
@@ -124,8 +143,7 @@ class DenseFlowFactor:
         self.keys = keys
         self._anchor = disparity.ravel().copy()
         self._last: _Solution | None = None
-        self.factor = gtsam.CustomFactor(gtsam.noiseModel.Unit.Create(len(self._columns) + 1), keys,
-                                         self._error_function)
+        self.residual_dim = len(self._columns) + 1
 
     # ---- public accessors -------------------------------------------------------------------------
     @property

@@ -49,15 +49,18 @@ def project_gaussians(means, quats, scales, viewmat, intrinsics, width, height, 
     rot_cw = viewmat[:3, :3].to(means.dtype)
     t_cw = viewmat[:3, 3].to(means.dtype)
     points_cam = means @ rot_cw.T + t_cw
-    z_all = points_cam[:, 2]
-    indices = torch.nonzero((z_all > near) & (z_all < far)).squeeze(1)
+    lim_x_neg, lim_x_pos = JACOBIAN_CLAMP * cx / fx, JACOBIAN_CLAMP * (width - cx) / fx
+    lim_y_neg, lim_y_pos = JACOBIAN_CLAMP * cy / fy, JACOBIAN_CLAMP * (height - cy) / fy
+    with torch.no_grad():
+        bound = _radius_bound(points_cam[:, 2], scales.max(dim=1).values, fx, fy,
+                              max(lim_x_neg, lim_x_pos), max(lim_y_neg, lim_y_pos))
+        indices = torch.nonzero(_may_touch_image(points_cam, bound, fx, fy, cx, cy, width, height, near, far)
+                                ).squeeze(1)
     x, y, z = points_cam[indices].unbind(-1)
 
     rs = quat_to_rotmat(quats[indices]) * scales[indices][:, None, :]          # R S
     cov_cam = rot_cw @ (rs @ rs.transpose(1, 2)) @ rot_cw.T
 
-    lim_x_neg, lim_x_pos = JACOBIAN_CLAMP * cx / fx, JACOBIAN_CLAMP * (width - cx) / fx
-    lim_y_neg, lim_y_pos = JACOBIAN_CLAMP * cy / fy, JACOBIAN_CLAMP * (height - cy) / fy
     tx = z * torch.clamp(x / z, -lim_x_neg, lim_x_pos)
     ty = z * torch.clamp(y / z, -lim_y_neg, lim_y_pos)
     zeros = torch.zeros_like(z)
@@ -77,3 +80,22 @@ def project_gaussians(means, quats, scales, viewmat, intrinsics, width, height, 
 
     means2d = torch.stack([fx * x / z + cx, fy * y / z + cy], dim=-1)
     return Projection(indices=indices, means2d=means2d, conics=conics, depths=z, radii=radii)
+
+
+def _radius_bound(z, max_scale, fx, fy, lim_x, lim_y):
+    """An upper bound on the 3-sigma screen radius of each Gaussian, from its camera depth and largest
+    scale alone: lambda_max(J Sigma J^T) <= ||J||_F^2 s_max^2, with ||J||_F bounded through the clamp."""
+    jac_sq = (fx * fx * (1.0 + lim_x * lim_x) + fy * fy * (1.0 + lim_y * lim_y)) / (z * z).clamp_min(1e-30)
+    return SIGMA_EXTENT * torch.sqrt(jac_sq * max_scale * max_scale + LOW_PASS_DILATION)
+
+
+def _may_touch_image(points_cam, bound, fx, fy, cx, cy, width, height, near, far):
+    """Gaussians between the planes whose bounded 3-sigma square can reach the image. The rest touch no
+    tile, so leaving them out of the projection changes no output; it makes a view's cost follow what
+    it sees instead of the size of the whole map."""
+    z = points_cam[:, 2]
+    depth_ok = (z > near) & (z < far)
+    safe_z = torch.where(depth_ok, z, torch.ones_like(z))
+    u = fx * points_cam[:, 0] / safe_z + cx
+    v = fy * points_cam[:, 1] / safe_z + cy
+    return depth_ok & (u + bound > 0) & (u - bound < width) & (v + bound > 0) & (v - bound < height)
