@@ -138,6 +138,8 @@ backend:
   window: 40             # a streaming BA (scheduled or after a loop) moves the newest this-many keyframes and holds
                          # the keyframes they share edges with, so its cost does not grow with the video; 0: every
                          # keyframe each time (cost per keyframe grows with the graph). The final BA is always global.
+  loop_window: 16        # the BA after a loop found between scheduled BAs moves the newest this-many keyframes
+                         # (with window > 0; the frontend then holds its window to the loop edges)
   iterations: 6          # LM iterations of a scheduled global BA
   final_iterations: 10   # LM iterations of the final global BA
   final_loop_rounds: 2   # then re-measure every loop edge from the corrected geometry and re-run it, this many times

@@ -1,4 +1,7 @@
-"""One SLAM session: the streaming state shared by tracking, backend, fusion and mapping.
+"""One SLAM session: the streaming loop, and the state shared by tracking, backend, fusion and mapping.
+
+There is one loop: `fgslam run` (`pipeline.run`: `Session(...)`, `process_frames()`, `finish()`) and
+the library form `stream(cfg, dataset)` (benchmarks, tests: no run directory) both run it.
 
 `Session.process_frames()` feeds every frame to the tracker (`PosedTracker`, and no backend, when
 `tracking.source` gives the poses: fgslam/tracking/pose_source.py). A keyframe is mapped once the
@@ -92,21 +95,35 @@ class MappingWorker:
         self._raise()
 
 
+def stream(cfg: dict, dataset, progress: bool = False, flow=None, prior=None) -> "Session":
+    """`dataset` through the whole streaming loop as `cfg` configures it (tracking, backend and, with
+    `mapping.enabled`, the map), closed with the final stages but without writing a run directory:
+    the library form of `fgslam run`, for benchmarks and tests. `session.result` is the trajectory."""
+    session = Session(cfg, dataset, None, progress=progress, flow=flow, prior=prior)
+    session.process_frames()
+    session.complete()
+    return session
+
+
 class Session:
-    def __init__(self, cfg: dict, dataset, run_dir: Path, progress: bool = True, on_backend=None):
+    def __init__(self, cfg: dict, dataset, run_dir: Path | None, progress: bool = True, on_backend=None,
+                 flow=None, prior=None):
         """`on_backend(event: BackendEvent)`, if given, observes every backend update (sequential mode only:
         in async mode the map belongs to the mapping thread). To show it a map in step with the geometry,
-        the map follows the frontend's changes before each backend run instead of at the next mapping step."""
+        the map follows the frontend's changes before each backend run instead of at the next mapping step.
+        `flow` and `prior` replace the ones the config names; without a `run_dir` nothing is logged or
+        cached (`finish` needs one, `complete` does not)."""
         from fgslam.flow import make_flow_from_config
         from fgslam.priors import prior_from_config
 
-        self.cfg, self.dataset, self.run_dir, self.progress = cfg, dataset, Path(run_dir), progress
+        self.cfg, self.dataset, self.progress = cfg, dataset, progress
+        self.run_dir = Path(run_dir) if run_dir is not None else None
         self.camera = dataset.camera
         self.intrinsics = tuple(float(v) for v in self.camera.intrinsics)
         t = cfg["tracking"]
         self.given_poses = given_poses(t, dataset)     # None: SLAM estimates the poses
-        self.prior = prior_from_config(cfg, run_dir)
-        self.flow = make_flow_from_config(t, device=cfg["device"])
+        self.prior = prior if prior is not None else prior_from_config(cfg, run_dir)
+        self.flow = flow if flow is not None else make_flow_from_config(t, device=cfg["device"])
         settings = TrackerSettings.from_config(t)
         if self.given_poses is None:
             self.tracker = Tracker(self.intrinsics, settings, self.flow, prior=self.prior)
@@ -120,7 +137,9 @@ class Session:
         self.mapped: dict[int, MappedKeyframe] = {}
         self.fused: dict[int, FusedDepth] = {}
         self.timings: dict[str, float] = {}
-        self.viz = make_logger(cfg, self.run_dir, self.camera)
+        self.viz = make_logger(cfg, self.run_dir, self.camera) if self.run_dir is not None else None
+        self.last_update: BackendUpdate | None = None      # the newest backend update
+        self.result = None                                 # TrackingResult, once complete() has run
         self.frames_done = 0
         self.frame_log = FrameLog()
         self.start = time.perf_counter()
@@ -200,6 +219,8 @@ class Session:
             self.on_backend(BackendEvent("before"))
         with self.lock:   # the backend writes poses and depths back into the tracker's graph
             update = self._timed("backend", call, *args)
+        if update is not None:
+            self.last_update = update
         if observe and update is not None and any(k in self.mapped for k in update.poses):
             since = time.perf_counter()
             refitted = self._timed("deformation", self._follow_geometry)
@@ -305,9 +326,19 @@ class Session:
 
     # ----------------------------------------------------------------------------------- ending
     def finish(self, interrupted: bool = False) -> None:
-        """Final global BA, remaining keyframes, refinement (skipped when interrupted), outputs."""
+        """`complete`, then write the run directory."""
         from fgslam.outputs import write_outputs
 
+        if self.run_dir is None:
+            raise RuntimeError("Session.finish: no run directory to write (Session(run_dir=None)); use complete()")
+        result = self.complete(interrupted)
+        if self.viz is not None:
+            self._timed("viz", self._log_final, result)
+        self._timed("exports", write_outputs, self, result, interrupted)
+
+    def complete(self, interrupted: bool = False):
+        """Final global BA, remaining keyframes, refinement (all skipped when interrupted); returns the
+        `TrackingResult` (also `self.result`)."""
         if self.frames_done == 0:
             raise RuntimeError("no frame was processed; nothing to write")
         if self.worker is not None:
@@ -324,10 +355,8 @@ class Session:
                 for k in self.mapped:
                     self._timed("fusion", self._fuse, k)
                 self._timed("refinement", self.mapper.finalize)
-        result = self._timed("tracking", self.tracker.result)
-        if self.viz is not None:
-            self._timed("viz", self._log_final, result)
-        self._timed("exports", write_outputs, self, result, interrupted)
+        self.result = self._timed("tracking", self.tracker.result)
+        return self.result
 
     def _log_final(self, result) -> None:
         """The whole trajectory (and GT, Sim(3)-aligned onto the estimate) at the last frame."""

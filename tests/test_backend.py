@@ -224,7 +224,7 @@ def test_a_streaming_ba_moves_only_its_window_and_still_closes_the_loop(scene):
     window = NUM_KF // 2
     before = [(kf.pose.copy(), kf.disparity.copy()) for kf in graph.keyframes]
     tail_error = _tail_error(graph, scene, window)
-    backend = Backend(graph, DISFlow(), _settings(global_ba=False, window=window))
+    backend = Backend(graph, DISFlow(), _settings(global_ba=False, window=window, loop_window=window))
     update = backend.maybe_run(NUM_KF)
     assert update.kind == "loop" and update.loops
     assert backend.counters.ba_runs >= 1 and backend.counters.isam_updates == 0

@@ -2,12 +2,15 @@
 
     backend = Backend(graph, flow, settings)          # the tracker's KeyframeGraph, its flow method
     update = backend.maybe_run(num_keyframes)         # after each new keyframe; None when nothing ran
-    final = backend.finish()                          # final global BA, loop edges re-measured
+    final = backend.finish()                          # final global BA over every keyframe, loop edges re-measured
     backend.metrics()                                 # counters + settings for metrics.json
 
 Per call: loop candidates among the newest `loop_recent` keyframes are measured and added as edges
-(appearance-checked); every `every` keyframes a normalised LM global BA runs over everything, and
-between those a loop is absorbed by an iSAM2 update (or LM with `incremental: false`). After the
+(appearance-checked); every `every` keyframes an LM BA runs, and between those a loop is absorbed by
+the same BA. While streaming that BA is local: the newest `window` keyframes move and the keyframes
+they share an edge with are held, so a run costs the same at keyframe 50 and at keyframe 5,000 (with
+`window: 0` it is a normalised global BA every time and a loop goes to iSAM2, or LM with
+`incremental: false`: the cost per keyframe then grows with the graph). After the
 optimisation each new loop edge must pass the residual test: failing edges are removed, the previous
 estimate is restored and the optimisation re-runs once with the survivors. The result is written into
 the tracker's graph (tracking continues from it) and returned as a `BackendUpdate`.
@@ -181,17 +184,27 @@ class Backend:
 
     def _loop_solver(self):
         if self.s.window:
-            return self._streaming_ba
+            return self._loop_ba
         return self._incremental if self.s.incremental else self._global_ba
 
     def _streaming_ba(self, iterations: int) -> bool:
-        """The BA a streaming update runs: over the newest `window` keyframes, the keyframes they share an
-        edge with held (a local BA: its cost is the window's, whatever the length of the video); over
-        every keyframe while the graph is not longer than the window, or with `window: 0`."""
+        """The scheduled BA while streaming: local over the newest `window` keyframes (`_local_ba`)."""
+        return self._local_ba(iterations, self.s.window)
+
+    def _loop_ba(self, iterations: int) -> bool:
+        """A loop found between scheduled BAs pulls the newest `loop_window` keyframes onto the old ones it
+        sees again; the frontend holds its window to the loop edges from then on, and the next scheduled
+        BA spreads the correction over `window` keyframes."""
+        return self._local_ba(iterations, min(self.s.loop_window, self.s.window))
+
+    def _local_ba(self, iterations: int, window: int) -> bool:
+        """LM over the newest `window` keyframes, the keyframes they share an edge with held: its cost is
+        the window's, whatever the length of the video. Over every keyframe while the graph is not
+        longer than the window, or with `window: 0`."""
         n = len(self.graph.keyframes)
-        if not self.s.window or n <= self.s.window:
+        if not window or n <= window:
             return self._global_ba(iterations)
-        return self._global_ba(iterations, active=range(n - self.s.window, n))
+        return self._global_ba(iterations, active=range(n - window, n))
 
     def _global_ba(self, iterations: int, active=None) -> bool:
         """LM over the `active` keyframes (default: all, after scale normalisation; a local BA keeps the
