@@ -32,8 +32,8 @@ demo: install
 	$(VENV)/bin/fgslam demo
 
 bench: install
-	$(PY) bench/factors.py
-	$(PY) bench/rasterizer.py
+	$(PY) -m bench.dense_flow_factor
+	$(PY) -m bench.rasterizer
 
 clean:
 	rm -rf $(VENV) .pytest_cache build *.egg-info

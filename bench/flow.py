@@ -12,7 +12,7 @@ Tracking). Rows also give the median GT motion (= the EPE of zero flow) and the 
 initial flow, for scale; ``conf_ok`` / ``conf_bad`` are the mean confidence on pixels with EPE
 below / above 3 px.
 
-    .venv/bin/python bench/flow.py [--data DIR] [--size W H] [--gaps 1 3 6] [--pairs 3]
+    .venv/bin/python -m bench.flow [--data DIR] [--size W H] [--gaps 1 3 6] [--pairs 3]
                                    [--backends dis spynet raft] [--spynet-levels N] [--json]
 """
 
@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 import time
 from pathlib import Path
 
@@ -28,11 +27,9 @@ import cv2
 import numpy as np
 from scipy import ndimage
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from fgslam.data import open_dataset  # noqa: E402
-from fgslam.flow import make_flow  # noqa: E402
-from fgslam.geometry import depth_to_points, pixel_grid, project, relative_pose, transform_points  # noqa: E402
+from fgslam.data import open_dataset
+from fgslam.flow import make_flow
+from fgslam.geometry import depth_to_points, pixel_grid, project, relative_pose, transform_points
 
 DEFAULT_DATA = Path(__file__).resolve().parents[2] / "shared/data/tum/rgbd_dataset_freiburg1_rpy_frames000-199"
 INIT_ERROR_PX = 8.0

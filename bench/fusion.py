@@ -1,6 +1,6 @@
 """Proxy-depth fusion ablation: L1 of the four fusion modes against GT depth, split by the count n.
 
-    .venv/bin/python bench/fusion.py --data PATH --config CONFIG [--cache FILE] [--slam] [--scale keyframe]
+    .venv/bin/python -m bench.fusion --data PATH --config CONFIG [--cache FILE] [--slam] [--scale keyframe]
                                      [--json] [k=v ...]
 
 Tracking runs once, or is read back from `--cache` (a pickle written on the first run, so fusion can be
@@ -31,23 +31,18 @@ from __future__ import annotations
 import argparse
 import json
 import pickle
-import sys
 import tempfile
 import time
 from pathlib import Path
 
-# Run as a script, bench/ leads sys.path and bench/factors.py would shadow the `factors` package.
-sys.path[:] = [p for p in sys.path if Path(p or ".").resolve() != Path(__file__).resolve().parent]
-
 import numpy as np
 
 from fgslam.config import load_config
-from fgslam.data import open_dataset
+from fgslam.data import dataset_from_config
 from fgslam.eval.trajectory import ate
 from fgslam.fusion import MODES, aligned_prior, fuse_counted, fusion_inputs
 from fgslam.priors import prior_from_config
 from fgslam.tracking import run_tracking
-from fgslam.tracking.rolling_shutter import rectified_dataset
 
 SPLITS = ("n0", "partial", "full")
 
@@ -216,10 +211,8 @@ def main(argv=None) -> int:
     args = ap.parse_args(argv)
 
     cfg = load_config(args.config, args.overrides)
-    d = cfg["data"]
-    dataset = open_dataset(args.data, kind=d["kind"], size=d["size"], frames=d["frames"],
-                           intrinsics=d["intrinsics"], distortion=d["distortion"], depth_scale=d["depth_scale"])
-    dataset = rectified_dataset(dataset, cfg, progress=False)   # data.rolling_shutter > 0: rates from consecutive-frame flow
+    # data.path from --data, beside cfg (whose data section keys the tracking cache, made without the path)
+    dataset = dataset_from_config({**cfg, "data": {**cfg["data"], "path": args.data}})   # rectified as a run's
     cache = Path(args.cache) if args.cache else None
     # Beside a tracking cache, the prior's per-frame outputs are cached too (<cache>.priors/mono_priors).
     prior = prior_from_config(cfg, None if cache is None else cache.with_suffix(".priors"))

@@ -7,26 +7,22 @@ problem size, seconds to build it, seconds per LM iteration (each iterate() call
 every factor, i.e. a depth solve + Schur step per keyframe, plus GTSAM's sparse solve and a cost
 evaluation per trial), the cost and the Sim(3)-aligned ATE before and after.
 
-    .venv/bin/python bench/global_ba.py [--keyframes 100] [--grid 48 64] [--edges 4] [--iterations 5] [--json]
+    .venv/bin/python -m bench.global_ba [--keyframes 100] [--grid 48 64] [--edges 4] [--iterations 5] [--json]
 """
 from __future__ import annotations
 
 import argparse
 import json
-import sys
 import time
-from pathlib import Path
 
 import gtsam
 import numpy as np
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from factors.synthetic import make_window, perturb_pose  # noqa: E402
-from fgslam.backend.problem import build_problem, choose_gauge  # noqa: E402
-from fgslam.eval.trajectory import ate  # noqa: E402
-from fgslam.tracking.graph import Edge, KeyframeGraph  # noqa: E402
-from fgslam.tracking.window import pose_key  # noqa: E402
+from factors.synthetic import make_window, perturb_pose
+from fgslam.backend.problem import build_problem, choose_gauge
+from fgslam.eval.trajectory import ate
+from fgslam.tracking.graph import Edge, KeyframeGraph
+from fgslam.tracking.window import pose_key
 
 
 def synthetic_graph(keyframes: int, grid, edges: int, seed: int = 0):

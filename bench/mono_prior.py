@@ -6,7 +6,7 @@ abs-rel and delta<1.25 are measured on depth (clipped to the frame's GT range). 
 is, per frame, the constant depth with the lowest possible abs-rel (1/D-weighted median of D),
 so a prior "beats constant" only if its structure carries information.
 
-    .venv/bin/python bench/mono_prior.py --data ../shared/data/tum/rgbd_dataset_freiburg1_rpy_frames000-199 \
+    .venv/bin/python -m bench.mono_prior --data ../shared/data/tum/rgbd_dataset_freiburg1_rpy_frames000-199 \
         --kind pydnet [--frames 0:200:1] [--json]
 """
 from __future__ import annotations
@@ -15,12 +15,9 @@ import argparse
 import json
 import sys
 import time
-from pathlib import Path
 
 import numpy as np
 
-# bench/ leads sys.path when run as a script: put the repo first (bench/mapping.py shadows `mapping`)
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from fgslam.data import open_dataset
 from fgslam.priors import KINDS, align_to_depth, best_constant_depth, depth_errors, make_prior
 

@@ -2,14 +2,14 @@
 (`fgslam run --tracking-only`: frontend, loop closure and global BA), the full pipeline (`--full`), COLMAP
 through pycolmap, and the static baseline (a camera that never moves).
 
-    .venv/bin/python bench/peers.py --data PATH [--frames A:B] [--full] [--json] [--only M1,M2]
+    .venv/bin/python -m bench.peers --data PATH [--frames A:B] [--full] [--json] [--only M1,M2]
                                     [--config CFG] [k=v ...]
 
 Methods: `static`, `fgslam-dis`, `fgslam-spynet`, `fgslam-raft` (frontend only), `fgslam-slam` (the configured
 flow), `fgslam-full` (with `--full`), `colmap`.
 Overrides are config keys as on the CLI (e.g. data.size=null) and apply to every method.
 
-Every method runs in its own child process (this script with `--worker`), so its wall time and peak
+Every method runs in its own child process (this module with `--worker`), so its wall time and peak
 memory are its own: peak memory is the child's maximum resident set size from `os.wait4`, which includes
 the interpreter and fgslam's imports (the `static` row shows that floor). Wall time is measured in the
 child from opening the dataset to having the poses (imports and weight checks excluded). The parent then
@@ -37,10 +37,6 @@ from functools import partial
 from pathlib import Path
 
 import numpy as np
-
-# Run as a script, this folder is sys.path[0], where bench/factors.py would shadow the `factors` package.
-if sys.path and Path(sys.path[0]).resolve() == Path(__file__).resolve().parent:
-    sys.path.pop(0)
 
 FLOWS = ("dis", "spynet", "raft")
 METHODS = ("static", *(f"fgslam-{flow}" for flow in FLOWS), "fgslam-slam", "fgslam-full", "colmap")
@@ -88,14 +84,12 @@ def resolve_config(data: str, config: str | None, frames: str | None, overrides:
     return load_config(config, extra + list(overrides))
 
 
-def open_from_config(cfg: dict):
-    """The dataset as every method sees it. (Not `fgslam.pipeline.open_configured_dataset`: importing the
-    pipeline loads the mapper too, which would inflate the peak memory of the COLMAP and static rows.)"""
-    from fgslam.data import open_dataset
+def open_from_config(cfg: dict, rectify: bool = False):
+    """The dataset as every method sees it; `rectify`: rolling-shutter rectified as the fgslam rows track it.
+    (Imports `fgslam.data` alone: the peak memory of the static and COLMAP rows counts every import.)"""
+    from fgslam.data import dataset_from_config
 
-    d = cfg["data"]
-    return open_dataset(d["path"], kind=d["kind"], size=d["size"], frames=d["frames"],
-                        intrinsics=d["intrinsics"], distortion=d["distortion"], depth_scale=d["depth_scale"])
+    return dataset_from_config(cfg, rectify=rectify)
 
 
 # ---------------------------------------------------------------------------------------------- methods
@@ -112,7 +106,6 @@ def prepare_tracking(cfg: dict, scratch: Path, flow: str) -> Callable[[], Estima
     from fgslam.flow import make_flow_from_config
     from fgslam.pipeline import seed_everything
     from fgslam.tracking import run_tracking
-    from fgslam.tracking.rolling_shutter import rectified_dataset
 
     tracking = {**cfg["tracking"], "flow": flow}
     try:
@@ -122,7 +115,7 @@ def prepare_tracking(cfg: dict, scratch: Path, flow: str) -> Callable[[], Estima
 
     def run() -> Estimate:
         seed_everything(cfg["seed"])
-        dataset = rectified_dataset(open_from_config(cfg), {**cfg, "tracking": tracking}, progress=False)
+        dataset = open_from_config({**cfg, "tracking": tracking}, rectify=True)
         result = run_tracking(dataset, tracking, progress=False, device=cfg["device"])
         return Estimate(result.timestamps, result.poses, f"{len(result.keyframe_indices)} keyframes")
     return run
@@ -256,7 +249,8 @@ def run_child(method: str, worker_args: list[str], result_dir: Path,
 
     Returns its exit code (negative: the signal that ended it), its peak RSS in MB (from wait4) and
     whether it was stopped for running too long."""
-    command = [sys.executable, str(Path(__file__).resolve()), "--worker", method,
+    # `-m`, as the parent runs: from the repository root (the child inherits its working directory)
+    command = [sys.executable, "-m", "bench.peers", "--worker", method,
                "--result-dir", str(result_dir), *worker_args]
     # The child's stdout goes to file descriptor 2 (stderr), so that with --json our last stdout line
     # stays the JSON (the descriptor, not sys.stderr, which may be a capture object without one).

@@ -7,7 +7,7 @@ cases predicted (from its measured cost per Gaussian-pixel evaluation) to exceed
 are skipped and marked so; those predicted over 5 s run once. Prints a table; with --json the last line
 is {"cases": [...]}.
 
-    .venv/bin/python bench/rasterizer.py [--json] [--repeats 3] [--torch-limit 60] [--threads N]
+    .venv/bin/python -m bench.rasterizer [--json] [--repeats 3] [--torch-limit 60] [--threads N]
 
 --threads sets both torch's and numba's thread count (default: numba's default, all cores); on a shared,
 overloaded machine `--threads 1` gives the stabler per-core comparison.
@@ -17,17 +17,14 @@ from __future__ import annotations
 import argparse
 import json
 import math
-import sys
 import time
-from pathlib import Path
 
 import numba
 import torch
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-from mapping.rasterize import available_backends, rasterize  # noqa: E402
-from mapping.rasterize.projection import project_gaussians  # noqa: E402
-from mapping.rasterize.tiling import bin_gaussians  # noqa: E402
+from mapping.rasterize import available_backends, rasterize
+from mapping.rasterize.projection import project_gaussians
+from mapping.rasterize.tiling import bin_gaussians
 
 GAUSSIANS = (5_000, 20_000, 100_000)
 RESOLUTIONS = ((128, 96), (256, 192), (512, 384))

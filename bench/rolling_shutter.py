@@ -1,7 +1,7 @@
 """Rolling-shutter readout of a camera from its video alone: which `data.rolling_shutter` makes consecutive
-frames pure rotations (`fgslam.tracking.rolling_shutter.estimate_readout`; handheld, rotation-heavy video).
+frames pure rotations (`fgslam.data.rolling_shutter.estimate_readout`; handheld, rotation-heavy video).
 
-    .venv/bin/python bench/rolling_shutter.py --data PATH [--config CFG] [--readouts 0,0.005,...] [--json] [k=v ...]
+    .venv/bin/python -m bench.rolling_shutter --data PATH [--config CFG] [--readouts 0,0.005,...] [--json] [k=v ...]
 
 Prints the mean residual (px) of the pure-rotation fits for every candidate readout (seconds) and the best
 one; with `--json` the last line is `{"best_s": .., "residual_px": {"0.0": .., ...}}`. Overrides are config
@@ -11,14 +11,10 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
-from pathlib import Path
 
-# bench/ leads sys.path when run as a script: put the repo first (bench/factors.py shadows `factors`)
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from fgslam.config import load_config
-from fgslam.data import open_dataset
-from fgslam.tracking.rolling_shutter import estimate_readout
+from fgslam.data import dataset_from_config
+from fgslam.data.rolling_shutter import estimate_readout
 
 
 def main(argv=None) -> int:
@@ -35,9 +31,8 @@ def main(argv=None) -> int:
     except ValueError:
         parser.error(f"--readouts: expected comma-separated seconds, got {args.readouts!r}")
     cfg = load_config(args.config, args.overrides)
-    d = cfg["data"]
-    dataset = open_dataset(args.data, kind=d["kind"], size=d["size"], frames=d["frames"],
-                           intrinsics=d["intrinsics"], distortion=d["distortion"], depth_scale=d["depth_scale"])
+    cfg["data"]["path"] = args.data
+    dataset = dataset_from_config(cfg, rectify=False)     # the frames as recorded: the readout is what is sought
     best, table = estimate_readout(dataset, candidates, progress=True)
     print(f"{dataset.name}: {len(dataset)} frames at {dataset.camera.width}x{dataset.camera.height}")
     print("readout (ms) | mean pure-rotation residual (px)")

@@ -1,6 +1,6 @@
 """Tracking-only benchmark: run the frontend on a dataset and print ATE (Sim(3)) and frames/s.
 
-    .venv/bin/python bench/tracking.py --data PATH [--flow dis|spynet|raft] [--black N] [--json] [k=v ...]
+    .venv/bin/python -m bench.tracking --data PATH [--flow dis|spynet|raft] [--black N] [--json] [k=v ...]
 
 `--black N` replaces frame N by an all-black image (failure-handling check). Overrides are config
 keys as on the CLI (e.g. tracking.window=8 data.size=[320,240]).
@@ -9,21 +9,17 @@ from __future__ import annotations
 
 import argparse
 import json
-import sys
 import time
 from dataclasses import replace
-from pathlib import Path
 
 import numpy as np
 
-# bench/ leads sys.path when run as a script: put the repo first (bench/mapping.py shadows `mapping`)
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
 from fgslam.config import load_config
-from fgslam.data import open_dataset
+from fgslam.data import dataset_from_config
 from fgslam.data.trajectory import write_tum_trajectory
 from fgslam.eval.trajectory import ate
 from fgslam.tracking import run_tracking
-from fgslam.tracking.rolling_shutter import rectified_dataset
 
 
 def _frames(dataset, black: int | None):
@@ -44,11 +40,9 @@ def main() -> None:
     args = parser.parse_args()
     overrides = list(args.overrides) + ([f"tracking.flow={args.flow}"] if args.flow else [])
     cfg = load_config(args.config, overrides)
-    d = cfg["data"]
-    dataset = open_dataset(args.data, kind=None, size=d["size"], frames=d["frames"],
-                           intrinsics=d["intrinsics"], distortion=d["distortion"])
-    start = time.perf_counter()
-    dataset = rectified_dataset(dataset, cfg, progress=False)   # data.rolling_shutter > 0: rates from consecutive-frame flow
+    cfg["data"]["path"] = args.data
+    start = time.perf_counter()     # data.rolling_shutter > 0: the timed part includes the rate pass (flow)
+    dataset = dataset_from_config(cfg)
     result = run_tracking(dataset, cfg["tracking"], progress=False, frames=_frames(dataset, args.black))
     runtime = time.perf_counter() - start
     if args.save:

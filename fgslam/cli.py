@@ -77,12 +77,15 @@ def _cmd_synth(args) -> None:
 
 def _cmd_info(args) -> None:
     from fgslam.config import load_config
-    from fgslam.data import dataset_info, open_dataset
-    cfg = load_config(args.config, args.overrides)["data"]
-    kind = args.dataset or (cfg["kind"] if args.config else None)
-    ds = open_dataset(args.data, kind=kind, size=cfg["size"] if args.config else None, frames=cfg["frames"],
-                      intrinsics=cfg["intrinsics"], distortion=cfg["distortion"], depth_scale=cfg["depth_scale"])
-    print(json.dumps(dataset_info(ds)))
+    from fgslam.data import dataset_from_config, dataset_info
+    cfg = load_config(args.config, args.overrides)
+    data = cfg["data"]
+    data["path"] = args.data
+    if not args.config:             # without a config: the dataset's own kind and native size
+        data["kind"], data["size"] = None, None
+    data["kind"] = args.dataset or data["kind"]
+    # the summary (sizes, intrinsics, GT) is the same rectified or not: skip the rolling-shutter rate pass
+    print(json.dumps(dataset_info(dataset_from_config(cfg, rectify=False))))
 
 
 def _cmd_ate(args) -> None:
@@ -90,14 +93,38 @@ def _cmd_ate(args) -> None:
     print(json.dumps(ate(args.est, args.gt, align=args.align)))
 
 
+def config_from_cli(args) -> dict:
+    """The config of `fgslam run`: --config, then the key=value overrides, then --data, --out, --frames, --device."""
+    import torch
+
+    from fgslam.config import load_config
+    overrides = list(args.overrides)
+    if args.data is not None:
+        overrides.append(f"data.path={args.data}")
+    if args.out is not None:
+        overrides.append(f"out={args.out}")
+    if args.frames is not None:
+        overrides.append(f"data.frames='{args.frames}'")
+    if args.device is not None:
+        overrides.append(f"device={args.device}")
+    cfg = load_config(args.config, overrides)
+    if cfg["device"] == "cuda" and not torch.cuda.is_available():
+        raise SystemExit("fgslam run: --device cuda was asked for but torch has no CUDA device")
+    return cfg
+
+
+def run_from_cli(args) -> Path:
+    from fgslam.pipeline import run
+    return run(config_from_cli(args), tracking_only=args.tracking_only)
+
+
 def _cmd_run(args) -> None:
-    from fgslam.pipeline import run_from_cli
     run_from_cli(args)
 
 
 def _cmd_eval(args) -> None:
     from fgslam.evaluate import evaluate_run_dir
-    from fgslam.pipeline import metrics_table
+    from fgslam.report import metrics_table
     print(metrics_table(evaluate_run_dir(Path(args.run_dir))))
 
 

@@ -15,10 +15,12 @@ import torch
 import yaml
 from tqdm import tqdm
 
+from fgslam.data import dataset_from_config
 from fgslam.data.trajectory import read_tum_trajectory
 from fgslam.eval import depth as depth_metrics
 from fgslam.eval.image import lpips_or_none, psnr, ssim
 from fgslam.eval.trajectory import align_trajectories, ate
+from fgslam.report import write_report
 from fgslam.runio import write_json
 
 METRIC_KEYS = ("ate_rmse_m", "ate_rmse_kf_m", "ate_static_m", "are_rmse_deg", "are_orient_rmse_deg", "psnr_kf", "ssim_kf", "lpips_kf",
@@ -45,12 +47,10 @@ def load_map(run_dir: Path, mapping_cfg: dict):
 
 class Evaluation:
     def __init__(self, run_dir: Path, progress: bool, dataset=None):
-        from fgslam.pipeline import open_configured_dataset
-
         self.run_dir, self.progress = run_dir, progress
         self.cfg = yaml.safe_load((run_dir / "config.yaml").read_text())
         self.info = json.loads((run_dir / "run_info.json").read_text())
-        self.dataset = open_configured_dataset(self.cfg) if dataset is None else dataset
+        self.dataset = dataset_from_config(self.cfg) if dataset is None else dataset
         self.metrics: dict = {key: None for key in METRIC_KEYS}
         self.reasons: dict[str, str] = {}
         self.kf_frames = self.info["keyframe_frames"]
@@ -208,11 +208,9 @@ def _masked_l1(est: np.ndarray, gt: np.ndarray, scale: float) -> float:
 def evaluate_run_dir(run_dir: Path, progress: bool = True, dataset=None) -> dict:
     """Recompute and write `metrics.json` and `report.md` of `run_dir`; returns the metrics.
 
-    `dataset`: the run's own dataset as `open_configured_dataset` gave it, when the caller still holds
+    `dataset`: the run's own dataset as `dataset_from_config` gave it, when the caller still holds
     it (the run itself: re-opening would redo the rolling-shutter rate pass); else it is opened from
     the run's config.yaml."""
-    from fgslam.report import write_report
-
     run_dir = Path(run_dir)
     for name in ("config.yaml", "run_info.json", "trajectory.txt"):
         if not (run_dir / name).exists():

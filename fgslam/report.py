@@ -1,8 +1,8 @@
-"""`report.md`: what a person reads first after a run — metrics, trajectory plot, renders, timings."""
+"""What a person reads after a run: `report.md` (metrics, trajectory plot, renders, timings), the one-line
+summary `fgslam run` ends with and the metrics table `fgslam eval` and `fgslam demo` print."""
 from __future__ import annotations
 
 from pathlib import Path
-
 
 from fgslam.runio import atomic_path, write_text
 
@@ -70,3 +70,30 @@ def write_report(run_dir: Path, metrics: dict, evaluation) -> Path:
         lines.append("")
     return write_text(run_dir / "report.md", "\n".join(lines))
 
+
+
+def summary_line(run_dir: Path, metrics: dict, interrupted: bool = False) -> str:
+    def fmt(key, scale=1.0, unit="", digits=2):
+        value = metrics.get(key)
+        return "n/a" if value is None else f"{value * scale:.{digits}f}{unit}"
+    state = "PARTIAL run (interrupted)" if interrupted else "done"
+    return (f"{state}: {metrics.get('num_frames')} frames, {metrics.get('num_keyframes')} keyframes, "
+            f"ATE {fmt('ate_rmse_m', 100, ' cm')}, PSNR(kf) {fmt('psnr_kf', unit=' dB')}, "
+            f"{metrics.get('num_gaussians') or 0} Gaussians, {fmt('runtime_s', unit=' s', digits=0)} -> {run_dir}")
+
+
+def metrics_table(metrics: dict) -> str:
+    rows = [("ATE RMSE (all frames)", "ate_rmse_m", 100, "cm"), ("ATE static baseline", "ate_static_m", 100, "cm"),
+            ("rotation error", "are_rmse_deg", 1, "deg"),
+            ("rotation error (orientation-aligned)", "are_orient_rmse_deg", 1, "deg"), ("PSNR keyframes", "psnr_kf", 1, "dB"),
+            ("SSIM keyframes", "ssim_kf", 1, ""), ("PSNR held-out", "psnr_heldout", 1, "dB"),
+            ("depth L1", "depth_l1_m", 100, "cm"), ("proxy depth L1", "proxy_depth_l1_m", 100, "cm"),
+            ("keyframes", "num_keyframes", 1, ""), ("Gaussians", "num_gaussians", 1, ""),
+            ("runtime", "runtime_s", 1, "s")]
+    lines = ["| metric | value |", "| --- | --- |"]
+    for label, key, scale, unit in rows:
+        value = metrics.get(key)
+        text = "null" if value is None else (f"{value * scale:.3f} {unit}".strip() if isinstance(value, float)
+                                             else f"{value} {unit}".strip())
+        lines.append(f"| {label} | {text} |")
+    return "\n".join(lines)

@@ -9,7 +9,8 @@ import numpy as np
 import pytest
 
 from fgslam.config import CONFIG_DIR, load_config
-from fgslam.pipeline import open_configured_dataset, seed_everything
+from fgslam.data import dataset_from_config
+from fgslam.pipeline import seed_everything
 from fgslam.session import Session
 from fgslam.synth import generate
 from mapping.losses import psnr
@@ -47,7 +48,7 @@ def test_keyframe_psnr_survives_every_backend_update_on_the_synthetic_loop(tmp_p
                          refit_steps=len(event.refitted) * cfg["backend"]["refit_steps"], seconds=event.map_seconds))
 
     (tmp_path / "run").mkdir()
-    session = Session(cfg, open_configured_dataset(cfg), tmp_path / "run", progress=False, on_backend=observe)
+    session = Session(cfg, dataset_from_config(cfg), tmp_path / "run", progress=False, on_backend=observe)
     session.process_frames()
     session.finish()
 

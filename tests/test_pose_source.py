@@ -9,13 +9,12 @@ import pytest
 from factors.synthetic import make_window
 from fgslam.cli import main
 from fgslam.config import CONFIG_DIR, ConfigError, load_config
-from fgslam.data import DatasetError
+from fgslam.data import DatasetError, dataset_from_config
+from fgslam.data.pose_source import given_poses
 from fgslam.data.trajectory import read_tum_trajectory, write_tum_trajectory
-from fgslam.pipeline import open_configured_dataset
 from fgslam.session import Session
 from fgslam.synth import generate
 from fgslam.tracking.graph import Edge, KeyframeGraph
-from fgslam.tracking.pose_source import given_poses
 from fgslam.tracking.window import WindowOptimizer, WindowSettings
 
 FRAMES = 20
@@ -30,7 +29,7 @@ def scene(tmp_path_factory):
 def session_run(scene, run_dir, *overrides):
     """Track every frame with the given overrides; returns the finished Session (outputs written)."""
     cfg = load_config(CONFIG_DIR / "synthetic.yaml", QUICK + [f"data.path={scene}", f"out={run_dir}", *overrides])
-    session = Session(cfg, open_configured_dataset(cfg), run_dir, progress=False)
+    session = Session(cfg, dataset_from_config(cfg), run_dir, progress=False)
     session.process_frames()
     session.finish()
     return session
@@ -144,7 +143,7 @@ def tracking_section(**changes) -> dict:
 @pytest.fixture(scope="module")
 def dataset(scene):
     cfg = load_config(CONFIG_DIR / "synthetic.yaml", [f"data.path={scene}"])
-    return open_configured_dataset(cfg)
+    return dataset_from_config(cfg)
 
 
 def test_slam_source_gives_no_poses_and_unknown_sources_are_named(dataset):
@@ -182,10 +181,10 @@ def test_gt_source_needs_gt_for_every_frame(scene, tmp_path):
     cfg = load_config(CONFIG_DIR / "synthetic.yaml", [f"data.path={copy}"])
     with pytest.raises(DatasetError, match=r"tracking.source=gt: dataset scene .* 3 of 20 frames have no GT pose: "
                                            r"frames 3 \(t=.*\), 4 .*, 5 "):
-        given_poses(tracking_section(source="gt"), open_configured_dataset(cfg))
+        given_poses(tracking_section(source="gt"), dataset_from_config(cfg))
     (copy / "groundtruth.txt").unlink()
     with pytest.raises(DatasetError, match=r"tracking.source=gt: dataset scene .* has no GT poses"):
-        given_poses(tracking_section(source="gt"), open_configured_dataset(cfg))
+        given_poses(tracking_section(source="gt"), dataset_from_config(cfg))
 
 
 def test_cli_reports_a_bad_pose_source_in_one_line(scene, tmp_path, capsys):

@@ -5,8 +5,8 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from fgslam.data.base import Camera, Frame
-from fgslam.tracking.rolling_shutter import (RectifiedDataset, RollingShutterRectifier, angular_velocities,
-                                             estimate_readout, flow_angular_velocities, rectified_dataset)
+from fgslam.data.rolling_shutter import (RectifiedDataset, RollingShutterRectifier, angular_velocities,
+                                         estimate_readout, flow_angular_velocities, rectified_dataset)
 
 CAMERA = Camera(200.0, 200.0, 79.5, 59.5, 160, 120)
 OMEGA = np.array([0.4, -1.5, 0.3])          # rad/s, body frame: a fast handheld pan
@@ -135,14 +135,15 @@ def test_a_run_with_a_readout_rectifies_what_it_tracks_and_evaluates(tmp_path):
     import json
 
     from fgslam.config import CONFIG_DIR, load_config
-    from fgslam.pipeline import open_configured_dataset, run
+    from fgslam.data import dataset_from_config
+    from fgslam.pipeline import run
     from fgslam.synth import generate
 
     scene = generate(tmp_path / "scene", frames=24, size=(128, 96), seed=1)
     overrides = [f"data.path={scene}", f"out={tmp_path / 'run'}", "data.rolling_shutter=0.005", "tracking.warmup=4",
                  "viz.rerun=off"]
     cfg = load_config(CONFIG_DIR / "synthetic.yaml", overrides)
-    dataset = open_configured_dataset(cfg)
+    dataset = dataset_from_config(cfg)
     assert isinstance(dataset, RectifiedDataset) and np.abs(dataset.omegas).max() > 0.5
     assert not np.array_equal(dataset[8].image, dataset._dataset[8].image)
     run_dir = run(cfg, tracking_only=True, progress=False)
@@ -150,7 +151,7 @@ def test_a_run_with_a_readout_rectifies_what_it_tracks_and_evaluates(tmp_path):
     assert metrics["ate_rmse_m"] < 0.15 * metrics["ate_static_m"]
     assert "rolling_shutter: 0.005" in (run_dir / "config.yaml").read_text()
     with pytest.raises(ValueError, match="data.rolling_shutter"):
-        open_configured_dataset(load_config(CONFIG_DIR / "synthetic.yaml", overrides[:1] + ["data.rolling_shutter=-1"]))
+        dataset_from_config(load_config(CONFIG_DIR / "synthetic.yaml", overrides[:1] + ["data.rolling_shutter=-1"]))
 
 
 def test_readout_is_recovered_from_the_video_alone():

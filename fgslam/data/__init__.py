@@ -1,4 +1,5 @@
-"""Datasets behind one interface: ``open_dataset(path)`` -> ``Dataset`` of preprocessed ``Frame``s."""
+"""Datasets behind one interface: ``open_dataset(path)`` -> ``Dataset`` of preprocessed ``Frame``s;
+``dataset_from_config(cfg)`` -> the dataset a config's ``data:`` section names, as a run sees it."""
 
 from __future__ import annotations
 
@@ -8,6 +9,7 @@ from fgslam.data.base import Camera, Dataset, Frame, Preprocessor, parse_frame_r
 from fgslam.data.errors import DatasetError
 from fgslam.data.folder import IMAGE_SUFFIXES, VIDEO_SUFFIXES, ImageFolderDataset, VideoDataset
 from fgslam.data.replica import ReplicaDataset
+from fgslam.data.rolling_shutter import rectified_dataset
 from fgslam.data.scannet import ScanNetDataset
 from fgslam.data.trajectory import read_tum_trajectory, write_tum_trajectory
 from fgslam.data.tum import SyntheticDataset, TumDataset
@@ -15,8 +17,8 @@ from fgslam.data.tum import SyntheticDataset, TumDataset
 KINDS = ("tum", "replica", "scannet", "folder", "synthetic")
 
 __all__ = [
-    "KINDS", "Camera", "Dataset", "DatasetError", "Frame", "Preprocessor", "dataset_info", "detect_kind",
-    "open_dataset", "parse_frame_range", "read_tum_trajectory", "write_tum_trajectory",
+    "KINDS", "Camera", "Dataset", "DatasetError", "Frame", "Preprocessor", "dataset_from_config", "dataset_info",
+    "detect_kind", "open_dataset", "parse_frame_range", "read_tum_trajectory", "write_tum_trajectory",
 ]
 
 
@@ -58,6 +60,18 @@ def open_dataset(path, kind=None, size=None, frames=None, intrinsics=None, disto
     if not path.is_dir():
         raise DatasetError(f"{path}: a {kind} dataset must be a folder")
     return readers[kind](path, **options)
+
+
+def dataset_from_config(cfg: dict, progress: bool = False, rectify: bool = True) -> Dataset:
+    """The dataset of `cfg["data"]` (path, kind, size, frames, intrinsics, distortion, depth_scale), rectified
+    for `data.rolling_shutter` > 0 with rates from the poses `cfg["tracking"]` gives or from flow
+    (`rectified_dataset`). A run and its evaluation both open it here, so the map is scored against the
+    images it was fitted to. `rectify=False`: the frames as recorded (dataset summaries, the readout's own
+    calibration, methods compared on the raw video)."""
+    d = cfg["data"]
+    dataset = open_dataset(d["path"], kind=d["kind"], size=d["size"], frames=d["frames"], intrinsics=d["intrinsics"],
+                           distortion=d["distortion"], depth_scale=d["depth_scale"])
+    return rectified_dataset(dataset, cfg, progress) if rectify else dataset
 
 
 def dataset_info(ds: Dataset) -> dict:

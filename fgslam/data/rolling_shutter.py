@@ -7,7 +7,8 @@ to `|omega| * readout` apart. Handheld 30 Hz video rotates at about 1 rad/s (TUM
 depth, and that differs between two frames by the change of the angular velocity, so it grows with the
 time between them. Rectified, every pixel of a frame looks along the ray it would have at the timestamp
 (rotation only: the translation during one readout is sub-millimetre). Written here because OpenCV and
-the libraries we use have no rolling-shutter model.
+the libraries we use have no rolling-shutter model. A dataset transform: `fgslam.data.dataset_from_config`
+applies it for `data.rolling_shutter` > 0, so tracking, mapping and evaluation all see rectified frames.
 
 The angular velocities come from the given poses (`tracking.source` gt | file) or, for SLAM, from the
 rotation that best explains the DIS flow between consecutive frames (`flow_angular_velocities`): handheld
@@ -23,6 +24,7 @@ from scipy.spatial.transform import Rotation
 from tqdm import tqdm
 
 from fgslam.data.base import Camera, Frame
+from fgslam.data.pose_source import given_poses
 from fgslam.flow.dis import DISFlow
 
 
@@ -209,8 +211,6 @@ def rectified_dataset(dataset, cfg: dict, progress: bool = True):
     if readout == 0:
         return dataset
     RollingShutterRectifier(dataset.camera, dataset.native_camera, readout)   # validates the readout
-    from fgslam.tracking.pose_source import given_poses
-
     poses = given_poses(cfg["tracking"], dataset)
     if poses is None:
         omegas = flow_angular_velocities(dataset, progress)

@@ -5,7 +5,7 @@ the closing colour refinement, PSNR/SSIM are measured on the keyframes (with the
 Splat-SLAM protocol) and on every 5th non-keyframe (held-out views, no exposure: the MonoGS
 protocol). Prints a table; `--json` adds a last JSON line.
 
-    .venv/bin/python bench/mapping.py [--frames 100] [--size 160 120] [--kf-every 4] [--json]
+    .venv/bin/python -m bench.mapper [--frames 100] [--size 160 120] [--kf-every 4] [--json]
 """
 from __future__ import annotations
 
@@ -19,13 +19,11 @@ from pathlib import Path
 import numpy as np
 import torch
 
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
-
-from fgslam.data import open_dataset  # noqa: E402
-from fgslam.synth import generate  # noqa: E402
-from mapping.losses import psnr, ssim  # noqa: E402
-from mapping.mapper import Mapper  # noqa: E402
-from fgslam.config import load_config  # noqa: E402
+from fgslam.config import load_config
+from fgslam.data import open_dataset
+from fgslam.synth import generate
+from mapping.losses import psnr, ssim
+from mapping.mapper import Mapper
 
 
 def to_torch(image: np.ndarray) -> torch.Tensor:

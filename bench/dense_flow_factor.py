@@ -7,21 +7,17 @@ Schur step, all factors); `explicit_linearize_s`: the explicit graph's linearisa
 Each also has a `*_cpu_s` twin (process CPU time): on a shared machine wall time includes waiting for a
 core, CPU time is what the work costs. Medians over `--repeats`.
 
-Usage: python bench/factors.py [--json] [--repeats N]
+Usage: .venv/bin/python -m bench.dense_flow_factor [--json] [--repeats N]
 """
 from __future__ import annotations
 
 import argparse
 import json
-import sys
 import time
-from pathlib import Path
 
 import gtsam
 import numpy as np
 
-# this script's own name shadows the `factors` package when run as `python bench/factors.py`
-sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from factors.synthetic import gauge_factors, make_window, perturb_pose, window_graph
 
 CASES = [(8, 4), (25, 3), (50, 3)]
