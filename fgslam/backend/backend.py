@@ -7,7 +7,8 @@
 
 Per call: loop candidates among the newest `loop_recent` keyframes are measured and added as edges
 (appearance-checked); every `every` keyframes an LM BA runs, and between those a loop is absorbed by
-the same BA. While streaming that BA is local: the newest `window` keyframes move and the keyframes
+a BA too, unless the current geometry already passes its residual test (then the loop's edges wait for
+the next scheduled BA; the frontend holds its window to them meanwhile). While streaming a BA is local: the newest `window` keyframes move and the keyframes
 they share an edge with are held, so a run costs the same at keyframe 50 and at keyframe 5,000 (with
 `window: 0` it is a normalised global BA every time and a loop goes to iSAM2, or LM with
 `incremental: false`: the cost per keyframe then grows with the graph). After the
@@ -69,6 +70,9 @@ class Backend:
             self._last_ba = n
             kept = self._optimise(loops, self._streaming_ba, self.s.iterations, scheduled=True)
             kind = "global_ba"
+        elif loops and self.s.window and not self._failing_loops(loops):
+            kept = self._accept(loops)     # the geometry agrees with them already: the next scheduled BA has them
+            kind = "loop"
         elif loops:
             kept = self._optimise(loops, self._loop_solver(), self.s.iterations, scheduled=False)
             kind = "loop"
@@ -171,9 +175,7 @@ class Backend:
                 return []
             failing = self._failing_loops(loops)
             if not failing:
-                self.counters.loops_accepted += len(loops)
-                self.loop_pairs += loops
-                return loops
+                return self._accept(loops)
             state.restore(self.graph)
             self._isam.reset()
             for i, j in failing:
@@ -181,6 +183,11 @@ class Backend:
             loops = [p for p in loops if p not in failing]
             if not loops and not scheduled:
                 return []
+
+    def _accept(self, loops) -> list[tuple[int, int]]:
+        self.counters.loops_accepted += len(loops)
+        self.loop_pairs += loops
+        return loops
 
     def _loop_solver(self):
         if self.s.window:
