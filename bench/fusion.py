@@ -42,7 +42,7 @@ from fgslam.data import dataset_from_config
 from fgslam.eval.trajectory import ate
 from fgslam.fusion import MODES, aligned_prior, fuse_counted, fusion_inputs
 from fgslam.priors import prior_from_config
-from fgslam.tracking import run_tracking
+from fgslam.session import frontend_only, stream
 
 SPLITS = ("n0", "partial", "full")
 
@@ -94,7 +94,7 @@ def tracked(dataset, cfg: dict, prior, cache: Path | None, slam: bool = False):
     if slam:
         result = slam_result(dataset, cfg)
     else:
-        result = run_tracking(dataset, cfg["tracking"], progress=False, device=cfg["device"], prior=prior)
+        result = stream(frontend_only(cfg), dataset, prior=prior).result
     runtime = time.perf_counter() - start
     if cache is not None:
         tmp = cache.with_suffix(".tmp")

@@ -105,7 +105,7 @@ def prepare_static(cfg: dict, scratch: Path) -> Callable[[], Estimate]:
 def prepare_tracking(cfg: dict, scratch: Path, flow: str) -> Callable[[], Estimate]:
     from fgslam.flow import make_flow_from_config
     from fgslam.pipeline import seed_everything
-    from fgslam.tracking import run_tracking
+    from fgslam.session import frontend_only, stream
 
     tracking = {**cfg["tracking"], "flow": flow}
     try:
@@ -116,7 +116,7 @@ def prepare_tracking(cfg: dict, scratch: Path, flow: str) -> Callable[[], Estima
     def run() -> Estimate:
         seed_everything(cfg["seed"])
         dataset = open_from_config({**cfg, "tracking": tracking}, rectify=True)
-        result = run_tracking(dataset, tracking, progress=False, device=cfg["device"])
+        result = stream(frontend_only({**cfg, "tracking": tracking}), dataset).result
         return Estimate(result.timestamps, result.poses, f"{len(result.keyframe_indices)} keyframes")
     return run
 

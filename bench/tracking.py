@@ -19,13 +19,24 @@ from fgslam.config import load_config
 from fgslam.data import dataset_from_config
 from fgslam.data.trajectory import write_tum_trajectory
 from fgslam.eval.trajectory import ate
-from fgslam.tracking import run_tracking
+from fgslam.session import frontend_only, stream
 
 
-def _frames(dataset, black: int | None):
-    for i in range(len(dataset)):
-        frame = dataset[i]
-        yield replace(frame, image=np.zeros_like(frame.image)) if i == black else frame
+class _Blacked:
+    """`dataset` with frame `black` (if any) blacked out: an untrackable frame in the middle of a run."""
+
+    def __init__(self, dataset, black: int | None):
+        self._dataset, self._black = dataset, black
+
+    def __len__(self) -> int:
+        return len(self._dataset)
+
+    def __getitem__(self, i: int):
+        frame = self._dataset[i]
+        return replace(frame, image=np.zeros_like(frame.image)) if i == self._black else frame
+
+    def __getattr__(self, name):
+        return getattr(self._dataset, name)
 
 
 def main() -> None:
@@ -43,7 +54,7 @@ def main() -> None:
     cfg["data"]["path"] = args.data
     start = time.perf_counter()     # data.rolling_shutter > 0: the timed part includes the rate pass (flow)
     dataset = dataset_from_config(cfg)
-    result = run_tracking(dataset, cfg["tracking"], progress=False, frames=_frames(dataset, args.black))
+    result = stream(frontend_only(cfg), _Blacked(dataset, args.black)).result
     runtime = time.perf_counter() - start
     if args.save:
         write_tum_trajectory(args.save, result.timestamps, result.poses)

@@ -14,7 +14,7 @@ data:
   depth_scale: null    # GT depth PNG scale; null: the dataset's default
   rolling_shutter: 0.0 # readout time (s) from the first sensor row to the last; > 0 rectifies every frame to the
                        # global-shutter image of its timestamp (that of the middle row), angular velocities from the
-                       # DIS flow between consecutive frames or the given poses (fgslam/tracking/rolling_shutter.py)
+                       # DIS flow between consecutive frames or the given poses (fgslam/data/rolling_shutter.py)
 
 tracking:
   source: slam         # slam | gt (dataset GT poses) | file (trajectory_file): gt/file hold every pose at the

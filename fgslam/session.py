@@ -4,7 +4,7 @@ There is one loop: `fgslam run` (`pipeline.run`: `Session(...)`, `process_frames
 the library form `stream(cfg, dataset)` (benchmarks, tests: no run directory) both run it.
 
 `Session.process_frames()` feeds every frame to the tracker (`PosedTracker`, and no backend, when
-`tracking.source` gives the poses: fgslam/tracking/pose_source.py). A keyframe is mapped once the
+`tracking.source` gives the poses: fgslam/data/pose_source.py). A keyframe is mapped once the
 keyframes its fusion neighbours need (the largest positive offset in `fusion.neighbours`) exist,
 or at the end. Before each mapping step, every mapped keyframe that the frontend window or the
 backend has moved is deformed in the map (`Mapper.update_keyframes`), so the map follows the
@@ -14,6 +14,7 @@ backend update (`BackendEvent`): how the map's alignment through loop closures i
 """
 from __future__ import annotations
 
+import copy
 import queue
 import threading
 import time
@@ -29,7 +30,7 @@ from tqdm import tqdm
 from fgslam.fusion import FusedDepth, proxy_depths
 from fgslam.geometry import rotation_angle_deg
 from fgslam.profiling import FrameLog
-from fgslam.tracking.pose_source import given_poses
+from fgslam.data.pose_source import given_poses
 from fgslam.tracking.posed import PosedTracker
 from fgslam.tracking.settings import TrackerSettings
 from fgslam.tracking.tracker import Tracker
@@ -93,6 +94,15 @@ class MappingWorker:
         self.jobs.put(None)
         self.thread.join()
         self._raise()
+
+
+def frontend_only(cfg: dict) -> dict:
+    """A copy of `cfg` with the backend and the map switched off: the tracking frontend alone, through
+    the same loop (benchmarks compare it with the full SLAM trajectory)."""
+    cfg = copy.deepcopy(cfg)
+    cfg["backend"].update(loop=False, global_ba=False)
+    cfg["mapping"]["enabled"] = False
+    return cfg
 
 
 def stream(cfg: dict, dataset, progress: bool = False, flow=None, prior=None) -> "Session":

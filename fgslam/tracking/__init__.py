@@ -1,9 +1,7 @@
 """Tracking frontend: motion filter, keyframe graph, DSPO sliding window, a pose for every frame."""
 from fgslam.tracking.graph import Edge, Keyframe, KeyframeGraph
-from fgslam.tracking.pose_source import given_poses
 from fgslam.tracking.posed import PosedTracker
-from fgslam.tracking.run import run_tracking
 from fgslam.tracking.settings import TrackerSettings
 from fgslam.tracking.tracker import Tracker, TrackingResult
 
-__all__ = ["Edge", "Keyframe", "KeyframeGraph", "PosedTracker", "Tracker", "TrackerSettings", "TrackingResult", "given_poses", "run_tracking"]
+__all__ = ["Edge", "Keyframe", "KeyframeGraph", "PosedTracker", "Tracker", "TrackerSettings", "TrackingResult"]
