@@ -110,7 +110,8 @@ def trajectory_scale(dataset, result) -> float:
     gt = dataset.gt_poses()
     if gt is None:
         raise ValueError(f"{dataset.name}: no GT poses, the proxy depth cannot be scaled to metres")
-    stats = ate((np.asarray(dataset.timestamps)[kf], result.keyframe_poses), (np.asarray(dataset.timestamps)[kf], gt[kf]))
+    stats = ate((np.asarray(dataset.timestamps)[kf], result.keyframe_poses),
+                (np.asarray(dataset.timestamps)[kf], gt[kf]))
     if stats["scale"] is None:
         raise ValueError("the keyframe trajectory never moves: no Sim(3) scale")
     return float(stats["scale"])
@@ -186,7 +187,8 @@ def table(acc: Accumulator, totals: dict) -> tuple[list[str], dict]:
             **{f"l1_{s}_m": acc.mean(mode, s) for s in SPLITS},
             "l1_on_mv_pixels_m": acc.mean(mode, "mv_pixels"),
         }
-    fmt = lambda v: "-" if v is None else f"{v:.4f}"
+    def fmt(v):
+        return "-" if v is None else f"{v:.4f}"
     share = " ".join(f"{s}={totals[s] / max(totals['gt'], 1):.1%}" for s in SPLITS)
     lines = [f"pixels with GT: {totals['gt']}  ({share})",
              "mode                     | L1 all (m) | coverage | L1 n=0  | L1 0<n<N | L1 n=N  | L1 on mv pixels"]
@@ -227,7 +229,8 @@ def main(argv=None) -> int:
           f"L1 after the {args.scale} scale")
     print("\n".join(lines))
     if args.json:
-        print(json.dumps({"modes": summary, "scale": scale, "scale_kind": args.scale, "keyframes": len(result.graph.keyframes),
+        print(json.dumps({"modes": summary, "scale": scale, "scale_kind": args.scale,
+                          "keyframes": len(result.graph.keyframes),
                           "pixel_shares": {s: totals[s] / max(totals["gt"], 1) for s in SPLITS}}))
     return 0
 

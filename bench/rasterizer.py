@@ -123,14 +123,15 @@ def main(argv=None) -> int:
                       **({"gsplat_fwdbwd_s": timings["gsplat"][1]} if "gsplat" in timings else {})})
         rows.append((n, f"{width}x{height}", timings, speedup, note))
 
-    fmt = lambda t: "   skipped" if t is None else f"{t:10.4f}"
+    def fmt(t):
+        return "   skipped" if t is None else f"{t:10.4f}"
     header = f"{'gaussians':>9} {'size':>8} " + " ".join(
         f"{b + ' fwd':>10} {b + ' f+b':>10}" for b in backends) + f" {'cpu/torch':>9}"
     print(header)
     for n, size, timings, speedup, note in rows:
         cells = " ".join(f"{fmt(timings.get(b, (None,))[0])} {fmt(timings.get(b, (None, None))[1])}"
                          for b in backends)
-        print(f"{n:>9} {size:>8} {cells} {('%8.1fx' % speedup) if speedup else '        -'} {note}")
+        print(f"{n:>9} {size:>8} {cells} {f'{speedup:8.1f}x' if speedup else '        -'} {note}")
     print(f"(seconds, best of {args.repeats} runs after a warm-up; torch cases predicted over 5 s run once; "
           f"{args.threads} thread(s) for torch and numba)")
     if args.json:

@@ -95,7 +95,8 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     parser.add_argument("--data", required=True)
     parser.add_argument("--config", default="configs/synthetic.yaml")
-    parser.add_argument("--prefixes", default=None, help="comma-separated frame counts (default: quarters of the sequence)")
+    parser.add_argument("--prefixes", default=None,
+                        help="comma-separated frame counts (default: quarters of the sequence)")
     parser.add_argument("--tracking-only", action="store_true")
     parser.add_argument("--separate", action="store_true", help="one run per prefix instead of one run's record")
     parser.add_argument("--out", default=None, help="keep the run directories here")

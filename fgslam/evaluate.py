@@ -23,10 +23,11 @@ from fgslam.eval.trajectory import align_trajectories, ate
 from fgslam.report import write_report
 from fgslam.runio import write_json
 
-METRIC_KEYS = ("ate_rmse_m", "ate_rmse_kf_m", "ate_static_m", "are_rmse_deg", "are_orient_rmse_deg", "psnr_kf", "ssim_kf", "lpips_kf",
-               "psnr_heldout", "ssim_heldout", "lpips_heldout", "depth_l1_m", "proxy_depth_l1_m", "mesh_acc_m",
-               "mesh_comp_m", "mesh_comp_ratio", "num_frames", "num_keyframes", "num_gaussians", "map_size_mb",
-               "runtime_s", "fps", "rejected_updates", "fusion_mode", "flow", "pose_source", "mono_prior")
+METRIC_KEYS = ("ate_rmse_m", "ate_rmse_kf_m", "ate_static_m", "are_rmse_deg", "are_orient_rmse_deg", "psnr_kf",
+               "ssim_kf", "lpips_kf", "psnr_heldout", "ssim_heldout", "lpips_heldout", "depth_l1_m", "proxy_depth_l1_m",
+               "mesh_acc_m", "mesh_comp_m", "mesh_comp_ratio", "num_frames", "num_keyframes", "num_gaussians",
+               "map_size_mb", "runtime_s", "fps", "rejected_updates", "fusion_mode", "flow", "pose_source",
+               "mono_prior")
 HELDOUT_EVERY = 5
 
 
@@ -184,6 +185,7 @@ class Evaluation:
             self.null(keys, "needs a Sim(3) alignment from GT poses")
             return
         import open3d as o3d
+
         from fgslam.eval.mesh import mesh_metrics
 
         mesh = o3d.io.read_triangle_mesh(str(self.run_dir / "mesh.ply"))

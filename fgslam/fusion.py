@@ -352,7 +352,8 @@ def fusion_inputs(graph, k: int, fusion_cfg: dict, stride: int, camera, prior, f
     kfs = graph.keyframes
     h, w = camera.height, camera.width
     intrinsics = tuple(float(v) for v in camera.intrinsics)
-    depth = lambda i: disparity_to_depth(upsample_disparity(kfs[i].disparity, stride, h, w))
+    def depth(i):
+        return disparity_to_depth(upsample_disparity(kfs[i].disparity, stride, h, w))
     neighbours = [k + o for o in fusion_cfg["neighbours"] if o != 0 and 0 <= k + o < len(kfs)]
     kf, mv = kfs[k], depth(k)
     prior_depth = None if prior is None else np.asarray(prior(kf.image, frame).depth(), np.float64)

@@ -114,7 +114,8 @@ def interpolate_pose(T_a: np.ndarray, T_b: np.ndarray, alpha: float) -> np.ndarr
     """Pose at fraction ``alpha`` from ``T_a`` to ``T_b``: linear translation, spherical rotation."""
     rotations = Rotation.from_matrix(np.stack([T_a[:3, :3], T_b[:3, :3]]))
     T = np.eye(4)
-    T[:3, :3] = (rotations[0] * Rotation.from_rotvec(alpha * (rotations[0].inv() * rotations[1]).as_rotvec())).as_matrix()
+    T[:3, :3] = (rotations[0]
+                 * Rotation.from_rotvec(alpha * (rotations[0].inv() * rotations[1]).as_rotvec())).as_matrix()
     T[:3, 3] = (1.0 - alpha) * T_a[:3, 3] + alpha * T_b[:3, 3]
     return T
 

@@ -85,7 +85,8 @@ def summary_line(run_dir: Path, metrics: dict, interrupted: bool = False) -> str
 def metrics_table(metrics: dict) -> str:
     rows = [("ATE RMSE (all frames)", "ate_rmse_m", 100, "cm"), ("ATE static baseline", "ate_static_m", 100, "cm"),
             ("rotation error", "are_rmse_deg", 1, "deg"),
-            ("rotation error (orientation-aligned)", "are_orient_rmse_deg", 1, "deg"), ("PSNR keyframes", "psnr_kf", 1, "dB"),
+            ("rotation error (orientation-aligned)", "are_orient_rmse_deg", 1, "deg"),
+            ("PSNR keyframes", "psnr_kf", 1, "dB"),
             ("SSIM keyframes", "ssim_kf", 1, ""), ("PSNR held-out", "psnr_heldout", 1, "dB"),
             ("depth L1", "depth_l1_m", 100, "cm"), ("proxy depth L1", "proxy_depth_l1_m", 100, "cm"),
             ("keyframes", "num_keyframes", 1, ""), ("Gaussians", "num_gaussians", 1, ""),

@@ -69,7 +69,8 @@ def _band(frequency: float, footprint: np.ndarray) -> np.ndarray:
     return np.clip((0.5 - frequency * footprint) / 0.25, 0.0, 1.0)
 
 
-def _fbm(points: np.ndarray, frequency: float, footprint: np.ndarray, lattice: np.ndarray, octaves: int = 5) -> np.ndarray:
+def _fbm(points: np.ndarray, frequency: float, footprint: np.ndarray, lattice: np.ndarray,
+         octaves: int = 5) -> np.ndarray:
     """Fractal noise (octaves doubling in frequency, amplitude 0.6x each), zero-mean, about [-0.5, 0.5]."""
     total, norm, amplitude = np.zeros(len(points)), 0.0, 1.0
     for octave in range(octaves):
@@ -192,7 +193,8 @@ def build_scene(seed: int) -> list[tuple[o3d.geometry.TriangleMesh, Material]]:
             x, y = tx + sx * 0.62, ty + sy * 0.32
             parts.append((_box((x - 0.03, y - 0.03, 0.0), (x + 0.03, y + 0.03, top - 0.05)), "stripes", 0.05))
     sphere = o3d.geometry.TriangleMesh.create_sphere(0.14, resolution=24).translate((tx - 0.35, ty, top + 0.14))
-    vase = o3d.geometry.TriangleMesh.create_cylinder(0.08, 0.35, resolution=32, split=4).translate((tx + 0.3, ty + 0.1, top + 0.175))
+    vase = o3d.geometry.TriangleMesh.create_cylinder(0.08, 0.35, resolution=32, split=4).translate(
+        (tx + 0.3, ty + 0.1, top + 0.175))
     torus = o3d.geometry.TriangleMesh.create_torus(0.12, 0.04, 32, 16).translate((tx + 0.05, ty - 0.18, top + 0.04))
     parts += [(sphere, "checker", 0.05), (vase, "noise", 0.08), (torus, "checker", 0.04)]
     parts.append((_box((tx - 0.1, ty + 0.05, top), (tx + 0.12, ty + 0.3, top + 0.18)), "noise", 0.06))
@@ -222,7 +224,8 @@ def build_scene(seed: int) -> list[tuple[o3d.geometry.TriangleMesh, Material]]:
     ]
     for lo, hi in posters:
         parts.append((_box(lo, hi), ["noise", "checker", "stripes"][int(rng.integers(3))], rng.uniform(0.06, 0.2)))
-    cone = o3d.geometry.TriangleMesh.create_cone(0.25, 0.7, resolution=32, split=4).translate((2.0, -1.6 + jitter(0.2), 0.0))
+    cone = o3d.geometry.TriangleMesh.create_cone(0.25, 0.7, resolution=32, split=4).translate(
+        (2.0, -1.6 + jitter(0.2), 0.0))
     ball = o3d.geometry.TriangleMesh.create_sphere(0.3, resolution=24).translate((-2.0, -1.5 + jitter(0.2), 0.3))
     parts += [(cone, "checker", 0.08), (ball, "noise", 0.1)]
 

@@ -2,8 +2,8 @@
 
 Defaults are the CPU budget (a 20-30 keyframe demo at 160x120-320x240 maps in a few minutes on two
 idle cores). Learning rates for colour and scale are 4-8x those of 3DGS because each keyframe gets
-only tens of steps, not thousands. Lengths are fractions of the scene scale (median depth of the first keyframe), never metres,
-because monocular scale is arbitrary.
+only tens of steps, not thousands. Lengths are fractions of the scene scale (median depth of the first
+keyframe), never metres, because monocular scale is arbitrary.
 """
 from __future__ import annotations
 
@@ -47,7 +47,7 @@ class MapperConfig:
     near: float = 0.01                # near plane, times the scene scale
 
     @classmethod
-    def from_dict(cls, section: dict | None, origin: str = "mapping") -> "MapperConfig":
+    def from_dict(cls, section: dict | None, origin: str = "mapping") -> MapperConfig:
         """Build from a config section; unknown keys are an error that names them."""
         section = dict(section or {})
         known = {f.name: f for f in dataclasses.fields(cls)}

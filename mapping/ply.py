@@ -66,7 +66,8 @@ def load_ply(path: str | Path) -> GaussianModel:
         return torch.from_numpy(np.stack([np.asarray(vertex[k], np.float32) for k in keys], axis=1))
 
     n = len(vertex.data)
-    rest = (stack([f"f_rest_{i}" for i in range(3 * num_rest)]) if num_rest else torch.zeros(n, 0)).reshape(n, 3, num_rest)
+    rest = (stack([f"f_rest_{i}" for i in range(3 * num_rest)]) if num_rest
+            else torch.zeros(n, 0)).reshape(n, 3, num_rest)
     model = GaussianModel(sh_degree=degree)
     params = {"means": stack(["x", "y", "z"]),
               "log_scales": stack([f"scale_{i}" for i in range(3)]),

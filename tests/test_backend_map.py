@@ -55,10 +55,12 @@ def test_keyframe_psnr_survives_every_backend_update_on_the_synthetic_loop(tmp_p
     print(f"\n{'kind':<10} {'mapped kf':>9} {'PSNR before':>11} {'after':>7} {'change':>7} {'refit kf':>8} "
           f"{'steps':>5} {'map s':>6} {'max turn':>8}  loops")
     for r in rows:
-        print(f"{r['kind']:<10} {r['kfs']:>9} {r['before']:>11.2f} {r['after']:>7.2f} {r['after'] - r['before']:>+7.2f} "
+        print(f"{r['kind']:<10} {r['kfs']:>9} {r['before']:>11.2f} {r['after']:>7.2f} "
+              f"{r['after'] - r['before']:>+7.2f} "
               f"{r['refitted']:>8} {r['refit_steps']:>5} {r['seconds']:>6.1f} {r['turn']:>8.3f}  {r['loops']}")
     frames = [kf.frame for kf in session.tracker.graph.keyframes]
-    revisits = [(i, j) for i, j in session.backend.loop_pairs if frames[i] > 0.75 * FRAMES and frames[j] < 0.25 * FRAMES]
+    revisits = [(i, j) for i, j in session.backend.loop_pairs
+                if frames[i] > 0.75 * FRAMES and frames[j] < 0.25 * FRAMES]
     assert revisits, f"no loop at the revisit: {session.backend.loop_pairs}"
     assert rows and rows[-1]["kind"] == "final"
     assert any(r["loops"] for r in rows), "no loop-closing update reached the mapped keyframes"

@@ -4,8 +4,8 @@ import cv2
 import numpy as np
 import open3d as o3d
 import pytest
-
 from conftest import REPLICA, needs_replica, tum_sources
+
 from fgslam.data import (
     Camera,
     DatasetError,
@@ -239,7 +239,8 @@ def test_replica_shared_frames():
     mesh = o3d.io.read_triangle_mesh(str(ds.gt_mesh))
     scene = o3d.t.geometry.RaycastingScene()
     scene.add_triangles(o3d.t.geometry.TriangleMesh.from_legacy(mesh))
-    points = transform_points(frame.pose, depth_to_points(frame.depth.astype(np.float64), ds.camera.intrinsics)[frame.depth > 0][::97])
+    points = transform_points(frame.pose, depth_to_points(frame.depth.astype(np.float64),
+                                                          ds.camera.intrinsics)[frame.depth > 0][::97])
     distance = scene.compute_distance(o3d.core.Tensor(points.astype(np.float32))).numpy()
     assert np.median(distance) < 0.005
     resized = open_dataset(REPLICA, size=[512, 384])
@@ -258,7 +259,8 @@ def make_scannet(root: Path) -> Path:
         pose[0, 3] = n if n != 1 else -np.inf
         np.savetxt(root / "pose" / f"{n}.txt", pose)
     (root / "intrinsic").mkdir()
-    np.savetxt(root / "intrinsic" / "intrinsic_color.txt", [[80, 0, 39.5, 0], [0, 80, 29.5, 0], [0, 0, 1, 0], [0, 0, 0, 1]])
+    np.savetxt(root / "intrinsic" / "intrinsic_color.txt",
+               [[80, 0, 39.5, 0], [0, 80, 29.5, 0], [0, 0, 1, 0], [0, 0, 0, 1]])
     return root
 
 

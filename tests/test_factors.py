@@ -3,8 +3,7 @@ import gtsam
 import numpy as np
 import pytest
 
-from factors import (DenseFlowFactor, FlowEdge, MonoPrior, RobustKernel, build_reference_graph,
-                     init_scale_shift)
+from factors import DenseFlowFactor, FlowEdge, MonoPrior, RobustKernel, build_reference_graph, init_scale_shift
 from factors.dense_flow import _relative_poses
 from factors.kernels import linear_blocks, robust_arguments, solve_depths
 from factors.reprojection import MAX_DISPARITY_RATIO, FlowBundle, pixel_rays
@@ -77,7 +76,7 @@ def test_flow_residual_jacobians_match_finite_differences(window):
         numeric_d += sign * rs / (2 * STEP)
     assert relative_error(jd, numeric_d) < 1e-6
     for e, key in enumerate(keys[1:]):
-        numeric_j = tangent_fd(lambda v: evaluate(v)[0][0][e], values, key, 6)      # (2, P, 6)
+        numeric_j = tangent_fd(lambda v, e=e: evaluate(v)[0][0][e], values, key, 6)      # (2, P, 6)
         assert relative_error(np.moveaxis(jj[e], 0, -1), numeric_j) < 1e-6
     numeric_i = tangent_fd(lambda v: evaluate(v)[0][0], values, i, 6)                 # (E, 2, P, 6)
     analytic_i = -np.einsum("ekcp,ekl->ecpl", jj, adjoint)
@@ -142,10 +141,10 @@ def test_reference_factor_derivatives_match_finite_differences(window, robust):
             dim = 6 if key < 100 else len(values.atVector(key))
             block = jacobians[:, column:column + dim]
             if robust is None:
-                numeric = tangent_fd(lambda v: factor.unwhitenedError(v), values, key, dim)
+                numeric = tangent_fd(lambda v, factor=factor: factor.unwhitenedError(v), values, key, dim)
                 assert relative_error(block, numeric) < 1e-6, (index, key)
             else:       # exact-cost robust form: its gradient, not its residual, is the checked quantity
-                numeric = tangent_fd(lambda v: factor.error(v), values, key, dim)
+                numeric = tangent_fd(lambda v, factor=factor: factor.error(v), values, key, dim)
                 assert relative_error(-block.T @ b, numeric) < 1e-6, (index, key)
             column += dim
 

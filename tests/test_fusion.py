@@ -1,9 +1,21 @@
 import numpy as np
 import pytest
 
-from fgslam.fusion import (CALIBRATION_MIN_PIXELS, GROSS_DISAGREEMENT, MAD_TO_SIGMA, FusionInputs, agreement_weights,
-                           aligned_prior, blend, calibrated_weights, clean_depth, fit_scale_shift, fuse_keyframe,
-                           scale_mono, upsample_disparity)
+from fgslam.fusion import (
+    CALIBRATION_MIN_PIXELS,
+    GROSS_DISAGREEMENT,
+    MAD_TO_SIGMA,
+    FusionInputs,
+    agreement_weights,
+    aligned_prior,
+    blend,
+    calibrated_weights,
+    clean_depth,
+    fit_scale_shift,
+    fuse_keyframe,
+    scale_mono,
+    upsample_disparity,
+)
 from fgslam.fusion_align import local_scale_field, locally_aligned
 
 
@@ -67,9 +79,12 @@ def test_fusion_prefers_consistent_multiview_depth():
     h, w, f = 24, 32, 30.0
     intr = (f, f, w / 2, h / 2)
     def pose(x):
-        t = np.eye(4); t[0, 3] = x; return t
+        t = np.eye(4)
+        t[0, 3] = x
+        return t
     wall = np.full((h, w), 2.0)
-    bad = wall.copy(); bad[:, w // 2:] = 3.0
+    bad = wall.copy()
+    bad[:, w // 2:] = 3.0
     mono = np.full((h, w), 2.2, np.float32)
     fused = fuse_keyframe("confidence", wall.astype(np.float32), pose(0.0), [wall, bad],
                           [pose(0.05), pose(-0.05)], intr, mono, cleanup=False)
@@ -224,8 +239,8 @@ def test_prior_stability_counts_neighbours_whose_prior_agrees():
     prior is wrong on its left half, so keyframe 0 sees full agreement on the right half only."""
     from fgslam.data.base import Camera
     from fgslam.fusion import prior_stability
-    from fgslam.tracking.graph import KeyframeGraph
     from fgslam.tracking.geometry import grid_intrinsics
+    from fgslam.tracking.graph import KeyframeGraph
 
     camera = Camera(40.0, 40.0, 31.5, 23.5, 64, 48)
     stride = 8

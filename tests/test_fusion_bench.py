@@ -11,7 +11,8 @@ from fgslam.config import load_config
 from fgslam.data.base import Camera
 from fgslam.priors import PriorOutput
 
-_spec = importlib.util.spec_from_file_location("bench_fusion", Path(__file__).resolve().parents[1] / "bench" / "fusion.py")
+_spec = importlib.util.spec_from_file_location("bench_fusion",
+                                               Path(__file__).resolve().parents[1] / "bench" / "fusion.py")
 bench = importlib.util.module_from_spec(_spec)
 _spec.loader.exec_module(bench)
 
@@ -36,7 +37,8 @@ def _scene(prior_depth):
     frames = [SimpleNamespace(index=i, depth=np.full((H, W), 2.0 * SCALE, np.float32)) for i in range(5)]
     dataset = type("D", (), {"camera": CAMERA, "__getitem__": lambda self, i: frames[i]})()
     result = SimpleNamespace(graph=SimpleNamespace(keyframes=keyframes))
-    prior = lambda image, frame: PriorOutput(prior_depth.astype(np.float32), "depth")
+    def prior(image, frame):
+        return PriorOutput(prior_depth.astype(np.float32), "depth")
     return dataset, result, prior
 
 

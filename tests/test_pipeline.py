@@ -4,8 +4,8 @@ import json
 import pytest
 from plyfile import PlyData
 
-from fgslam.config import CONFIG_DIR, load_config
 from fgslam.cli import main
+from fgslam.config import CONFIG_DIR, load_config
 from fgslam.evaluate import METRIC_KEYS
 from fgslam.pipeline import run
 from fgslam.synth import generate
@@ -41,7 +41,7 @@ def test_run_writes_the_contract(tiny_run):
     vertices = PlyData.read(str(tiny_run / "gaussians.ply"))["vertex"]
     assert vertices.count == metrics["num_gaussians"]
     assert {"x", "y", "z", "f_dc_0", "opacity", "scale_0", "rot_0"} <= set(vertices.data.dtype.names)
-    lines = [l for l in (tiny_run / "trajectory.txt").read_text().splitlines() if not l.startswith("#")]
+    lines = [line for line in (tiny_run / "trajectory.txt").read_text().splitlines() if not line.startswith("#")]
     assert len(lines) == 24
 
 

@@ -81,7 +81,8 @@ def test_file_source_associates_perturbed_timestamps(scene, gt_session, tmp_path
     gt, times = gt_session.dataset.gt_poses(), gt_session.dataset.timestamps
     offsets = np.random.default_rng(0).uniform(-0.008, 0.008, len(times))   # within trajectory_max_diff
     write_tum_trajectory(tmp_path / "colmap.txt", times + offsets, gt)
-    session = session_run(scene, tmp_path / "run", "tracking.source=file", f"tracking.trajectory_file={tmp_path / 'colmap.txt'}")
+    session = session_run(scene, tmp_path / "run", "tracking.source=file",
+                          f"tracking.trajectory_file={tmp_path / 'colmap.txt'}")
     _, poses = read_tum_trajectory(session.run_dir / "trajectory.txt")
     np.testing.assert_allclose(poses, gt, atol=1e-8)
     np.testing.assert_allclose(session.tracker.graph.disparities, gt_session.tracker.graph.disparities, rtol=1e-5)

@@ -159,8 +159,9 @@ def test_depth_order_and_permutation_invariance(backend):
     """Front-to-back compositing by camera depth, whatever the input order."""
     zs, ops = [4.0, 2.0], [0.6, 0.9]
     cols = [[0.0, 0.0, 1.0], [1.0, 0.0, 0.0]]
-    render = lambda p: rasterize(*p, torch.eye(4), (40.0, 40.0, 10.5, 8.5), 21, 17, backend=backend,
-                                 background=BACKGROUND)
+    def render(p):
+        return rasterize(*p, torch.eye(4), (40.0, 40.0, 10.5, 8.5), 21, 17, backend=backend,
+                         background=BACKGROUND)
     out = render(camera_facing_scene(zs, ops, cols))
     swapped = render(camera_facing_scene(zs[::-1], ops[::-1], cols[::-1]))
     centre = (slice(None), 8, 10)
@@ -188,8 +189,9 @@ def test_compositing_stops_before_transmittance_falls_below_1e_4(backend):
 def test_near_plane_is_chosen_by_the_caller(backend):
     """A monocular map may live at any scale: a Gaussian at z = 0.05 renders with near = 0.01."""
     params = camera_facing_scene([0.05], [0.8], [[1.0, 1.0, 1.0]], scale=0.002)
-    render = lambda **kw: rasterize(*params, torch.eye(4), (40.0, 40.0, 10.5, 8.5), 21, 17,
-                                    backend=backend, **kw)
+    def render(**kw):
+        return rasterize(*params, torch.eye(4), (40.0, 40.0, 10.5, 8.5), 21, 17,
+                         backend=backend, **kw)
     assert render(near=0.01).alpha.max() == pytest.approx(0.8, abs=1e-6)
     assert render(near=0.1).alpha.max() == 0.0
     assert render(near=0.001, far=0.04).alpha.max() == 0.0

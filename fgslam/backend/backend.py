@@ -8,11 +8,11 @@
 Per call: loop candidates among the newest `loop_recent` keyframes are measured and added as edges
 (appearance-checked); every `every` keyframes an LM BA runs, and between those a loop is absorbed by
 a BA too, unless the current geometry already passes its residual test (then the loop's edges wait for
-the next scheduled BA; the frontend holds its window to them meanwhile). While streaming a BA is local: the newest `window` keyframes move and the keyframes
-they share an edge with are held, so a run costs the same at keyframe 50 and at keyframe 5,000 (with
-`window: 0` it is a normalised global BA every time and a loop goes to iSAM2, or LM with
-`incremental: false`: the cost per keyframe then grows with the graph). After the
-optimisation each new loop edge must pass the residual test: failing edges are removed, the previous
+the next scheduled BA; the frontend holds its window to them meanwhile). While streaming a BA is local:
+the newest `window` keyframes move and the keyframes they share an edge with are held, so a run costs
+the same at keyframe 50 and at keyframe 5,000 (with `window: 0` it is a normalised global BA every time
+and a loop goes to iSAM2, or LM with `incremental: false`: the cost per keyframe then grows with the
+graph). After the optimisation each new loop edge must pass the residual test: failing edges are removed, the previous
 estimate is restored and the optimisation re-runs once with the survivors. The result is written into
 the tracker's graph (tracking continues from it) and returned as a `BackendUpdate`.
 
@@ -27,8 +27,7 @@ from dataclasses import asdict, dataclass
 
 from fgslam.backend.incremental import IncrementalSolver
 from fgslam.backend.loops import loop_candidates, measure_edge, reprojection_inliers
-from fgslam.backend.problem import (build_problem, check_solution, choose_gauge, solve_lm,
-                                    write_back)
+from fgslam.backend.problem import build_problem, check_solution, choose_gauge, solve_lm, write_back
 from fgslam.backend.settings import BackendSettings
 from fgslam.backend.update import BackendUpdate, GraphState, diff_update
 from fgslam.tracking.graph import KeyframeGraph

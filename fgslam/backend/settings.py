@@ -29,10 +29,11 @@ class BackendSettings:
     min_valid_fraction: float     # an update leaving fewer constrained pixels in a keyframe is rejected
     refit_steps: int              # map re-fit steps per keyframe an update bent (0: deformation only)
     refit_rotation_deg: float     # a keyframe rotated by more than this is bent
-    refit_shift: float            # ... or whose centre or depth moved beyond the common rescaling by more than this x its median depth
+    refit_shift: float            # ... or whose centre or depth moved beyond the common rescaling
+                                  # by more than this x its median depth
 
     @classmethod
-    def from_config(cls, section: dict) -> "BackendSettings":
+    def from_config(cls, section: dict) -> BackendSettings:
         """Read every key of `backend:`; a missing or bad key names itself."""
         values = {}
         for f in fields(cls):
@@ -64,6 +65,7 @@ class BackendSettings:
         for name in ("loop_min_confidence", "loop_min_inliers", "min_valid_fraction"):
             if not 0.0 <= float(getattr(self, name)) <= 1.0:
                 raise ValueError(f"backend.{name} must be in [0, 1], got {getattr(self, name)!r}")
-        for name in ("isam_iterations", "final_loop_rounds", "loop_nms", "refit_steps", "refit_rotation_deg", "refit_shift"):
+        for name in ("isam_iterations", "final_loop_rounds", "loop_nms", "refit_steps", "refit_rotation_deg",
+                     "refit_shift"):
             if getattr(self, name) < 0:
                 raise ValueError(f"backend.{name} must be >= 0, got {getattr(self, name)!r}")

@@ -41,7 +41,8 @@ def detect_kind(path: Path) -> str:
     )
 
 
-def open_dataset(path, kind=None, size=None, frames=None, intrinsics=None, distortion=None, depth_scale=None) -> Dataset:
+def open_dataset(path, kind=None, size=None, frames=None, intrinsics=None, distortion=None,
+                 depth_scale=None) -> Dataset:
     """Open the dataset at ``path`` (``kind`` auto-detected when None). ``size`` [W, H] after resize +
     centre crop, ``frames`` "A:B[:S]", ``intrinsics`` [fx, fy, cx, cy] and ``distortion`` of the native
     image override the dataset's own, ``depth_scale`` overrides its depth PNG scale."""

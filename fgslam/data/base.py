@@ -187,7 +187,8 @@ class Preprocessor:
             resized_h = max(height, int(round(camera.height * scale)))
             self._resized = (resized_w, resized_h)
             self._crop = ((resized_w - width) // 2, (resized_h - height) // 2)
-            camera = camera.scaled(resized_w / camera.width, resized_h / camera.height).cropped(*self._crop, width, height)
+            camera = camera.scaled(resized_w / camera.width, resized_h / camera.height).cropped(*self._crop, width,
+                                                                                                height)
         self.camera = camera
 
     def _apply(self, array: np.ndarray, remap_mode: int, resize_mode: int) -> np.ndarray:
@@ -260,7 +261,8 @@ class Dataset:
             )
         depth = self._preprocess.depth(self._read_depth(source)) if self._depth_available[index] else None
         pose = self._poses[index]
-        return Frame(index, float(self.timestamps[index]), self._preprocess.image(rgb), depth, None if pose is None else pose.copy())
+        return Frame(index, float(self.timestamps[index]), self._preprocess.image(rgb), depth,
+                     None if pose is None else pose.copy())
 
     def __iter__(self):
         return (self[i] for i in range(len(self)))

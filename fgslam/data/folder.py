@@ -43,7 +43,8 @@ class ImageFolderDataset(Dataset):
         height, width = read_rgb(self._paths[0]).shape[:2]
         camera, coefficients = resolve_camera(path, width, height, default_camera(path), intrinsics, distortion)
         count = len(self._paths)
-        super().__init__(path, camera, np.arange(count, dtype=np.float64), [None] * count, np.zeros(count, bool), coefficients, size, frames)
+        super().__init__(path, camera, np.arange(count, dtype=np.float64), [None] * count, np.zeros(count, bool),
+                         coefficients, size, frames)
 
     def _read_image(self, source: int) -> np.ndarray:
         return read_rgb(self._paths[source])

@@ -45,9 +45,11 @@ class ReplicaDataset(FileDataset):
     def __init__(self, path: Path, size=None, frames=None, intrinsics=None, distortion=None, depth_scale=None):
         path = Path(path)
         results = path / "results"
-        numbered = {int(m.group(1)): p for p in results.glob("frame*.jpg") if (m := re.fullmatch(r"frame(\d+)\.jpg", p.name))}
+        numbered = {int(m.group(1)): p for p in results.glob("frame*.jpg")
+                    if (m := re.fullmatch(r"frame(\d+)\.jpg", p.name))}
         if not numbered:
-            raise DatasetError(f"{path}: no results/frameNNNNNN.jpg (expected a Replica sequence in the NICE-SLAM layout)")
+            raise DatasetError(f"{path}: no results/frameNNNNNN.jpg "
+                               "(expected a Replica sequence in the NICE-SLAM layout)")
         numbers = sorted(numbered)
         self._rgb_paths = [numbered[n] for n in numbers]
         self._depth_paths = [results / f"depth{n:06d}.png" for n in numbers]
@@ -56,7 +58,8 @@ class ReplicaDataset(FileDataset):
         default, file_scale = (None, DEPTH_SCALE) if params is None else read_cam_params(params)
         self._depth_scale = float(depth_scale or file_scale)
         height, width = read_rgb(self._rgb_paths[0]).shape[:2]
-        camera, coefficients = resolve_camera(path, width, height, None if default is None else (default, None), intrinsics, distortion)
+        camera, coefficients = resolve_camera(path, width, height, None if default is None else (default, None),
+                                              intrinsics, distortion)
 
         poses: list = [None] * len(numbers)
         if (path / "traj.txt").is_file():

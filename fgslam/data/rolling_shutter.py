@@ -77,7 +77,10 @@ def readout_residual(dataset, omegas: np.ndarray, readout: float, pair_step: int
     return float(np.concatenate(residuals).mean())
 
 
-def estimate_readout(dataset, candidates=tuple(np.arange(0.0, 0.0501, 0.005)), progress: bool = True):
+READOUT_CANDIDATES = tuple(np.arange(0.0, 0.0501, 0.005))     # estimate_readout's default: 0..50 ms in 5 ms steps
+
+
+def estimate_readout(dataset, candidates=READOUT_CANDIDATES, progress: bool = True):
     """The readout (s) among `candidates` whose rectification best turns consecutive frames into pure
     rotations, and every candidate's residual: a GT-free calibration for handheld, rotation-dominated
     video (its parallax between two consecutive frames is a fraction of a pixel, so what a rotation
@@ -175,7 +178,8 @@ class RectifiedDataset:
 
     def __init__(self, dataset, omegas: np.ndarray, readout: float):
         if np.shape(omegas) != (len(dataset), 3):
-            raise ValueError(f"RectifiedDataset: expected ({len(dataset)}, 3) angular velocities, got {np.shape(omegas)}")
+            raise ValueError(f"RectifiedDataset: expected ({len(dataset)}, 3) angular velocities, "
+                             f"got {np.shape(omegas)}")
         self._dataset, self.omegas = dataset, np.asarray(omegas, dtype=np.float64)
         self.rectifier = RollingShutterRectifier(dataset.camera, dataset.native_camera, readout)
 

@@ -78,7 +78,8 @@ def lookup_poses(times: np.ndarray, gt_times: np.ndarray, gt_poses: np.ndarray, 
             alpha = (t - gt_times[before]) / (gt_times[after] - gt_times[before])
             poses.append(interpolate_pose(gt_poses[before], gt_poses[after], alpha))
         elif near_before or near_after:
-            nearest = after if near_after and (not near_before or gt_times[after] - t < t - gt_times[before]) else before
+            nearest = (after if near_after and (not near_before or gt_times[after] - t < t - gt_times[before])
+                       else before)
             poses.append(gt_poses[nearest].copy())
         else:
             poses.append(None)

@@ -12,7 +12,6 @@ import numpy as np
 
 from fgslam.tracking.geometry import mean_flow_magnitude, predict_rotation_targets, predict_targets
 
-
 NEAREST_VIEWS = 64     # keyframes a candidate search tests per source keyframe (KeyframeGraph.nearest_views)
 
 
@@ -146,7 +145,8 @@ class KeyframeGraph:
         score = np.arccos(cos) + np.linalg.norm(poses[:, :3, 3] - ref.pose[:3, 3], axis=1) / depth
         return np.sort(candidates[np.argsort(score, kind="stable")[:count]]).tolist()
 
-    def proximity_pairs(self, new: int, radius: int, max_flow: float, nms: int, max_edges: int) -> list[tuple[int, int]]:
+    def proximity_pairs(self, new: int, radius: int, max_flow: float, nms: int,
+                        max_edges: int) -> list[tuple[int, int]]:
         """Older keyframes beyond the temporal radius that `new` should see, closest predicted flow first.
 
         Non-maximum suppression: once keyframe k is chosen, k-nms..k+nms are not, so the few edges
@@ -171,7 +171,8 @@ class KeyframeGraph:
         """
         candidates = []
         for k in self.nearest_views(new, range(0, new - radius)):
-            (flow_to, parallax_to), (flow_from, parallax_from) = self._flow_and_parallax(new, k), self._flow_and_parallax(k, new)
+            (flow_to, parallax_to), (flow_from, parallax_from) = (self._flow_and_parallax(new, k),
+                                                                  self._flow_and_parallax(k, new))
             parallax = min(parallax_to, parallax_from)
             if max(flow_to, flow_from) < max_flow and parallax > 1e-6:
                 candidates.append((-parallax, k))

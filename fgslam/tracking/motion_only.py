@@ -1,8 +1,9 @@
 """Motion-only pose refinement: one camera pose against a keyframe's fixed inverse depths and flow.
 
 Used to place a new keyframe before the window optimisation and to give every non-keyframe a pose.
-A 6-DoF Gauss-Newton with Cauchy weights (redescending: a gross flow outlier loses its pull) on at most a few thousand grid pixels is a few milliseconds
-in numpy; a GTSAM graph for it would cost more in Python factor calls than the solve itself.
+A 6-DoF Gauss-Newton with Cauchy weights (redescending: a gross flow outlier loses its pull) on at most a
+few thousand grid pixels is a few milliseconds in numpy; a GTSAM graph for it would cost more in Python
+factor calls than the solve itself.
 Tangent order and perturbation follow GTSAM: xi = [omega, v], T <- T * Exp(xi).
 """
 from __future__ import annotations
@@ -11,8 +12,8 @@ from dataclasses import dataclass
 
 import gtsam
 import numpy as np
-from factors import RobustKernel
 
+from factors import RobustKernel
 from fgslam.geometry import pixel_grid, unproject_inverse_depth
 
 

@@ -1,8 +1,8 @@
 """The streaming tracker: frames in, keyframe graph + a pose for every frame out.
 
 Per frame: flow from the last keyframe (motion filter). Per new keyframe: place it by motion-only
-refinement on that flow, add temporal, proximity and (optionally) parallax edges, then `refine_rounds` times predict each
-new edge's flow from the current geometry, let the flow method refine it (init_flow) and re-run the
+refinement on that flow, add temporal, proximity and (optionally) parallax edges, then `refine_rounds` times
+predict each new edge's flow from the current geometry, let the flow method refine it (init_flow) and re-run the
 window optimisation (DESIGN: geometry-initialised flow stands in for DROID's learned update).
 
 Gauge: during warm-up keyframe 0 is held and, once it is optimised, inverse depths are normalised to
@@ -17,8 +17,8 @@ from dataclasses import dataclass
 import cv2
 import numpy as np
 import torch
-from factors import init_scale_shift
 
+from factors import init_scale_shift
 from fgslam.consistency import consistency_count, neighbour_indices
 from fgslam.geometry import interpolate_pose
 from fgslam.tracking.geometry import grid_intrinsics, pool_flow, predict_targets, targets_to_image_flow
@@ -101,7 +101,8 @@ class Tracker:
     def _new_keyframe(self, frame, image, m: FlowMeasurement) -> None:
         ref = self.graph.keyframes[-1]
         kf = self.graph.add_keyframe(frame=frame.index, timestamp=float(frame.timestamp), image=image,
-                                     pose=self._place(frame, m), disparity=ref.disparity.copy(),  # its neighbour's depths: a close start
+                                     pose=self._place(frame, m),
+                                     disparity=ref.disparity.copy(),  # its neighbour's depths: a close start
                                      mono=self._mono(frame, image))
         self.frames.append(_Frame(frame.index, float(frame.timestamp), kf.id, ref.id, None))
         self.graph.set_edge(Edge(ref.id, kf.id, m.targets, m.weight))
@@ -118,7 +119,8 @@ class Tracker:
         pairs += proximity
         if self.s.parallax_edges:
             pairs += self.graph.parallax_pairs(kf.id, self.s.radius, self.s.proximity_max_flow, self.s.proximity_nms,
-                                               self.s.parallax_edges, exclude=tuple(k for k, j in proximity if j == kf.id))
+                                               self.s.parallax_edges,
+                                               exclude=tuple(k for k, j in proximity if j == kf.id))
         window = list(range(max(0, n - self.s.window), n))
         self._refine(pairs, window, set(window[:self.s.fixed_keyframes]), self.s.refine_rounds, self.s.iterations)
 

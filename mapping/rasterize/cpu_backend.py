@@ -182,13 +182,15 @@ class _CompositeCPU(torch.autograd.Function):
                         color, depth, alpha, final_t, n_used)
         ctx.dtype = packed.dtype
         ctx.kernel_state = (packed_np, tile_ranges, tiles_x, tile_size, width, height, bg, final_t, n_used)
-        as_tensor = lambda x: torch.from_numpy(x).to(packed.dtype)
+        def as_tensor(x):
+            return torch.from_numpy(x).to(packed.dtype)
         return as_tensor(color), as_tensor(depth)[None], as_tensor(alpha)[None]
 
     @staticmethod
     def backward(ctx, grad_color, grad_depth, grad_alpha):
         packed_np, tile_ranges, tiles_x, tile_size, width, height, bg, final_t, n_used = ctx.kernel_state
-        as_numpy = lambda g: np.ascontiguousarray(g.detach().cpu().numpy(), dtype=np.float64)
+        def as_numpy(g):
+            return np.ascontiguousarray(g.detach().cpu().numpy(), dtype=np.float64)
         grad_packed = np.zeros_like(packed_np)
         _backward_kernel(packed_np, tile_ranges, tiles_x, tile_size, width, height, bg, final_t, n_used,
                          as_numpy(grad_color), as_numpy(grad_depth[0]), as_numpy(grad_alpha[0]), grad_packed)
