@@ -7,7 +7,7 @@ PYTHON  ?= $(shell command -v python3.11 || command -v python3)
 SUDO    := $(shell [ "$$(id -u)" = 0 ] || echo sudo)
 EXTRAS  ?= dev,models,bench
 
-.PHONY: install test test-slow demo bench clean
+.PHONY: install lint test test-slow demo bench clean
 
 install: $(STAMP)
 
@@ -21,6 +21,9 @@ $(STAMP): pyproject.toml Makefile
 	$(PIP) install -q --no-deps torchvision==0.28.0
 	$(PIP) install -q -e '.[$(EXTRAS)]'
 	@touch $(STAMP)
+
+lint: install
+	$(VENV)/bin/ruff check .
 
 test: install
 	$(PY) -m pytest -q

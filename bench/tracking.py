@@ -14,7 +14,6 @@ from dataclasses import replace
 
 import numpy as np
 
-
 from fgslam.config import load_config
 from fgslam.data import dataset_from_config
 from fgslam.data.trajectory import write_tum_trajectory

@@ -16,11 +16,10 @@ import gtsam
 import numpy as np
 from threadpoolctl import ThreadpoolController
 
-from .prior import MonoPrior
 from .kernels import linear_blocks, robust_arguments, solve_depths
+from .prior import MonoPrior
 from .reprojection import MAX_DISPARITY_RATIO, MIN_DISPARITY_RATIO, FlowBundle, FlowEdge
 from .robust import RobustKernel
-
 
 # The factor's BLAS products are small (at most ~32 x 6000): extra BLAS threads only contend for the
 # cores (measured 5-8x slower per call on the shared 2-core machine), so calls run single-threaded.

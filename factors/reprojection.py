@@ -14,7 +14,6 @@ from dataclasses import dataclass
 
 import numpy as np
 
-
 # Inverse depths are kept >= this fraction of the keyframe's initial median (points at most 1000x the
 # median depth away): a fit that wants a point "beyond infinity" stops there instead of flipping behind.
 MIN_DISPARITY_RATIO = 1e-3

@@ -8,7 +8,7 @@ carries no pixel-rounding error (which at the 1/8 grid would exceed eta * mean d
 """
 from __future__ import annotations
 
-from typing import Sequence
+from collections.abc import Sequence
 
 import torch
 import torch.nn.functional as F

@@ -14,8 +14,8 @@ import cv2
 import numpy as np
 
 from fgslam.data.trajectory import write_tum_trajectory
-from fgslam.runio import atomic_path, save_npy, write_json
 from fgslam.profiling import peak_rss_mb
+from fgslam.runio import atomic_path, save_npy, write_json
 
 SAMPLE_RENDERS = 6
 

@@ -37,7 +37,7 @@ def default_run_dir(dataset_name: str) -> Path:
 
 def run(cfg: dict, tracking_only: bool = False, progress: bool = True) -> Path:
     """Run the configured pipeline; returns the run directory (see DESIGN "CLI and outputs")."""
-    from fgslam.session import Session    # here, not above: `seed_everything` alone need not load the session
+    from fgslam.session import Session  # here, not above: `seed_everything` alone need not load the session
 
     seed_everything(cfg["seed"])
     dataset = dataset_from_config(cfg, progress)
@@ -74,7 +74,7 @@ DEMO_FRAMES = 100
 
 def demo(out: str | None = None) -> Path:
     """Generate the synthetic scene and run the full CPU pipeline on it; print the metrics."""
-    from fgslam.synth import generate     # open3d: only the demo renders a scene
+    from fgslam.synth import generate  # open3d: only the demo renders a scene
 
     out_dir = Path(out) if out else Path("runs") / f"demo-{time.strftime('%Y%m%d-%H%M%S')}"
     scene = out_dir / "scene"

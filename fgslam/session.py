@@ -27,10 +27,10 @@ import torch
 from threadpoolctl import threadpool_limits
 from tqdm import tqdm
 
+from fgslam.data.pose_source import given_poses
 from fgslam.fusion import FusedDepth, proxy_depths
 from fgslam.geometry import rotation_angle_deg
 from fgslam.profiling import FrameLog
-from fgslam.data.pose_source import given_poses
 from fgslam.tracking.posed import PosedTracker
 from fgslam.tracking.settings import TrackerSettings
 from fgslam.tracking.tracker import Tracker
@@ -105,7 +105,7 @@ def frontend_only(cfg: dict) -> dict:
     return cfg
 
 
-def stream(cfg: dict, dataset, progress: bool = False, flow=None, prior=None) -> "Session":
+def stream(cfg: dict, dataset, progress: bool = False, flow=None, prior=None) -> Session:
     """`dataset` through the whole streaming loop as `cfg` configures it (tracking, backend and, with
     `mapping.enabled`, the map), closed with the final stages but without writing a run directory:
     the library form of `fgslam run`, for benchmarks and tests. `session.result` is the trajectory."""
@@ -378,7 +378,8 @@ class Session:
             known = np.isfinite(gt[: self.frames_done]).all(axis=(1, 2))
             if known.sum() >= 3:
                 try:
-                    aligned = align_trajectories((self.dataset.timestamps[: self.frames_done][known], gt[: self.frames_done][known]),
+                    stamps = self.dataset.timestamps[: self.frames_done][known]
+                    aligned = align_trajectories((stamps, gt[: self.frames_done][known]),
                                                  (result.timestamps, result.poses))
                     gt_positions = aligned.est_poses[:, :3, 3]
                 except ValueError:

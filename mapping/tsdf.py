@@ -6,8 +6,8 @@ monocular map has no metric scale; the truncation is a few voxels. Only pixels t
 """
 from __future__ import annotations
 
+from collections.abc import Iterable
 from pathlib import Path
-from typing import Iterable
 
 import numpy as np
 import open3d as o3d

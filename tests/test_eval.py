@@ -9,9 +9,9 @@ from pathlib import Path
 import numpy as np
 import open3d as o3d
 import pytest
+from conftest import OFFICE_MESH, needs_office_mesh, tum_sources
 from scipy.spatial.transform import Rotation
 
-from conftest import OFFICE_MESH, needs_office_mesh, tum_sources
 from fgslam.eval import depth, image, mesh, trajectory
 from fgslam.geometry import Sim3
 
@@ -306,8 +306,9 @@ def test_mesh_bad_input(tmp_path):
 
 
 def test_orientation_error_is_independent_of_the_world_rotation():
-    from fgslam.eval.trajectory import orientation_error_deg
     from scipy.spatial.transform import Rotation
+
+    from fgslam.eval.trajectory import orientation_error_deg
 
     rng = np.random.default_rng(3)
     gt = np.tile(np.eye(4), (50, 1, 1))

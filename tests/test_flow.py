@@ -10,8 +10,8 @@ import cv2
 import numpy as np
 import pytest
 import torch
-
 from conftest import SPYNET, needs_spynet, tum_sources
+
 from fgslam.config import load_config
 from fgslam.data import open_dataset
 from fgslam.flow import FlowResult, make_flow, make_flow_from_config, warp

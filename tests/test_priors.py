@@ -10,13 +10,22 @@ import cv2
 import numpy as np
 import pytest
 import yaml
+from conftest import PYDNET, REPO, TUM_SHARED, TUM_SUBSET, needs_tum_shared, tum_sources
 from scipy.stats import spearmanr
 
-from conftest import PYDNET, REPO, TUM_SHARED, TUM_SUBSET, needs_tum_shared, tum_sources
 from fgslam.data.base import Frame
-from fgslam.priors import (CachedPrior, MissingPackageError, PriorOutput, align_to_depth,
-                           best_constant_depth, depth_errors, fit_scale_shift, make_prior,
-                           prior_from_config, temporal_stability)
+from fgslam.priors import (
+    CachedPrior,
+    MissingPackageError,
+    PriorOutput,
+    align_to_depth,
+    best_constant_depth,
+    depth_errors,
+    fit_scale_shift,
+    make_prior,
+    prior_from_config,
+    temporal_stability,
+)
 from fgslam.priors.simulated import SimulatedDistortion
 
 BASE = yaml.safe_load((REPO / "configs" / "base.yaml").read_text())
@@ -172,6 +181,7 @@ def test_missing_optional_package_names_the_extra(kind, module, monkeypatch, tmp
 
 def save_tiny_dpt(folder: Path) -> Path:
     import torch
+
     from fgslam.priors.hf import _hide_broken_torchvision
     _hide_broken_torchvision()
     from transformers import DPTConfig, DPTForDepthEstimation, DPTImageProcessor
@@ -187,10 +197,10 @@ def save_tiny_dpt(folder: Path) -> Path:
 
 def save_tiny_depth_anything(folder: Path) -> Path:
     import torch
+
     from fgslam.priors.hf import _hide_broken_torchvision
     _hide_broken_torchvision()
-    from transformers import (AutoModelForDepthEstimation, DepthAnythingConfig, Dinov2Config,
-                              DPTImageProcessor)
+    from transformers import AutoModelForDepthEstimation, DepthAnythingConfig, Dinov2Config, DPTImageProcessor
     torch.manual_seed(0)
     backbone = Dinov2Config(image_size=32, patch_size=14, hidden_size=32, num_hidden_layers=2,
                             num_attention_heads=2, intermediate_size=37,

@@ -5,8 +5,14 @@ import pytest
 from scipy.spatial.transform import Rotation
 
 from fgslam.data.base import Camera, Frame
-from fgslam.data.rolling_shutter import (RectifiedDataset, RollingShutterRectifier, angular_velocities,
-                                         estimate_readout, flow_angular_velocities, rectified_dataset)
+from fgslam.data.rolling_shutter import (
+    RectifiedDataset,
+    RollingShutterRectifier,
+    angular_velocities,
+    estimate_readout,
+    flow_angular_velocities,
+    rectified_dataset,
+)
 
 CAMERA = Camera(200.0, 200.0, 79.5, 59.5, 160, 120)
 OMEGA = np.array([0.4, -1.5, 0.3])          # rad/s, body frame: a fast handheld pan

@@ -219,10 +219,10 @@ def _zero_baseline_graph(scale: float):
     """Five keyframes on a curved path with keyframes 0 and 1 at the same position (a pure rotation
     between the held pair), exact flow; keyframes 2-4 start with translations (about keyframe 0) and
     depths both scaled by `scale`, which every edge among 2-4 accepts."""
+    from factors.synthetic import make_window
     from fgslam.geometry import pose3_to_matrix
     from fgslam.tracking.geometry import predict_targets
     from fgslam.tracking.graph import Edge, KeyframeGraph
-    from factors.synthetic import make_window
     window = make_window(5, out_edges=2, shape=(24, 32))
     poses = [pose3_to_matrix(p) for p in window.poses]
     poses[1][:3, 3] = poses[0][:3, 3]

@@ -18,8 +18,8 @@ from dataclasses import dataclass
 
 import gtsam
 import numpy as np
-from factors import DenseFlowFactor, FlowEdge, RobustKernel
 
+from factors import DenseFlowFactor, FlowEdge, RobustKernel
 from fgslam.geometry import matrix_to_pose3, pose3_to_matrix
 from fgslam.tracking.graph import Edge, KeyframeGraph
 from fgslam.tracking.window import pose_key

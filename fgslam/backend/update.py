@@ -16,7 +16,7 @@ class GraphState:
     scale_shifts: list[np.ndarray | None]
 
     @classmethod
-    def of(cls, graph: KeyframeGraph) -> "GraphState":
+    def of(cls, graph: KeyframeGraph) -> GraphState:
         return cls([kf.pose.copy() for kf in graph.keyframes], [kf.disparity.copy() for kf in graph.keyframes],
                    [None if kf.scale_shift is None else kf.scale_shift.copy() for kf in graph.keyframes])
 

@@ -73,7 +73,7 @@ def lpips_unavailable_reason(net: str = "alex") -> str | None:
     return None
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _lpips_model(net: str):
     """Build once per process: constructing the backbone costs far more than one evaluation."""
     import lpips

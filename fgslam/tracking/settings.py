@@ -40,7 +40,7 @@ class TrackerSettings:
     nonkeyframes: str
 
     @classmethod
-    def from_config(cls, section: dict) -> "TrackerSettings":
+    def from_config(cls, section: dict) -> TrackerSettings:
         """Pick the tracker's keys from the `tracking:` section (source, flow and flow_* keys belong to the
         pipeline and the flow backend); a missing or bad key names itself."""
         values = {}

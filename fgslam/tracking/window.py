@@ -15,8 +15,8 @@ from dataclasses import dataclass
 
 import gtsam
 import numpy as np
-from factors import DenseFlowFactor, FlowEdge, MonoPrior, RobustKernel
 
+from factors import DenseFlowFactor, FlowEdge, MonoPrior, RobustKernel
 from fgslam.geometry import matrix_to_pose3, pose3_to_matrix
 from fgslam.tracking.graph import KeyframeGraph
 

@@ -31,8 +31,8 @@ gsplat CUDA library (optional extra `cuda`), same conventions.
 """
 from __future__ import annotations
 
+from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import Sequence
 
 import numpy as np
 import torch
