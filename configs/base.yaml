@@ -39,9 +39,8 @@ tracking:
   proximity_max_flow: 12.0  # proximity edge only if the predicted mean grid flow is below this (grid px)
   proximity_nms: 2     # a chosen proximity keyframe suppresses its neighbours within this many ids
   max_proximity_edges: 2    # proximity picks per new keyframe (each gives two directed edges)
-  parallax_edges: 0    # picks per new keyframe of the older keyframes with the most predicted parallax (graph.parallax_pairs).
-                       # TUM fr1/rpy, session 3, 1 pick + depth_anchor 1.0: frontend 2.62 -> 2.71 cm without the rolling-shutter
-                       # readout, 2.31 -> 2.26-2.30 cm with it; `fgslam run --tracking-only` with it 1.61-1.83 -> 1.95-2.25 cm
+  parallax_edges: 0    # picks per new keyframe of the older keyframes with the most predicted parallax
+                       # (graph.parallax_pairs); off: on TUM fr1/rpy 1 pick costs `run --tracking-only` 0.3 cm
   refine_rounds: 2     # geometry-initialised flow + optimisation rounds per new keyframe
   warmup_rounds: 3     # the same for the warm-up initialisation
   iterations: 6        # Levenberg-Marquardt iterations per window stage
@@ -49,9 +48,7 @@ tracking:
   dspo_rounds: 1       # stage 1 / stage 2 alternations per round (mode dspo)
   fixed_keyframes: 2   # oldest window keyframes held (gauge: pose and scale)
   depth_anchor: 0.0    # prior weight holding the depths of held keyframes with edges into the window (0: off;
-                       # fgslam/tracking/window.py). 1.0 helps the frontend alone (TUM fr1/rpy 2.72 -> 2.62 cm, rotation
-                       # 2.47 -> 1.88 deg) but not the default pipeline, whose global BA re-solves every depth (2.88 vs 2.97 cm;
-                       # session 2, before the rolling-shutter readout)
+                       # fgslam/tracking/window.py); 1.0 helps the frontend alone, not the pipeline whose BA re-solves depths
   posed_depth_prior: 2.0   # source gt/file: weak prior at each keyframe's current depths (fgslam/tracking/posed.py)
   robust: 0.5          # Huber threshold of the weighted flow residual (grid px)
   alpha1: 0.01         # mono prior weight on high-error (multi-view inconsistent) pixels

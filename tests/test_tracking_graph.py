@@ -176,3 +176,28 @@ def test_motion_only_refinement_fails_soft_without_observations():
                          pose_init=np.eye(4))
     assert not result.converged
     np.testing.assert_array_equal(result.pose, np.eye(4))
+
+
+def test_nearest_views_rank_by_view_direction_and_distance_and_bound_the_search():
+    graph = _graph_on_circle(n=200, radius=0.5)     # 200 keyframes: the search may not test them all
+    near = graph.nearest_views(199, range(0, 197), count=10)
+    assert near == sorted(near) and len(near) == 10
+    centres = graph.poses[:, :3, 3]                  # one view direction for all: the closest centres win
+    closest = np.argsort(np.linalg.norm(centres[:197] - centres[199], axis=1), kind="stable")[:10]
+    assert set(near) == set(closest.tolist()) and {0, 196} <= set(near)   # the circle's neighbours, both sides
+    assert graph.nearest_views(5, [1, 2, 3]) == [1, 2, 3]         # fewer candidates than the count: all of them
+    # A revisit on a long graph is still found, testing 64 views instead of 197.
+    pairs = graph.proximity_pairs(199, radius=2, max_flow=6.0, nms=2, max_edges=2)
+    assert {i for i, j in pairs if j == 199} & set(range(0, 5))
+
+
+def test_edge_index_follows_set_and_remove():
+    graph = _graph_on_circle(n=5)
+    for j in (3, 1, 4):
+        graph.set_edge(Edge(0, j, np.zeros((30, 40, 2)), np.ones((30, 40))))
+    assert [e.j for e in graph.out_edges(0)] == [1, 3, 4]
+    graph.remove_edge(0, 3)
+    graph.remove_edge(0, 2)                                        # absent: nothing to do
+    assert [e.j for e in graph.out_edges(0)] == [1, 4] and (0, 3) not in graph.edges
+    rebuilt = KeyframeGraph(graph.intrinsics, graph.keyframes, dict(graph.edges))
+    assert [e.j for e in rebuilt.out_edges(0)] == [1, 4]
