@@ -38,7 +38,7 @@ def run_fgslam(data: str, config: str, out: Path, frames: int | None, tracking_o
         command.append("--tracking-only")
     command += ["viz.rerun=off", *overrides]
     print("+", " ".join(command), file=sys.stderr, flush=True)
-    subprocess.run(command, check=True)
+    subprocess.run(command, check=True, stdout=sys.stderr)   # keep our stdout for the table or --json
     info = json.loads((out / "run_info.json").read_text())
     metrics = json.loads((out / "metrics.json").read_text())
     info["metrics"] = {k: metrics.get(k) for k in ("ate_rmse_m", "are_orient_rmse_deg", "psnr_kf", "psnr_heldout",
