@@ -131,12 +131,10 @@ backend:
   loop: true             # geometric loop closure (candidates from predicted flow, flow edges, residual test)
   global_ba: true        # LM global BA over all keyframes every `every` keyframes and at the end
   incremental: true      # a loop found between scheduled BAs is absorbed by iSAM2 (false: LM)
-  every: 10              # keyframes between scheduled BAs
+  every: 10              # keyframes between scheduled global BAs
   window: 40             # a streaming BA (scheduled or after a loop) moves the newest this-many keyframes and holds
                          # the keyframes they share edges with, so its cost does not grow with the video; 0: every
                          # keyframe each time (cost per keyframe grows with the graph). The final BA is always global.
-  global_growth: 2.0     # ... and global once the graph has grown this many times since the last global BA (at 10,
-                         # 20, 40, 80, ... keyframes: O(n) in total); 0: never while streaming
   loop_window: 16        # the BA after a loop found between scheduled BAs moves the newest this-many keyframes
                          # (with window > 0; the frontend then holds its window to the loop edges)
   iterations: 6          # LM iterations of a scheduled global BA

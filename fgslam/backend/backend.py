@@ -54,7 +54,6 @@ class Backend:
         self._rejected_pairs: set[tuple[int, int]] = set()
         self._isam = IncrementalSolver()
         self._last_ba = 0
-        self._last_global = 0              # graph size at the last global BA
         self._gauge = None                 # iSAM2's gauge, chosen when it starts
 
     # ------------------------------------------------------------------------------------ public
@@ -195,13 +194,7 @@ class Backend:
         return self._incremental if self.s.incremental else self._global_ba
 
     def _streaming_ba(self, iterations: int) -> bool:
-        """The scheduled BA while streaming: local over the newest `window` keyframes (`_local_ba`), and
-        global once the graph has grown `global_growth` times since the last global BA. Global BAs at
-        geometrically spaced sizes cost O(n) in total, so the cost per keyframe stays bounded on average,
-        while the oldest keyframes still get re-solved against everything seen since."""
-        n = len(self.graph.keyframes)
-        if self.s.global_growth and n >= self.s.global_growth * self._last_global:
-            return self._global_ba(iterations)
+        """The scheduled BA while streaming: local over the newest `window` keyframes (`_local_ba`)."""
         return self._local_ba(iterations, self.s.window)
 
     def _loop_ba(self, iterations: int) -> bool:
@@ -224,7 +217,6 @@ class Backend:
         scale its held keyframes have); False (graph untouched) if the result is not sound."""
         state = GraphState.of(self.graph)
         if active is None:
-            self._last_global = len(self.graph.keyframes)
             self.graph.normalise_scale()
             problem = build_problem(self.graph, choose_gauge(self.graph), self.s.robust)
         else:

@@ -12,7 +12,6 @@ class BackendSettings:
     every: int                    # keyframes between scheduled runs
     window: int                   # newest keyframes a streaming BA moves, the rest held (0: all of them)
     loop_window: int              # newest keyframes the BA after a loop moves (at most `window`)
-    global_growth: float          # a scheduled BA is global once the graph grew this much since the last (0: never)
     iterations: int               # LM iterations of a scheduled global BA
     final_iterations: int         # LM iterations of the final global BA
     final_loop_rounds: int        # final BA re-runs, each after re-measuring every loop edge from the current geometry
@@ -55,8 +54,6 @@ class BackendSettings:
     def _validate(self) -> None:
         if int(self.window) < 0 or (0 < int(self.window) < 2):
             raise ValueError(f"backend.window must be 0 (every keyframe) or >= 2, got {self.window!r}")
-        if float(self.global_growth) != 0 and not float(self.global_growth) > 1:
-            raise ValueError(f"backend.global_growth must be 0 (never) or > 1, got {self.global_growth!r}")
         if int(self.loop_window) < 2:
             raise ValueError(f"backend.loop_window must be >= 2, got {self.loop_window!r}")
         for name in ("every", "iterations", "final_iterations", "loop_min_gap", "loop_recent", "max_loops"):
