@@ -131,7 +131,7 @@ backend:
   loop: true             # geometric loop closure (candidates from predicted flow, flow edges, residual test)
   global_ba: true        # LM global BA over all keyframes every `every` keyframes and at the end
   incremental: true      # a loop found between scheduled BAs is absorbed by iSAM2 (false: LM)
-  every: 10              # keyframes between scheduled global BAs
+  every: 10              # keyframes between scheduled BAs
   window: 40             # a streaming BA (scheduled or after a loop) moves the newest this-many keyframes and holds
                          # the keyframes they share edges with, so its cost does not grow with the video; 0: every
                          # keyframe each time (cost per keyframe grows with the graph). The final BA is always global.
