@@ -29,7 +29,7 @@ def test_a_run_records_every_frame(tmp_path):
     assert info["frame_keyframes"][-1] == len(info["keyframe_frames"])
     assert np.all(np.diff(info["frame_keyframes"]) >= 0) and info["frame_gaussians"] == [0] * 14
     rss = np.asarray(info["frame_peak_rss_mb"])
-    assert np.all(np.diff(rss) >= 0) and 0 < rss[-1] <= info["peak_rss_mb"]
+    assert np.all(np.diff(rss) >= 0) and 0 < rss[-1] <= info["peak_rss_mb"] + 0.05    # the record rounds to 0.1
     stages = info["frame_stage_seconds"]
     assert {"loading", "tracking", "backend"} <= set(stages) and all(len(v) == 14 for v in stages.values())
     per_frame = np.sum([v for v in stages.values()], axis=0)
