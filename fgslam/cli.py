@@ -22,9 +22,19 @@ def _add_run_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("overrides", nargs="*", help="config overrides key=value (e.g. tracking.flow=spynet)")
 
 
+def _version() -> str:
+    """The installed distribution's version (what `pip show fgslam` says)."""
+    from importlib.metadata import PackageNotFoundError, version
+    try:
+        return version("fgslam")
+    except PackageNotFoundError:
+        return "unknown (not installed: run `make install` or `pip install .`)"
+
+
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="fgslam", description=(
         "ConfidentSplat: RGB-only 3D Gaussian Splatting SLAM around a GTSAM factor graph."))
+    parser.add_argument("--version", action="version", version=f"fgslam {_version()}")
     sub = parser.add_subparsers(dest="command", required=True)
 
     _add_run_args(sub.add_parser("run", help="run SLAM on a dataset and evaluate it"))
