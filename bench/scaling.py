@@ -12,6 +12,9 @@ what a run does once at the end (final BA, remaining keyframes, refinement, expo
     .venv/bin/python -m bench.scaling --data DIR [--config configs/synthetic.yaml] [--prefixes 500,1000,2000]
                                       [--tracking-only] [--separate] [--out DIR] [--json] [key=value ...]
 
+Stage columns are the session's timers; `refit` is part of `deformation` (the map re-fits the keyframes
+an update bent while it follows the update), so do not add the two.
+
 Flatness figures under the table: the last quarter's mean seconds per frame over the second quarter's,
 and the peak-RSS slope (MB per frame) after frame 200.
 """

@@ -210,9 +210,13 @@ class Backend:
         n = len(self.graph.keyframes)
         if not window or n <= window:
             return self._global_ba(iterations)
-        return self._global_ba(iterations, active=range(n - window, n))
+        return self._lm_ba(iterations, active=range(n - window, n))
 
-    def _global_ba(self, iterations: int, active=None) -> bool:
+    def _global_ba(self, iterations: int) -> bool:
+        """Normalised LM over every keyframe; False (graph untouched) if the result is not sound."""
+        return self._lm_ba(iterations)
+
+    def _lm_ba(self, iterations: int, active=None) -> bool:
         """LM over the `active` keyframes (default: all, after scale normalisation; a local BA keeps the
         scale its held keyframes have); False (graph untouched) if the result is not sound."""
         state = GraphState.of(self.graph)
