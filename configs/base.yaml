@@ -101,6 +101,7 @@ mapping:
   sh_degree: 0         # 0..3; 0 = view-independent colour
   exposure: true       # per-keyframe affine colour correction (3x3 + 3)
   iters_per_keyframe: 40
+  downsample: 1        # optimisation steps fit the keyframes at 1/downsample resolution (seeding, renders: full)
   window: 5            # most recent keyframes in each window ...
   random_older: 2      # ... plus this many random older ones
   final_iters: 200     # closing colour refinement over all keyframes

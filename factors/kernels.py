@@ -24,7 +24,7 @@ def robust_arguments(robust) -> tuple[int, float]:
     return (ROBUST_CODES[None], 1.0) if robust is None else (ROBUST_CODES[robust.kind], float(robust.threshold))
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _irls(code, threshold, s):
     """(IRLS weight rho'(s)/s, loss rho(s)) of a residual norm s (code 0: plain least squares)."""
     if code == 1:
@@ -37,7 +37,7 @@ def _irls(code, threshold, s):
     return 1.0, 0.5 * s * s
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _rotate_rays(rot, rays):
     """(E, 3, P) rays rotated into each camera j: R_ji K^-1 [p; 1]."""
     q = np.empty((rot.shape[0], 3, rays.shape[1]))
@@ -48,7 +48,7 @@ def _rotate_rays(rot, rays):
     return q
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _observation(q, t, target, weight, observed, intrinsics, near_depth, e, p, d):
     """Weighted residual (ru, rv), depth Jacobian (ju, jv) and the projection (x, y, 1/Z_j, fu, fv) of
     pixel p on edge e at inverse depth d; `valid` False means the observation contributes nothing."""
@@ -70,7 +70,7 @@ def _observation(q, t, target, weight, observed, intrinsics, near_depth, e, p, d
     return True, ru, rv, ju, jv, x, y, d * izh, fu, fv
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def solve_depths(rot, rays, t, d0, target, weight, observed, intrinsics, near_depth, robust_code, threshold,
                  prior_d, alpha2, min_disparity, max_disparity, iterations, tolerance):
     """Per-pixel 1-D Gauss-Newton (IRLS) on the inverse depths; returns (d, H_dd, cost).
@@ -116,7 +116,7 @@ def solve_depths(rot, rays, t, d0, target, weight, observed, intrinsics, near_de
     return d_out, information, cost
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def linear_blocks(rot, rays, t, d, target, weight, observed, intrinsics, near_depth, robust_code, threshold):
     """The flow terms of the Gauss-Newton system at depths d (robust weights included):
     H_jj (E, 6, 6) and g_j (E, 6) of each pose j, the pose-depth couplings B_j (E, 6, P), and the

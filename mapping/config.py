@@ -18,6 +18,7 @@ class MapperConfig:
     sh_degree: int = 0                # 0 = view-independent colour (the CPU default)
     exposure: bool = True             # per-keyframe affine colour correction (3x3 + 3)
     iters_per_keyframe: int = 40      # Mapper.optimize() default
+    downsample: int = 1               # optimisation views at 1/downsample resolution (seeding and renders stay full)
     window: int = 5                   # most recent keyframes in every optimisation window
     random_older: int = 2             # plus this many random older keyframes
     final_iters: int = 200            # Mapper.finalize() default (colour refinement)
@@ -72,6 +73,8 @@ class MapperConfig:
             raise ValueError(f"{origin}.backend: expected torch | cpu | gsplat, got {self.backend!r}")
         if not 0 <= self.sh_degree <= 3:
             raise ValueError(f"{origin}.sh_degree: expected 0..3, got {self.sh_degree}")
+        if self.downsample < 1:
+            raise ValueError(f"{origin}.downsample: expected an integer >= 1, got {self.downsample}")
         if self.init_stride < 1 or self.window < 1 or self.random_older < 0:
             raise ValueError(f"{origin}: init_stride and window must be >= 1, random_older >= 0")
         if not 0.0 < self.init_opacity < 1.0:

@@ -29,12 +29,25 @@ from mapping.rasterize import rasterize
 
 
 @dataclass
+class View:
+    """What one optimisation step fits: a keyframe's image and proxy depth at the mapping resolution."""
+    image: torch.Tensor        # (3, h, w) float32 in [0, 1]
+    depth: torch.Tensor        # (h, w) proxy depth, 0 = invalid
+    intrinsics: tuple          # (fx, fy, cx, cy) of this resolution, data convention
+
+    @property
+    def size(self) -> tuple[int, int]:
+        return self.image.shape[2], self.image.shape[1]
+
+
+@dataclass
 class Keyframe:
     kf_id: int
     image: torch.Tensor        # (3, H, W) float32 in [0, 1]
     depth: torch.Tensor        # (H, W) proxy depth, 0 = invalid
     T_wc: np.ndarray           # (4, 4) float64 camera-to-world
     intrinsics: tuple          # (fx, fy, cx, cy)
+    view: View | None = None   # the optimisation view (`Mapper` sets it; the keyframe itself at downsample 1)
 
     @property
     def size(self) -> tuple[int, int]:
@@ -76,6 +89,7 @@ class Mapper:
                 raise ValueError(f"Mapper.add_keyframe: keyframe {kf_id} (the first) has no valid depth")
             self.scene_scale = float(valid.median())
             self._optimizer = self._make_optimizer()
+        kf.view = downsampled_view(kf, self.config.downsample)
         self.keyframes[kf_id] = kf
         trainable = self.config.exposure and len(self.keyframes) > 1
         exposure = self.exposures.add(kf_id, trainable)
@@ -99,6 +113,7 @@ class Mapper:
             moved += deform_keyframe(self.model, kf_id, kf.T_wc, new_pose, ratio)
             kf.T_wc = new_pose
             kf.depth = kf.depth * ratio
+            kf.view.depth = kf.depth if self.config.downsample == 1 else kf.view.depth * ratio
         return moved
 
     def refit(self, kf_ids, steps_per_keyframe: int) -> float:
@@ -138,7 +153,7 @@ class Mapper:
         """Colour refinement over all keyframes (colour + isotropic loss, no depth term: the
         proxy depth has done its job of placing the geometry); returns the mean loss."""
         iters = self.config.final_iters if iters is None else iters
-        losses = [self._step(view, use_depth=False, track_gradients=False)
+        losses = [self._step(view, use_depth=False, track_gradients=False, full_resolution=True)
                   for view in self._schedule(list(self.keyframes), iters)]
         return float(np.mean(losses)) if losses else float("nan")
 
@@ -229,16 +244,17 @@ class Mapper:
             order += [ids[i] for i in self._rng.permutation(len(ids))]
         return order[:iters]
 
-    def _step(self, kf_id: int, use_depth: bool, track_gradients: bool) -> float:
+    def _step(self, kf_id: int, use_depth: bool, track_gradients: bool, full_resolution: bool = False) -> float:
         cfg = self.config
         kf = self.keyframes[kf_id]
-        width, height = kf.size
-        out = self._rasterize(kf.T_wc, kf.intrinsics, width, height)
+        view = View(kf.image, kf.depth, kf.intrinsics) if full_resolution else kf.view
+        width, height = view.size
+        out = self._rasterize(kf.T_wc, view.intrinsics, width, height)
         color = self.exposures.apply(kf_id, out.color)
-        loss = colour_loss(color, kf.image, cfg.lambda_ssim)
+        loss = colour_loss(color, view.image, cfg.lambda_ssim)
         loss = loss + cfg.lambda_iso * isotropic_loss(self.model.params["log_scales"], self.scene_scale)
         if use_depth:
-            loss = loss + cfg.lambda_depth * depth_loss(out.depth[0], out.alpha[0], kf.depth,
+            loss = loss + cfg.lambda_depth * depth_loss(out.depth[0], out.alpha[0], view.depth,
                                                         self.scene_scale)
         self._optimizer.zero_grad()
         loss.backward()
@@ -246,7 +262,7 @@ class Mapper:
             means = self.model.params["means"]
             visible = out.radii > 0
             viewmat = torch.from_numpy(np.linalg.inv(kf.T_wc))
-            grad = view_space_gradient(means.grad, means.detach(), viewmat, kf.intrinsics,
+            grad = view_space_gradient(means.grad, means.detach(), viewmat, view.intrinsics,
                                        width, height)
             self._grad_sum += torch.where(visible, grad, 0.0)
             self._grad_count += visible.to(torch.float32)
@@ -263,6 +279,25 @@ class Mapper:
         self._install(params, anchor, source)
         self._grad_sum.zero_()
         self._grad_count.zero_()
+
+
+def downsampled_view(kf: Keyframe, factor: int) -> View:
+    """The keyframe at 1/factor resolution: factor x factor blocks averaged (depth over its valid pixels
+    only), the intrinsics of the block centres (pixel (u, v) centred at (u, v): a block's centre is at
+    factor * u' + (factor - 1) / 2 in the full image). Factor 1 shares the keyframe's own tensors."""
+    if factor == 1:
+        return View(kf.image, kf.depth, kf.intrinsics)
+    width, height = kf.size[0] // factor, kf.size[1] // factor
+    def blocks(x):
+        return x[..., :height * factor, :width * factor].unflatten(-1, (width, factor)).unflatten(-3, (height, factor))
+    image = blocks(kf.image).mean(dim=(-3, -1))
+    depth = blocks(kf.depth[None])[0]
+    valid = (depth > 0).to(depth.dtype)
+    depth = (depth * valid).sum(dim=(-3, -1)) / valid.sum(dim=(-3, -1)).clamp_min(1.0)
+    fx, fy, cx, cy = kf.intrinsics
+    half = (factor - 1) / 2
+    return View(image.contiguous(), depth.contiguous(),
+                (fx / factor, fy / factor, (cx - half) / factor, (cy - half) / factor))
 
 
 def _check_pose(T_wc, name: str) -> np.ndarray:

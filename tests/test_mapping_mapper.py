@@ -171,3 +171,38 @@ def test_bad_inputs_name_what_is_wrong():
     mapper.add_keyframe(0, image, depth, pose(), K)
     with pytest.raises(KeyError, match="unknown keyframe ids \\[3\\]"):
         mapper.update_keyframes({3: pose()})
+
+
+def test_downsampled_view_sees_the_plane_where_the_full_view_does():
+    """The half-resolution intrinsics put each block's centre on the ray the block averages: the plane's
+    depth at a block centre is the depth the block's four pixels average to (linear in pixels to first
+    order), and the image is the block mean."""
+    from mapping.mapper import Keyframe, downsampled_view
+
+    T = pose(yaw=0.2, pitch=0.1)
+    image, depth = view(T)
+    depth[:2, :2] = 0.0                             # an invalid pixel block, and one with a hole
+    depth[10, 10] = 0.0
+    half = downsampled_view(Keyframe(0, image, depth, T, K), 2)
+    assert half.size == (W // 2, H // 2)
+    assert torch.allclose(half.image, image.reshape(3, H // 2, 2, W // 2, 2).mean(dim=(2, 4)))
+    fx, fy, cx, cy = half.intrinsics
+    u, v = np.meshgrid(np.arange(W // 2), np.arange(H // 2))
+    rays = np.stack([(u - cx) / fx, (v - cy) / fy, np.ones_like(u, dtype=float)], axis=-1) @ T[:3, :3].T
+    expected = (PLANE_Z - T[2, 3]) / rays[..., 2]
+    got = half.depth.numpy()
+    assert got[0, 0] == 0.0                          # no valid pixel: stays invalid
+    assert got[5, 5] == pytest.approx(np.mean([depth[10, 11], depth[11, 10], depth[11, 11]]), rel=1e-6)
+    inside = np.ones_like(got, dtype=bool)
+    inside[0, 0] = inside[5, 5] = False
+    assert np.abs(got - expected)[inside].max() < 1e-3 * expected.max()
+
+
+def test_mapping_at_half_resolution_renders_the_full_view():
+    mapper = Mapper(dict(FAST, backend="cpu", exposure=False, downsample=2), seed=1)
+    image, depth = view(pose())
+    mapper.add_keyframe(0, image, depth, pose(), K)
+    before = render_psnr(mapper, pose())
+    mapper.optimize()
+    mapper.finalize()
+    assert render_psnr(mapper, pose()) > max(before + 2.0, 25.0)

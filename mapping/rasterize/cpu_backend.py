@@ -24,20 +24,20 @@ PACKED_COLUMNS = ("mean_x", "mean_y", "conic_a", "conic_b", "conic_c", "opacity"
                   "red", "green", "blue", "depth")
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _min_power(opacity):
     """A power below which alpha < 1/255 for sure (a margin covers rounding); the exact alpha test still
     decides everything above it, so skipping below it changes no result."""
     return np.log(MIN_ALPHA / opacity) - 1e-6
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _power(packed, k, fx, fy):
     dx, dy = fx - packed[k, 0], fy - packed[k, 1]
     return -0.5 * (packed[k, 2] * dx * dx + packed[k, 4] * dy * dy) - packed[k, 3] * dx * dy
 
 
-@njit(cache=True)
+@njit(cache=True, nogil=True)
 def _row_span(packed, k, fy, min_power, x0, x1):
     """Pixel columns [lo, hi) of row centre fy inside [x0, x1) where Gaussian k's power may reach
     min_power: the roots of the quadratic in dx, widened by one pixel."""
@@ -53,7 +53,7 @@ def _row_span(packed, k, fy, min_power, x0, x1):
     return lo, max(lo, hi)
 
 
-@njit(parallel=True, cache=True)
+@njit(parallel=True, cache=True, nogil=True)
 def _forward_kernel(packed, tile_ranges, tiles_x, tile_size, width, height, background,
                     color, depth, alpha, final_t, n_used):
     """Gaussian-major per tile: every pixel sees its Gaussians front to back exactly as in the per-pixel
@@ -106,7 +106,7 @@ def _forward_kernel(packed, tile_ranges, tiles_x, tile_size, width, height, back
                 n_used[py, px] = used[iy, ix]
 
 
-@njit(parallel=True, cache=True)
+@njit(parallel=True, cache=True, nogil=True)
 def _backward_kernel(packed, tile_ranges, tiles_x, tile_size, width, height, background,
                      final_t, n_used, grad_color, grad_depth, grad_alpha, grad_packed):
     """Back to front over each tile's list, each pixel only over the Gaussians it composited."""
