@@ -7,9 +7,24 @@ exit with status 2 instead of a traceback.
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import sys
 from pathlib import Path
+
+from fgslam import package_version
+from fgslam.console import NORMAL, QUIET, VERBOSE, configure_console, progress_enabled
+
+
+def _verbosity_flags() -> argparse.ArgumentParser:
+    """-q / -v, shared by every subcommand."""
+    flags = argparse.ArgumentParser(add_help=False)
+    group = flags.add_mutually_exclusive_group()
+    group.add_argument("-q", "--quiet", action="store_const", dest="verbosity", const=QUIET, default=NORMAL,
+                       help="no progress bars: warnings and results only")
+    group.add_argument("-v", "--verbose", action="store_const", dest="verbosity", const=VERBOSE,
+                       help="each stage's time and detail too (run.log always has them)")
+    return flags
 
 
 def _add_run_args(p: argparse.ArgumentParser) -> None:
@@ -19,33 +34,27 @@ def _add_run_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--frames", default=None, help="frame selection A:B[:S]")
     p.add_argument("--device", choices=["cpu", "cuda"], default=None)
     p.add_argument("--tracking-only", action="store_true", help="disable mapping: trajectory and metrics only")
-    p.add_argument("overrides", nargs="*", help="config overrides key=value (e.g. tracking.flow=spynet)")
-
-
-def _version() -> str:
-    """The installed distribution's version (what `pip show fgslam` says)."""
-    from importlib.metadata import PackageNotFoundError, version
-    try:
-        return version("fgslam")
-    except PackageNotFoundError:
-        return "unknown (not installed: run `make install` or `pip install .`)"
+    p.add_argument("overrides", nargs="*", help="config overrides key=value (e.g. tracking.flow=spynet), before or "
+                   "after the flags")
 
 
 def build_parser() -> argparse.ArgumentParser:
     parser = argparse.ArgumentParser(prog="fgslam", description=(
         "ConfidentSplat: RGB-only 3D Gaussian Splatting SLAM around a GTSAM factor graph."))
-    parser.add_argument("--version", action="version", version=f"fgslam {_version()}")
+    parser.add_argument("--version", action="version", version=f"fgslam {package_version()}")
     sub = parser.add_subparsers(dest="command", required=True)
+    flags = _verbosity_flags()
+    add = functools.partial(sub.add_parser, parents=[flags])
 
-    _add_run_args(sub.add_parser("run", help="run SLAM on a dataset and evaluate it"))
+    _add_run_args(add("run", help="run SLAM on a dataset and evaluate it"))
 
-    p = sub.add_parser("eval", help="recompute metrics.json and report.md of a run directory")
+    p = add("eval", help="recompute metrics.json and report.md of a run directory")
     p.add_argument("run_dir")
 
-    p = sub.add_parser("demo", help="generate the synthetic scene and run the full pipeline on it")
+    p = add("demo", help="generate the synthetic scene and run the full pipeline on it")
     p.add_argument("--out", default=None)
 
-    p = sub.add_parser("synth", help="render the procedural synthetic scene (TUM layout)")
+    p = add("synth", help="render the procedural synthetic scene (TUM layout)")
     p.add_argument("--out", required=True)
     p.add_argument("--frames", type=int, default=120)
     p.add_argument("--size", default="320x240", help="WxH")
@@ -53,17 +62,17 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--laps", type=int, default=None, help="K full laps of the loop path in the N frames")
     p.add_argument("--seed", type=int, default=0)
 
-    p = sub.add_parser("view", help="open a run's recording.rrd in the rerun viewer")
+    p = add("view", help="open a run's recording.rrd in the rerun viewer")
     p.add_argument("run_dir")
 
-    p = sub.add_parser("info", help="print a dataset summary as JSON")
+    p = add("info", help="print a dataset summary as JSON")
     p.add_argument("--data", required=True)
     p.add_argument("--dataset", default=None, choices=["tum", "replica", "scannet", "folder"],
                    help="dataset kind (auto-detected when omitted)")
     p.add_argument("--config", default=None)
     p.add_argument("overrides", nargs="*")
 
-    p = sub.add_parser("ate", help="absolute trajectory error of EST against GT (TUM files) as JSON")
+    p = add("ate", help="absolute trajectory error of EST against GT (TUM files) as JSON")
     p.add_argument("est")
     p.add_argument("gt")
     p.add_argument("--align", choices=["sim3", "se3", "none"], default="sim3")
@@ -81,7 +90,7 @@ def _parse_size(text: str) -> tuple[int, int]:
 def _cmd_synth(args) -> None:
     from fgslam.synth import generate
     out = generate(args.out, frames=args.frames, size=_parse_size(args.size), loop=args.loop, seed=args.seed,
-                   laps=args.laps, progress=True)
+                   laps=args.laps, progress=_progress(args))
     print(f"synthetic scene written to {out}")
 
 
@@ -123,9 +132,13 @@ def config_from_cli(args) -> dict:
     return cfg
 
 
+def _progress(args) -> bool:
+    return progress_enabled(args.verbosity > QUIET)
+
+
 def run_from_cli(args) -> Path:
     from fgslam.pipeline import run
-    return run(config_from_cli(args), tracking_only=args.tracking_only)
+    return run(config_from_cli(args), tracking_only=args.tracking_only, progress=_progress(args))
 
 
 def _cmd_run(args) -> None:
@@ -133,14 +146,19 @@ def _cmd_run(args) -> None:
 
 
 def _cmd_eval(args) -> None:
+    from fgslam.console import result, run_log
     from fgslam.evaluate import evaluate_run_dir
     from fgslam.report import metrics_table
-    print(metrics_table(evaluate_run_dir(Path(args.run_dir))))
+    run_dir = Path(args.run_dir)
+    if not run_dir.is_dir():
+        raise FileNotFoundError(f"{run_dir}: no such run directory")
+    with run_log(run_dir):
+        result(metrics_table(evaluate_run_dir(run_dir, progress=_progress(args))))
 
 
 def _cmd_demo(args) -> None:
     from fgslam.pipeline import demo
-    demo(args.out)
+    demo(args.out, progress=_progress(args))
 
 
 def _cmd_view(args) -> None:
@@ -164,8 +182,23 @@ def user_errors() -> tuple[type[BaseException], ...]:
     return tuple(errors)
 
 
+def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
+    """Parse `argv`; `key=value` overrides may come before, between or after the flags (argparse alone
+    takes a positional list in one piece, so later ones come back as unrecognised and are added here)."""
+    parser = build_parser()
+    args, extra = parser.parse_known_args(argv)
+    overrides = [text for text in extra if "=" in text and not text.startswith("-")]
+    unknown = [text for text in extra if text not in overrides]
+    if unknown or (overrides and not hasattr(args, "overrides")):
+        parser.error(f"unrecognized arguments: {' '.join(unknown or overrides)}")
+    if overrides:
+        args.overrides = list(args.overrides) + overrides
+    return args
+
+
 def main(argv: list[str] | None = None) -> int:
-    args = build_parser().parse_args(argv)
+    args = parse_args(argv)
+    configure_console(args.verbosity)
     try:
         COMMANDS[args.command](args)
     except user_errors() as exc:

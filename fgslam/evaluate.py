@@ -13,8 +13,8 @@ from pathlib import Path
 import numpy as np
 import torch
 import yaml
-from tqdm import tqdm
 
+from fgslam.console import progress_enabled, stage
 from fgslam.data import dataset_from_config
 from fgslam.data.trajectory import read_tum_trajectory
 from fgslam.eval import depth as depth_metrics
@@ -69,11 +69,16 @@ class Evaluation:
                  flow=self.cfg["tracking"]["flow"], pose_source=self.cfg["tracking"]["source"],
                  mono_prior=self.cfg["mono"]["kind"] + (" (SIMULATED from GT depth)"
                                                          if self.info.get("mono_simulated") else ""))
-        self.trajectory()
-        self.proxy_depth()
+        with stage("eval trajectory", self.progress) as s:
+            self.trajectory()
+            if m["ate_rmse_m"] is not None:
+                s.note(f"ATE {100 * m['ate_rmse_m']:.2f} cm")
+        with stage("eval proxy depth", self.progress):
+            self.proxy_depth()
         if (self.run_dir / "gaussians.ply").exists():
             self.rendering()
-            self.mesh()
+            with stage("eval mesh", self.progress):
+                self.mesh()
         else:
             self.null(["psnr_kf", "ssim_kf", "lpips_kf", "psnr_heldout", "ssim_heldout", "lpips_heldout",
                        "depth_l1_m", "mesh_acc_m", "mesh_comp_m", "mesh_comp_ratio", "num_gaussians",
@@ -160,18 +165,19 @@ class Evaluation:
     def _score(self, views, label: str) -> dict:
         c = self.dataset.camera
         scores = {"psnr": [], "ssim": [], "lpips": [], "depth": [], "lpips_reason": None}
-        for frame_index, pose, kf_id in tqdm(views, desc=f"eval {label}", disable=not self.progress):
-            frame = self.dataset[frame_index]
-            out = self.mapper.render(pose, c.intrinsics, c.width, c.height, kf_id=kf_id)
-            rendered = out.color.permute(1, 2, 0).numpy()
-            scores["psnr"].append(psnr(rendered, frame.image))
-            scores["ssim"].append(ssim(rendered, frame.image))
-            value, reason = lpips_or_none(rendered, frame.image, self.cfg["eval"]["lpips_net"])
-            scores["lpips_reason"] = scores["lpips_reason"] or reason
-            if value is not None:
-                scores["lpips"].append(value)
-            if kf_id is not None and frame.depth is not None and self.scale is not None:
-                scores["depth"].append(_masked_l1(out.depth.numpy(), frame.depth, self.scale))
+        with stage(f"eval {label}", self.progress, len(views), "view") as s:
+            for frame_index, pose, kf_id in s.each(views):
+                frame = self.dataset[frame_index]
+                out = self.mapper.render(pose, c.intrinsics, c.width, c.height, kf_id=kf_id)
+                rendered = out.color.permute(1, 2, 0).numpy()
+                scores["psnr"].append(psnr(rendered, frame.image))
+                scores["ssim"].append(ssim(rendered, frame.image))
+                value, reason = lpips_or_none(rendered, frame.image, self.cfg["eval"]["lpips_net"])
+                scores["lpips_reason"] = scores["lpips_reason"] or reason
+                if value is not None:
+                    scores["lpips"].append(value)
+                if kf_id is not None and frame.depth is not None and self.scale is not None:
+                    scores["depth"].append(_masked_l1(out.depth.numpy(), frame.depth, self.scale))
         return scores
 
     # ----------------------------------------------------------------------------------- mesh
@@ -217,7 +223,7 @@ def evaluate_run_dir(run_dir: Path, progress: bool = True, dataset=None) -> dict
     for name in ("config.yaml", "run_info.json", "trajectory.txt"):
         if not (run_dir / name).exists():
             raise FileNotFoundError(f"{run_dir / name}: missing, not a complete fgslam run directory")
-    evaluation = Evaluation(run_dir, progress, dataset)
+    evaluation = Evaluation(run_dir, progress_enabled(progress), dataset)
     metrics = evaluation.run()
     write_json(run_dir / "metrics.json", metrics)
     write_report(run_dir, metrics, evaluation)

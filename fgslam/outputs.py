@@ -13,6 +13,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from fgslam.console import stage
 from fgslam.data.trajectory import write_tum_trajectory
 from fgslam.profiling import peak_rss_mb
 from fgslam.runio import atomic_path, save_npy, write_json
@@ -21,15 +22,17 @@ SAMPLE_RENDERS = 6
 
 
 def write_outputs(session, result, interrupted: bool) -> None:
-    run_dir = session.run_dir
-    write_tum_trajectory(run_dir / "trajectory.txt", result.timestamps, result.poses)
-    write_tum_trajectory(run_dir / "keyframes.txt", session.dataset.timestamps[result.keyframe_indices],
-                         result.keyframe_poses)
-    for k, fused in session.fused.items():
-        save_npy(run_dir / "proxy_depth" / f"{k:05d}.npy", fused.depth.astype(np.float16))
+    run_dir, progress = session.run_dir, session.progress
+    with stage("writing the trajectory and proxy depths", progress):
+        write_tum_trajectory(run_dir / "trajectory.txt", result.timestamps, result.poses)
+        write_tum_trajectory(run_dir / "keyframes.txt", session.dataset.timestamps[result.keyframe_indices],
+                             result.keyframe_poses)
+        for k, fused in session.fused.items():
+            save_npy(run_dir / "proxy_depth" / f"{k:05d}.npy", fused.depth.astype(np.float16))
     if session.mapper is not None and session.mapper.num_gaussians:
         write_map(session, run_dir)
-        write_renders(session, run_dir)
+        with stage("renders", progress):
+            write_renders(session, run_dir)
     write_json(run_dir / "run_info.json", run_info(session, result, interrupted))
 
 
@@ -38,15 +41,21 @@ def write_map(session, run_dir: Path) -> None:
     from mapping.tsdf import mapper_mesh, save_mesh
 
     mapper = session.mapper
-    save_ply(run_dir / "gaussians.ply", mapper.model)
-    ids = sorted(mapper.exposures.params)
-    exposures = np.stack([mapper.exposures.params[k].detach().numpy() for k in ids]) if ids else np.zeros((0, 3, 4))
-    with atomic_path(run_dir / "map_state.npz") as tmp:
-        with open(tmp, "wb") as fh:
-            np.savez(fh, scene_scale=mapper.scene_scale, exposure_ids=np.array(ids), exposures=exposures)
+    with stage("writing the map", session.progress) as s:
+        save_ply(run_dir / "gaussians.ply", mapper.model)
+        ids = sorted(mapper.exposures.params)
+        exposures = (np.stack([mapper.exposures.params[k].detach().numpy() for k in ids]) if ids
+                     else np.zeros((0, 3, 4)))
+        with atomic_path(run_dir / "map_state.npz") as tmp:
+            with open(tmp, "wb") as fh:
+                np.savez(fh, scene_scale=mapper.scene_scale, exposure_ids=np.array(ids), exposures=exposures)
+        s.note(f"{mapper.num_gaussians} Gaussians")
     c = session.camera
     poses = [kf.T_wc for kf in mapper.keyframes.values()]
-    save_mesh(run_dir / "mesh.ply", mapper_mesh(mapper, poses, session.intrinsics, c.width, c.height))
+    with stage("mesh", session.progress, len(poses), "view") as s:
+        mesh = mapper_mesh(mapper, s.each(poses), session.intrinsics, c.width, c.height)
+        save_mesh(run_dir / "mesh.ply", mesh)
+        s.note(f"{len(mesh.vertices)} vertices, {len(mesh.triangles)} triangles")
 
 
 def colorize(values: np.ndarray, vmin: float, vmax: float) -> np.ndarray:

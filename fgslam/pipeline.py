@@ -18,7 +18,9 @@ from pathlib import Path
 import numpy as np
 import torch
 
+from fgslam import package_version
 from fgslam.config import CONFIG_DIR, dump, load_config
+from fgslam.console import LOG, progress_enabled, result, run_log
 from fgslam.data import dataset_from_config
 from fgslam.evaluate import evaluate_run_dir
 from fgslam.report import metrics_table, summary_line
@@ -39,6 +41,7 @@ def run(cfg: dict, tracking_only: bool = False, progress: bool = True) -> Path:
     """Run the configured pipeline; returns the run directory (see DESIGN "CLI and outputs")."""
     from fgslam.session import Session  # here, not above: `seed_everything` alone need not load the session
 
+    progress = progress_enabled(progress)
     seed_everything(cfg["seed"])
     dataset = dataset_from_config(cfg, progress)
     if tracking_only:
@@ -46,19 +49,24 @@ def run(cfg: dict, tracking_only: bool = False, progress: bool = True) -> Path:
     run_dir = Path(cfg["out"]) if cfg["out"] else default_run_dir(dataset.name)
     run_dir.mkdir(parents=True, exist_ok=True)
     write_text(run_dir / "config.yaml", dump(cfg))
-
-    session = Session(cfg, dataset, run_dir, progress=progress)
-    interrupted = False
-    if threading.current_thread() is threading.main_thread():
-        signal.signal(signal.SIGTERM, _interrupt)
-    try:
-        session.process_frames()
-    except KeyboardInterrupt:
-        interrupted = True
-        print(f"\ninterrupted: writing the partial run (frames so far) to {run_dir}")
-    session.finish(interrupted=interrupted)
-    metrics = evaluate_run_dir(run_dir, progress=progress, dataset=dataset)
-    print(summary_line(run_dir, metrics, interrupted))
+    with run_log(run_dir):
+        LOG.info("fgslam %s: %s, %d frames -> %s", package_version(), dataset.name, len(dataset), run_dir,
+                 extra={"console": False})
+        session = Session(cfg, dataset, run_dir, progress=progress)
+        interrupted = False
+        if threading.current_thread() is threading.main_thread():
+            signal.signal(signal.SIGTERM, _interrupt)
+        try:
+            session.process_frames()
+        except KeyboardInterrupt:
+            interrupted = True
+            LOG.warning("interrupted: writing the partial run (frames so far) to %s", run_dir)
+        LOG.info("frame loop: %d frames, %d keyframes, %d Gaussians, %.1f s", session.frames_done,
+                 len(session.tracker.graph.keyframes), session._num_gaussians(), time.perf_counter() - session.start)
+        LOG.debug("frame loop stage seconds: %s", ", ".join(f"{k} {v:.1f}" for k, v in session.timings.items()))
+        session.finish(interrupted=interrupted)
+        metrics = evaluate_run_dir(run_dir, progress=progress, dataset=dataset)
+        result(summary_line(run_dir, metrics, interrupted))
     if interrupted:
         raise SystemExit(130)
     return run_dir
@@ -72,18 +80,18 @@ def _interrupt(signum, frame):
 DEMO_FRAMES = 100
 
 
-def demo(out: str | None = None) -> Path:
+def demo(out: str | None = None, progress: bool = True) -> Path:
     """Generate the synthetic scene and run the full CPU pipeline on it; print the metrics."""
     from fgslam.synth import generate  # open3d: only the demo renders a scene
 
     out_dir = Path(out) if out else Path("runs") / f"demo-{time.strftime('%Y%m%d-%H%M%S')}"
     scene = out_dir / "scene"
     if not (scene / "groundtruth.txt").exists():
-        print(f"generating the synthetic scene in {scene} ...")
-        generate(scene, frames=DEMO_FRAMES, size=(320, 240), loop=False, seed=0)
+        LOG.info("generating the synthetic scene in %s ...", scene)
+        generate(scene, frames=DEMO_FRAMES, size=(320, 240), loop=False, seed=0, progress=progress)
     cfg = load_config(CONFIG_DIR / "synthetic.yaml", [f"data.path={scene}", f"out={out_dir / 'run'}"])
-    run_dir = run(cfg)
+    run_dir = run(cfg, progress=progress)
     metrics = json.loads((run_dir / "metrics.json").read_text())
-    print(metrics_table(metrics))
-    print(f"outputs: {run_dir}  (report: {run_dir / 'report.md'})")
+    result(metrics_table(metrics))
+    result(f"outputs: {run_dir}  (report: {run_dir / 'report.md'})")
     return run_dir

@@ -27,6 +27,7 @@ import torch
 from threadpoolctl import threadpool_limits
 from tqdm import tqdm
 
+from fgslam.console import stage
 from fgslam.data.pose_source import given_poses
 from fgslam.fusion import FusedDepth, proxy_depths
 from fgslam.geometry import rotation_angle_deg
@@ -343,7 +344,8 @@ class Session:
             raise RuntimeError("Session.finish: no run directory to write (Session(run_dir=None)); use complete()")
         result = self.complete(interrupted)
         if self.viz is not None:
-            self._timed("viz", self._log_final, result)
+            with stage("recording", self.progress):
+                self._timed("viz", self._log_final, result)
         self._timed("exports", write_outputs, self, result, interrupted)
 
     def complete(self, interrupted: bool = False):
@@ -352,20 +354,31 @@ class Session:
         if self.frames_done == 0:
             raise RuntimeError("no frame was processed; nothing to write")
         if self.worker is not None:
-            self.worker.close()
+            with stage("mapping queue", self.progress):
+                self.worker.close()
         if not interrupted:
             if self.backend is not None:
-                self._run_backend(self.backend.finish)
+                with stage("final BA", self.progress) as s:
+                    update = self._run_backend(self.backend.finish)
+                    s.note(f"{len(update.poses) if update is not None else 0} keyframes moved")
             if self.mapper is not None:
                 remaining = [k for k in range(len(self.tracker.graph.keyframes)) if k not in self.submitted]
                 if remaining:
                     self.submitted.update(remaining)
-                    self._map(remaining)
-                self._timed("deformation", self._follow_geometry)
-                for k in self.mapped:
-                    self._timed("fusion", self._fuse, k)
-                self._timed("refinement", self.mapper.finalize)
-        self.result = self._timed("tracking", self.tracker.result)
+                    with stage("mapping the last keyframes", self.progress, len(remaining), "kf") as s:
+                        for k in s.each(remaining):
+                            self._map([k])
+                with stage("deformation", self.progress) as s:
+                    refitted = self._timed("deformation", self._follow_geometry)
+                    s.note(f"{len(refitted)} keyframes re-fitted")
+                with stage("fusion", self.progress, len(self.mapped), "kf") as s:
+                    for k in s.each(list(self.mapped)):
+                        self._timed("fusion", self._fuse, k)
+                with stage("refinement", self.progress, self.mapper.config.final_iters) as s:
+                    loss = self._timed("refinement", self.mapper.finalize, None, s.step)
+                    s.note(f"loss {loss:.4f}, {self.mapper.num_gaussians} Gaussians")
+        with stage("non-keyframe poses", self.progress):
+            self.result = self._timed("tracking", self.tracker.result)
         return self.result
 
     def _log_final(self, result) -> None:

@@ -134,12 +134,16 @@ class Mapper:
                 self._optimizer.reset_state("opacity_logits")
         return float(np.mean(losses)) if losses else float("nan")
 
-    def finalize(self, iters: int | None = None) -> float:
+    def finalize(self, iters: int | None = None, on_step=None) -> float:
         """Colour refinement over all keyframes (colour + isotropic loss, no depth term: the
-        proxy depth has done its job of placing the geometry); returns the mean loss."""
+        proxy depth has done its job of placing the geometry); returns the mean loss. `on_step()`,
+        if given, is called after every step (progress display)."""
         iters = self.config.final_iters if iters is None else iters
-        losses = [self._step(view, use_depth=False, track_gradients=False)
-                  for view in self._schedule(list(self.keyframes), iters)]
+        losses = []
+        for view in self._schedule(list(self.keyframes), iters):
+            losses.append(self._step(view, use_depth=False, track_gradients=False))
+            if on_step is not None:
+                on_step()
         return float(np.mean(losses)) if losses else float("nan")
 
     # ---------------------------------------------------------------------------------- outputs

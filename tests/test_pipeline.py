@@ -12,7 +12,7 @@ from fgslam.synth import generate
 from fgslam.viz import entity_row_counts
 
 CONTRACT_FILES = ["config.yaml", "trajectory.txt", "keyframes.txt", "gaussians.ply", "mesh.ply", "recording.rrd",
-                  "metrics.json", "report.md"]
+                  "metrics.json", "report.md", "run.log"]
 TINY = ["mapping.iters_per_keyframe=8", "mapping.final_iters=20", "tracking.warmup=4", "backend.every=3"]
 
 
