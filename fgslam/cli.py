@@ -28,7 +28,8 @@ def _verbosity_flags() -> argparse.ArgumentParser:
 
 
 def _add_run_args(p: argparse.ArgumentParser) -> None:
-    p.add_argument("--config", default=None, help="dataset config (configs/tum.yaml, ...); base.yaml if omitted")
+    p.add_argument("--config", default=None, help="dataset config: a packaged name (tum, replica, scannet, folder, "
+                   "synthetic) or a YAML path; base only if omitted")
     p.add_argument("--data", default=None, help="dataset folder (overrides data.path)")
     p.add_argument("--out", default=None, help="run directory (default runs/<dataset>-<time>)")
     p.add_argument("--frames", default=None, help="frame selection A:B[:S]")
@@ -65,8 +66,8 @@ def build_parser() -> argparse.ArgumentParser:
     p = add("view", help="open a run's recording.rrd in the rerun viewer")
     p.add_argument("run_dir")
 
-    p = add("info", help="print a dataset summary as JSON")
-    p.add_argument("--data", required=True)
+    p = add("info", help="print the version, the weights found and (with --data) a dataset summary as JSON")
+    p.add_argument("--data", default=None)
     p.add_argument("--dataset", default=None, choices=["tum", "replica", "scannet", "folder"],
                    help="dataset kind (auto-detected when omitted)")
     p.add_argument("--config", default=None)
@@ -95,6 +96,16 @@ def _cmd_synth(args) -> None:
 
 
 def _cmd_info(args) -> None:
+    from fgslam import weights
+    from fgslam.config import CONFIG_DIR, packaged_configs
+    info = {"version": package_version(), "configs": {"folder": str(CONFIG_DIR), "names": packaged_configs()},
+            "weights": weights.report()}
+    if args.data is not None:
+        info["dataset"] = _dataset_summary(args)
+    print(json.dumps(info, indent=2))
+
+
+def _dataset_summary(args) -> dict:
     from fgslam.config import load_config
     from fgslam.data import dataset_from_config, dataset_info
     cfg = load_config(args.config, args.overrides)
@@ -104,7 +115,7 @@ def _cmd_info(args) -> None:
         data["kind"], data["size"] = None, None
     data["kind"] = args.dataset or data["kind"]
     # the summary (sizes, intrinsics, GT) is the same rectified or not: skip the rolling-shutter rate pass
-    print(json.dumps(dataset_info(dataset_from_config(cfg, rectify=False))))
+    return dataset_info(dataset_from_config(cfg, rectify=False))
 
 
 def _cmd_ate(args) -> None:

@@ -1,5 +1,8 @@
 """Configuration: `configs/base.yaml` + one dataset file + CLI `key=value` overrides.
 
+The configs ship inside the package (`fgslam/configs`, `configs/` in a checkout links there), so
+`--config tum` works wherever fgslam is installed; `--config` also takes any file path.
+
 The base file is the schema: every settable key appears there, with a value whose type the
 overrides must match (null in the base admits any type). Unknown keys, in a file or on the command
 line, are an error that names the key, so a typo never silently falls back to a default.
@@ -8,12 +11,17 @@ from __future__ import annotations
 
 import copy
 import re
+from importlib.resources import files
 from pathlib import Path
 from typing import Any
 
 import yaml
 
-CONFIG_DIR = Path(__file__).resolve().parents[1] / "configs"
+CONFIG_DIR = Path(str(files("fgslam") / "configs"))
+# keys holding file or folder paths: the saved config.yaml has them absolute (weights only when they exist
+# locally: otherwise they may be a hub id)
+PATH_KEYS = ("out", "data.path", "tracking.trajectory_file", "mono.path")
+WEIGHT_KEYS = ("tracking.weights", "mono.weights")
 
 
 class _Yaml12Loader(yaml.SafeLoader):
@@ -106,18 +114,49 @@ def nested(path: list[str], value: Any) -> dict:
     return out
 
 
+def packaged_configs() -> list[str]:
+    return sorted(p.stem for p in CONFIG_DIR.glob("*.yaml"))
+
+
+def config_path(config: str | Path) -> Path:
+    """`config` as a file (absolute, or relative to the working directory), else as the name of a packaged
+    config (`tum` or `tum.yaml`)."""
+    path = Path(config).expanduser()
+    if path.is_file():
+        return path.resolve()
+    named = CONFIG_DIR / (path.name if path.suffix == ".yaml" else f"{path.name}.yaml")
+    if len(path.parts) == 1 and named.is_file():
+        return named
+    raise ConfigError(f"config file not found: {config} (a path, or one of the packaged configs: "
+                      f"{', '.join(packaged_configs())})")
+
+
 def load_config(config: str | Path | None = None, overrides: list[str] | tuple[str, ...] = (),
                 base: str | Path | None = None) -> dict:
-    """Resolve base + dataset config + overrides into one plain dict."""
+    """Resolve base + dataset config (a path or a packaged name) + overrides into one plain dict."""
     base_path = Path(base) if base else CONFIG_DIR / "base.yaml"
     cfg = _read_yaml(base_path)
     if config is not None:
-        path = Path(config)
+        path = config_path(config)
         if path.resolve() != base_path.resolve():
             cfg = merge(cfg, _read_yaml(path), str(path))
     for text in overrides:
         keys, value = parse_override(text)
         cfg = merge(cfg, nested(keys, value), f"override '{text}'")
+    return cfg
+
+
+def absolute_paths(cfg: dict) -> dict:
+    """`cfg` with its path keys made absolute (against the working directory), so that a saved config.yaml
+    means the same from anywhere (`fgslam eval` run elsewhere)."""
+    for dotted in PATH_KEYS + WEIGHT_KEYS:
+        *parents, last = dotted.split(".")
+        node = cfg
+        for part in parents:
+            node = node[part]
+        value = node[last]
+        if isinstance(value, str) and value and (dotted in PATH_KEYS or Path(value).expanduser().exists()):
+            node[last] = str(Path(value).expanduser().resolve())
     return cfg
 
 

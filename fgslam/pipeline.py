@@ -19,7 +19,7 @@ import numpy as np
 import torch
 
 from fgslam import package_version
-from fgslam.config import CONFIG_DIR, dump, load_config
+from fgslam.config import CONFIG_DIR, absolute_paths, dump, load_config
 from fgslam.console import LOG, progress_enabled, result, run_log
 from fgslam.data import dataset_from_config
 from fgslam.evaluate import evaluate_run_dir
@@ -43,10 +43,13 @@ def run(cfg: dict, tracking_only: bool = False, progress: bool = True) -> Path:
 
     progress = progress_enabled(progress)
     seed_everything(cfg["seed"])
+    absolute_paths(cfg)
     dataset = dataset_from_config(cfg, progress)
     if tracking_only:
         cfg["mapping"]["enabled"] = False
-    run_dir = Path(cfg["out"]) if cfg["out"] else default_run_dir(dataset.name)
+    if not cfg["out"]:
+        cfg["out"] = str(default_run_dir(dataset.name).resolve())
+    run_dir = Path(cfg["out"])
     run_dir.mkdir(parents=True, exist_ok=True)
     write_text(run_dir / "config.yaml", dump(cfg))
     with run_log(run_dir):

@@ -3,9 +3,10 @@ import re
 from importlib.metadata import version
 
 import pytest
+import yaml
 
 from fgslam.cli import main, parse_args
-from fgslam.config import CONFIG_DIR
+from fgslam.config import load_config
 from fgslam.console import QUIET, progress_enabled, stage
 
 
@@ -51,18 +52,26 @@ def scene(tmp_path_factory):
 
 
 def _run(scene, out, *flags):
-    return main(["run", "tracking.warmup=4", "--config", str(CONFIG_DIR / "synthetic.yaml"), "--data", str(scene),
-                 "--out", str(out), "--tracking-only", "viz.rerun=off", *flags])
+    return main(["run", "tracking.warmup=4", "--config", "synthetic", "--data", str(scene), "--out", str(out),
+                 "--tracking-only", "viz.rerun=off", *flags])
 
 
-def test_quiet_run_prints_the_result_only_and_writes_run_log(scene, tmp_path, capfd):
-    assert _run(scene, tmp_path / "q", "-q") == 0
+def test_quiet_run_prints_the_result_only_and_writes_run_log(scene, tmp_path, capfd, monkeypatch):
+    monkeypatch.chdir(scene.parent)
+    assert _run(scene.name, "q", "-q") == 0           # relative paths, as a user types them
     out, err = capfd.readouterr()
     assert err == ""                                   # no bars, no stage lines
     assert out.startswith("done: 12 frames")
-    log = (tmp_path / "q" / "run.log").read_text()
+    run_dir = scene.parent / "q"
+    log = (run_dir / "run.log").read_text()
     for line in ("frame loop: 12 frames", "non-keyframe poses: ", "eval trajectory: ", "done: 12 frames"):
         assert line in log, line
+    saved = load_config(None, [f"data.path={scene}"])  # the saved config holds absolute paths ...
+    cfg = yaml.safe_load((run_dir / "config.yaml").read_text())
+    assert cfg["data"]["path"] == saved["data"]["path"] == str(scene) and cfg["out"] == str(run_dir)
+    monkeypatch.chdir(tmp_path)                        # ... so eval works from anywhere
+    assert main(["eval", str(run_dir), "-q"]) == 0
+    assert "| ATE RMSE (all frames) |" in capfd.readouterr().out
 
 
 def test_verbose_run_shows_each_stage_with_its_time(scene, tmp_path, capfd):

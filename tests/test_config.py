@@ -1,6 +1,6 @@
 import pytest
 
-from fgslam.config import CONFIG_DIR, ConfigError, load_config
+from fgslam.config import CONFIG_DIR, ConfigError, absolute_paths, config_path, load_config
 
 
 def test_dataset_configs_fit_the_schema():
@@ -45,3 +45,28 @@ def test_missing_config_file(tmp_path):
 def test_on_off_stay_strings():
     cfg = load_config(None, ["viz.rerun=off", "mapping.enabled=true"])
     assert cfg["viz"]["rerun"] == "off" and cfg["mapping"]["enabled"] is True
+
+
+def test_configs_are_found_by_name_or_by_path(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)                        # nowhere near the checkout
+    for name in ("tum", "tum.yaml", str(CONFIG_DIR / "tum.yaml")):
+        assert config_path(name) == CONFIG_DIR / "tum.yaml"
+        assert load_config(name)["data"]["kind"] == "tum"
+    (tmp_path / "tum.yaml").write_text("data:\n  kind: folder\n")  # a file of that name here wins
+    assert load_config("tum.yaml")["data"]["kind"] == "folder"
+    with pytest.raises(ConfigError, match="packaged configs: base, folder, .*tum"):
+        load_config("tum-nope")
+    with pytest.raises(ConfigError, match="config file not found: elsewhere/tum.yaml"):
+        load_config("elsewhere/tum.yaml")           # a path that does not exist is not a name
+
+
+def test_saved_paths_are_absolute(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "weights.pth").write_bytes(b"")
+    cfg = absolute_paths(load_config("tum", ["data.path=data/seq", "out=runs/a", "tracking.weights=weights.pth",
+                                             "mono.weights=depth-anything/Depth-Anything-V2-Small-hf"]))
+    assert cfg["data"]["path"] == str(tmp_path / "data" / "seq")
+    assert cfg["out"] == str(tmp_path / "runs" / "a")
+    assert cfg["tracking"]["weights"] == str(tmp_path / "weights.pth")
+    assert cfg["mono"]["weights"] == "depth-anything/Depth-Anything-V2-Small-hf"   # a hub id stays one
+    assert cfg["tracking"]["trajectory_file"] is None

@@ -35,11 +35,11 @@ import torch.nn.functional as F
 from torch import nn
 
 from fgslam.flow.base import FlowEstimator
+from fgslam.weights import find_weights
 
 MAX_LEVELS = 6
 IMAGENET_MEAN = (0.485, 0.456, 0.406)
 IMAGENET_STD = (0.229, 0.224, 0.225)
-DEFAULT_WEIGHTS = Path(__file__).resolve().parents[3] / "shared" / "weights" / "spynet"
 
 
 def pyramid_depth(height: int, width: int) -> int:
@@ -143,7 +143,7 @@ class SpyNetFlow(FlowEstimator):
                              f"or null, got {levels}")
         self.levels = None if levels is None else int(levels)
         self.device = torch.device(device)
-        folder = Path(weights) if weights is not None else DEFAULT_WEIGHTS
+        folder = find_weights("spynet", weights)
         self._level_nets = []
         for k in range(1, (self.levels or MAX_LEVELS) + 1):
             path = folder / f"modelL{k}_F.t7"

@@ -24,10 +24,10 @@ from pathlib import Path
 
 import numpy as np
 
+from fgslam.weights import find_weights
+
 from .base import MonoPrior, require_package, resize_image
 
-DEFAULT_WEIGHTS = (Path(__file__).resolve().parents[2].parent / "shared" / "weights" / "pydnet"
-                   / "optimized_pydnet++.tflite")
 INPUT_HW = (448, 640)
 OUTPUT_NAME = "PSD/resize_images/ResizeBilinear"
 
@@ -38,7 +38,7 @@ class PydnetPrior(MonoPrior):
     name = "pydnet"
 
     def __init__(self, weights: str | Path | None = None, num_threads: int | None = None):
-        path = Path(weights) if weights else DEFAULT_WEIGHTS
+        path = find_weights("pydnet", weights or None)
         if not path.is_file():
             raise FileNotFoundError(
                 f"PyDNet++ weights not found at {path}; set mono.weights to the "
