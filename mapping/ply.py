@@ -2,8 +2,9 @@
 
 Vertex properties, all float32: `x y z nx ny nz f_dc_0..2 f_rest_0.. opacity scale_0..2 rot_0..3`
 with scales as log-scales, opacity as a logit and rot as an unnormalised wxyz quaternion. `f_rest`
-is channel-major (all R coefficients, then G, then B), as 3DGS writes it. One extra int32 property,
-`anchor`, keeps each Gaussian's keyframe; viewers ignore properties they do not know.
+is channel-major (all R coefficients, then G, then B), as 3DGS writes it. Nothing else: readers that
+take fixed-size records (the original 3DGS viewer) need exactly these. Each Gaussian's keyframe (its
+anchor) goes to the sidecar `<name>.anchor.npy` (int32, vertex order), which `load_ply` reads back.
 """
 from __future__ import annotations
 
@@ -31,19 +32,39 @@ def save_ply(path: str | Path, model: GaussianModel) -> Path:
     columns = np.concatenate([p["means"], np.zeros((n, 3), np.float32), p["sh_dc"], rest,
                               p["opacity_logits"][:, None], p["log_scales"], p["quats"]], axis=1)
     names = _property_names(p["sh_rest"].shape[1])
-    dtype = [(name, "f4") for name in names] + [("anchor", "i4")]
-    vertices = np.empty(n, dtype=dtype)
+    vertices = np.empty(n, dtype=[(name, "f4") for name in names])
     for i, name in enumerate(names):
         vertices[name] = columns[:, i]
-    vertices["anchor"] = model.anchor.numpy().astype(np.int32)
     path = Path(path)
+    with atomic_path(anchor_path(path)) as tmp:
+        with open(tmp, "wb") as fh:
+            np.save(fh, model.anchor.numpy().astype(np.int32))
     with atomic_path(path) as tmp:
         PlyData([PlyElement.describe(vertices, "vertex")], text=False).write(str(tmp))
     return path
 
 
+def anchor_path(ply_path: str | Path) -> Path:
+    """The sidecar holding the anchors of the Gaussians in `ply_path` (gaussians.ply -> gaussians.anchor.npy)."""
+    ply_path = Path(ply_path)
+    return ply_path.with_name(ply_path.stem + ".anchor.npy")
+
+
+def _anchors(path: Path, vertex, n: int) -> torch.Tensor:
+    """The sidecar's anchors; an `anchor` vertex property (older files); else -1 (another tool's file)."""
+    sidecar = anchor_path(path)
+    if sidecar.is_file():
+        anchor = np.load(sidecar)
+        if anchor.shape != (n,):
+            raise ValueError(f"{sidecar}: {anchor.shape[0] if anchor.ndim else 0} anchors for {n} Gaussians in {path}")
+        return torch.from_numpy(anchor.astype(np.int64))
+    if "anchor" in vertex.data.dtype.names:
+        return torch.from_numpy(np.asarray(vertex["anchor"], np.int64))
+    return torch.full((n,), -1, dtype=torch.int64)
+
+
 def load_ply(path: str | Path) -> GaussianModel:
-    """Read a 3DGS PLY (ours or another tool's; `anchor` defaults to -1 when absent)."""
+    """Read a 3DGS PLY (ours or another tool's: anchors are -1 without a sidecar)."""
     path = Path(path)
     try:
         vertex = PlyData.read(str(path))["vertex"]
@@ -75,7 +96,5 @@ def load_ply(path: str | Path) -> GaussianModel:
               "opacity_logits": stack(["opacity"])[:, 0],
               "sh_dc": stack([f"f_dc_{i}" for i in range(3)]),
               "sh_rest": rest.transpose(1, 2).contiguous()}
-    anchor = (torch.from_numpy(np.asarray(vertex["anchor"], np.int64)) if "anchor" in names
-              else torch.full((n,), -1, dtype=torch.int64))
-    model.replace(params, anchor)
+    model.replace(params, _anchors(path, vertex, n))
     return model

@@ -29,8 +29,32 @@ def test_ply_round_trip_is_exact(tmp_path, degree):
     assert loaded.sh_degree == degree
     for name in PARAM_NAMES:
         assert torch.equal(loaded.params[name], model.params[name].detach()), name
-    assert torch.equal(loaded.anchor, model.anchor)
-    assert [p.name for p in tmp_path.iterdir()] == ["gaussians.ply"]   # no temporary left behind
+    assert torch.equal(loaded.anchor, model.anchor)                       # from the sidecar
+    assert sorted(p.name for p in tmp_path.iterdir()) == ["gaussians.anchor.npy", "gaussians.ply"]  # no temporary
+
+
+def test_ply_records_have_the_original_3dgs_fixed_size(tmp_path):
+    """Read as the original 3DGS viewer does: header, then N records of exactly its float32 properties."""
+    model = random_model(1500, 3)
+    path = save_ply(tmp_path / "gaussians.ply", model)
+    raw = path.read_bytes()
+    body = raw[raw.index(b"end_header\n") + len(b"end_header\n"):]
+    records = np.frombuffer(body, dtype="<f4").reshape(1500, 62)          # 3 + 3 + 48 SH + 1 + 3 + 4
+    p = {k: v.detach().numpy() for k, v in model.params.items()}
+    assert np.array_equal(records[1000, :3], p["means"][1000])
+    assert np.array_equal(records[1000, 54], p["opacity_logits"][1000])
+    assert np.array_equal(records[1000, 58:], p["quats"][1000])
+    assert np.array_equal(records[-1, 55:58], p["log_scales"][-1])
+
+
+def test_anchors_of_an_older_file_or_another_tools(tmp_path):
+    model = random_model(5, 0)
+    path = save_ply(tmp_path / "g.ply", model)
+    (tmp_path / "g.anchor.npy").unlink()
+    assert torch.equal(load_ply(path).anchor, torch.full((5,), -1))     # another tool's file: no anchors
+    np.save(tmp_path / "g.anchor.npy", np.zeros(4, np.int32))
+    with pytest.raises(ValueError, match="g.anchor.npy: 4 anchors for 5 Gaussians"):
+        load_ply(path)
 
 
 def test_ply_uses_the_standard_3dgs_property_names(tmp_path):
@@ -40,7 +64,7 @@ def test_ply_uses_the_standard_3dgs_property_names(tmp_path):
     expected = (["x", "y", "z", "nx", "ny", "nz", "f_dc_0", "f_dc_1", "f_dc_2"]
                 + [f"f_rest_{i}" for i in range(9)] + ["opacity", "scale_0", "scale_1", "scale_2"]
                 + ["rot_0", "rot_1", "rot_2", "rot_3"])
-    assert names[:len(expected)] == expected and names[len(expected):] == ["anchor"]
+    assert names == expected
     p = model.params
     assert np.array_equal(vertex["scale_1"], p["log_scales"][:, 1].detach().numpy())    # log-scales
     assert np.array_equal(vertex["opacity"], p["opacity_logits"].detach().numpy())      # logits
