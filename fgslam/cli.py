@@ -1,4 +1,4 @@
-"""The `fgslam` command line: run, eval, demo, synth, view, info, ate.
+"""The `fgslam` command line: run, eval, demo, synth, view, export, info, ate.
 
 Each subcommand parses its arguments here and calls one library function, so everything the CLI
 does is also available from Python. Errors a user can fix (bad paths, bad keys) print one line and
@@ -62,6 +62,11 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--loop", action="store_true", help="camera path returns to its start")
     p.add_argument("--laps", type=int, default=None, help="K full laps of the loop path in the N frames")
     p.add_argument("--seed", type=int, default=0)
+
+    p = add("export", help="write a run's poses, frames and map as a COLMAP text model or nerfstudio transforms.json")
+    p.add_argument("run_dir")
+    p.add_argument("--to", required=True, choices=["colmap", "nerfstudio"])
+    p.add_argument("--out", default=None, help="output folder (default RUN/export-<format>)")
 
     p = add("view", help="open a run's recording.rrd in the rerun viewer")
     p.add_argument("run_dir")
@@ -172,13 +177,20 @@ def _cmd_demo(args) -> None:
     demo(args.out, progress=_progress(args))
 
 
+def _cmd_export(args) -> None:
+    from fgslam.console import result
+    from fgslam.export import export_run
+    out = export_run(args.run_dir, args.to, args.out, progress=_progress(args))
+    result(f"{args.to} export written to {out}")
+
+
 def _cmd_view(args) -> None:
     from fgslam.viz import view
     view(Path(args.run_dir))
 
 
 COMMANDS = {"synth": _cmd_synth, "info": _cmd_info, "ate": _cmd_ate, "run": _cmd_run,
-            "eval": _cmd_eval, "demo": _cmd_demo, "view": _cmd_view}
+            "eval": _cmd_eval, "demo": _cmd_demo, "view": _cmd_view, "export": _cmd_export}
 
 
 def user_errors() -> tuple[type[BaseException], ...]:
