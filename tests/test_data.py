@@ -6,16 +6,19 @@ import open3d as o3d
 import pytest
 from conftest import REPLICA, needs_replica, tum_sources
 
+from fgslam.config import load_config
 from fgslam.data import (
     Camera,
     DatasetError,
     Preprocessor,
+    dataset_from_config,
     dataset_info,
     open_dataset,
     parse_frame_range,
     read_tum_trajectory,
     write_tum_trajectory,
 )
+from fgslam.data.base import budget_size
 from fgslam.data.tum import associate, lookup_poses
 from fgslam.geometry import depth_to_points, project, relative_pose, transform_points
 
@@ -358,3 +361,38 @@ def test_tum_trajectory_file_round_trip(tmp_path):
     with pytest.raises(DatasetError) as error:
         read_tum_trajectory(path)
     assert_one_line_error(error, f"{path}:2")
+
+
+def test_a_pixel_budget_keeps_the_aspect_ratio():
+    assert budget_size(1920, 1080, 76800) == (370, 208)
+    assert budget_size(640, 480, 76800) == (320, 240)
+
+
+def _wide_video(path):
+    writer = cv2.VideoWriter(str(path), cv2.VideoWriter_fourcc(*"MJPG"), 10.0, (192, 108))   # 16:9
+    for n in range(2):
+        writer.write(np.full((108, 192, 3), 30 * n, np.uint8))
+    writer.release()
+    return path
+
+
+def test_folder_config_keeps_a_wide_videos_field_of_view(tmp_path):
+    video = _wide_video(tmp_path / "phone.avi")
+    for name in ("folder", "phone"):
+        cfg = load_config(name, [f"data.path={video}", "data.intrinsics=[150, 150, 95.5, 53.5]", "data.pixels=4800"])
+        ds = dataset_from_config(cfg)
+        assert (ds.camera.width, ds.camera.height) == (92, 52) and ds[0].image.shape == (52, 92, 3)
+        # the whole frame, scaled: the principal point stays at the centre, the focal length scales by 92/192
+        assert ds.camera.fx == pytest.approx(150 * 92 / 192, rel=0.01)
+        assert ds.camera.cx == pytest.approx(95.5 * 92 / 192 + 0.5 * (92 / 192 - 1), abs=0.3)
+
+
+def test_a_fixed_size_that_crops_says_how_much(tmp_path, caplog):
+    video = _wide_video(tmp_path / "phone.avi")
+    with caplog.at_level("WARNING", logger="fgslam"):
+        open_dataset(video, intrinsics=[150, 150, 95.5, 53.5], size=[64, 48])
+    assert "data.size=[64, 48] crops 25% of the 192x108 frames" in caplog.text
+    caplog.clear()
+    with caplog.at_level("WARNING", logger="fgslam"):
+        open_dataset(video, intrinsics=[150, 150, 95.5, 53.5], size=4800)
+    assert caplog.text == ""

@@ -98,8 +98,8 @@ def test_own_images_without_ground_truth(tmp_path):
     cam = yaml.safe_load((scene / "camera.yaml").read_text())
     intrinsics = f"[{cam['fx']},{cam['fy']},{cam['cx']},{cam['cy']}]"
     cfg = load_config(CONFIG_DIR / "folder.yaml", TINY + [f"data.path={folder}", f"out={tmp_path / 'run'}",
-                                                          f"data.intrinsics={intrinsics}", "data.size=null",
-                                                          "viz.rerun=off"])
+                                                          f"data.intrinsics={intrinsics}", "data.pixels=null",
+                                                          "data.size=null", "viz.rerun=off"])
     run_dir = run(cfg, progress=False)
     metrics = json.loads((run_dir / "metrics.json").read_text())
     for key in ["ate_rmse_m", "ate_static_m", "are_rmse_deg"]:

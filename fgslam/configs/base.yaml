@@ -9,6 +9,8 @@ data:
   path: null
   frames: null         # "A:B[:S]" selection (quote it: YAML reads 10:20 as a base-60 number)
   size: [320, 240]     # [W, H] after resize + centre crop; null keeps the native size
+  pixels: null         # a pixel budget instead of size: the native aspect ratio at about this many pixels (76800:
+                       # 320x240 at 4:3, 370x208 at 16:9); null: size applies
   intrinsics: null     # [fx, fy, cx, cy] of the native image (folder datasets, or to override)
   distortion: null     # [k1, k2, p1, p2, k3]; null: per-sequence table or none
   depth_scale: null    # GT depth PNG scale; null: the dataset's default

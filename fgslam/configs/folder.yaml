@@ -1,4 +1,4 @@
 # A plain folder of images or a video: give data.intrinsics=[fx,fy,cx,cy] (native resolution).
 data:
   kind: folder
-  size: [320, 240]
+  pixels: 76800        # keep the footage's aspect ratio (and field of view) at 320x240's pixel count

@@ -44,8 +44,9 @@ def detect_kind(path: Path) -> str:
 def open_dataset(path, kind=None, size=None, frames=None, intrinsics=None, distortion=None,
                  depth_scale=None) -> Dataset:
     """Open the dataset at ``path`` (``kind`` auto-detected when None). ``size`` [W, H] after resize +
-    centre crop, ``frames`` "A:B[:S]", ``intrinsics`` [fx, fy, cx, cy] and ``distortion`` of the native
-    image override the dataset's own, ``depth_scale`` overrides its depth PNG scale."""
+    centre crop (an int: a pixel budget at the native aspect ratio), ``frames`` "A:B[:S]", ``intrinsics``
+    [fx, fy, cx, cy] and ``distortion`` of the native image override the dataset's own, ``depth_scale``
+    overrides its depth PNG scale."""
     if path is None:
         raise DatasetError("data.path is not set")
     path = Path(path).expanduser()
@@ -64,13 +65,14 @@ def open_dataset(path, kind=None, size=None, frames=None, intrinsics=None, disto
 
 
 def dataset_from_config(cfg: dict, progress: bool = False, rectify: bool = True) -> Dataset:
-    """The dataset of `cfg["data"]` (path, kind, size, frames, intrinsics, distortion, depth_scale), rectified
+    """The dataset of `cfg["data"]` (path, kind, size or pixels, frames, intrinsics, distortion, depth_scale), rectified
     for `data.rolling_shutter` > 0 with rates from the poses `cfg["tracking"]` gives or from flow
     (`rectified_dataset`). A run and its evaluation both open it here, so the map is scored against the
     images it was fitted to. `rectify=False`: the frames as recorded (dataset summaries, the readout's own
     calibration, methods compared on the raw video)."""
     d = cfg["data"]
-    dataset = open_dataset(d["path"], kind=d["kind"], size=d["size"], frames=d["frames"], intrinsics=d["intrinsics"],
+    size = d["pixels"] if d["pixels"] else d["size"]
+    dataset = open_dataset(d["path"], kind=d["kind"], size=size, frames=d["frames"], intrinsics=d["intrinsics"],
                            distortion=d["distortion"], depth_scale=d["depth_scale"])
     return rectified_dataset(dataset, cfg, progress) if rectify else dataset
 

@@ -4,6 +4,7 @@ intrinsics of the image the caller gets."""
 
 from __future__ import annotations
 
+import logging
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -12,6 +13,8 @@ import numpy as np
 import yaml
 
 from fgslam.data.errors import DatasetError
+
+LOG = logging.getLogger(__name__)
 
 
 @dataclass(frozen=True)
@@ -152,10 +155,14 @@ def check_distortion(values, key: str = "data.distortion") -> np.ndarray | None:
     return coefficients if np.any(coefficients) else None
 
 
-def check_size(size) -> tuple[int, int] | None:
-    """``data.size`` as ``(W, H)``, or None to keep the native size."""
+def check_size(size) -> tuple[int, int] | int | None:
+    """``data.size`` as ``(W, H)``, a pixel budget (int: ``data.pixels``), or None to keep the native size."""
     if size is None:
         return None
+    if isinstance(size, int) and not isinstance(size, bool):
+        if size <= 0:
+            raise DatasetError(f"data.pixels={size}: expected a positive pixel count")
+        return size
     try:
         width, height = (int(v) for v in size)
     except (TypeError, ValueError):
@@ -165,9 +172,20 @@ def check_size(size) -> tuple[int, int] | None:
     return width, height
 
 
+CROP_WARNING = 0.02        # warn when data.size crops more than this fraction of the frame
+
+
+def budget_size(width: int, height: int, pixels: int) -> tuple[int, int]:
+    """The size of about `pixels` pixels with the aspect ratio of `width` x `height`: own footage keeps its
+    field of view (rounding crops under a pixel)."""
+    scale = (pixels / (width * height)) ** 0.5
+    return max(1, round(width * scale)), max(1, round(height * scale))
+
+
 class Preprocessor:
     """Undistort (distortion-free pinhole whose every pixel sees valid input), then resize so the image
-    covers ``size`` while keeping its aspect, then centre-crop; ``camera`` is the result's camera."""
+    covers ``size`` while keeping its aspect, then centre-crop (a warning says how much, when it is more
+    than a sliver); an int ``size`` is a pixel budget at the native aspect. ``camera`` is the result's."""
 
     def __init__(self, native: Camera, distortion: np.ndarray | None = None, size: tuple[int, int] | None = None):
         self.native = native
@@ -180,11 +198,18 @@ class Preprocessor:
             camera = Camera(K_new[0, 0], K_new[1, 1], K_new[0, 2], K_new[1, 2], w, h)
         self._resized = None
         self._crop = (0, 0)
+        if isinstance(size, int):
+            size = budget_size(camera.width, camera.height, size)
         if size is not None and size != (camera.width, camera.height):
             width, height = size
             scale = max(width / camera.width, height / camera.height)
             resized_w = max(width, int(round(camera.width * scale)))
             resized_h = max(height, int(round(camera.height * scale)))
+            cropped = 1.0 - width * height / (resized_w * resized_h)
+            if cropped > CROP_WARNING:
+                LOG.warning("data.size=[%d, %d] crops %.0f%% of the %dx%d frames (another aspect ratio); "
+                            "data.pixels=%d keeps all of it", width, height, 100 * cropped, camera.width,
+                            camera.height, width * height)
             self._resized = (resized_w, resized_h)
             self._crop = ((resized_w - width) // 2, (resized_h - height) // 2)
             camera = camera.scaled(resized_w / camera.width, resized_h / camera.height).cropped(*self._crop, width,

@@ -1,0 +1,10 @@
+# Handheld phone video (a video file or a folder of its frames), 16:9 or 4:3, about 30 fps.
+# Give data.intrinsics=[fx,fy,cx,cy] of the native frames (a phone's main camera is near fx = 0.8 x width
+# for 1x zoom, but calibrate or read them from the video's metadata where you can).
+data:
+  kind: folder
+  pixels: 76800        # the whole field of view at 320x240's pixel count (370x208 for 16:9)
+  rolling_shutter: 0.0 # phones read out in roughly 10-30 ms: measure yours with `python -m bench.rolling_shutter`
+tracking:
+  # Handheld 30 Hz video, like TUM's: fewer, further-apart keyframes give each edge more parallax.
+  motion_threshold: 2.0
