@@ -6,7 +6,8 @@ through pycolmap, and the static baseline (a camera that never moves).
                                     [--config CFG] [k=v ...]
 
 Methods: `static`, `fgslam-dis`, `fgslam-spynet`, `fgslam-raft` (frontend only), `fgslam-slam` (the configured
-flow), `fgslam-full` (with `--full`), `colmap`.
+flow), `fgslam-full` (with `--full`), `colmap`, `colmap-forward` (image folders: COLMAP whose initial pair may
+be a forward step, see `FORWARD_INIT`).
 Overrides are config keys as on the CLI (e.g. data.size=null) and apply to every method.
 
 Every method runs in its own child process (this module with `--worker`), so its wall time and peak
@@ -21,6 +22,9 @@ cropped to `data.size`), but never rolling-shutter rectified (`data.rolling_shut
 fgslam rows only, whose timed run includes the rate pass), written as PNG to a temporary folder, one
 PINHOLE camera whose intrinsics are the dataset's and stay fixed (SIFT features, sequential matching,
 incremental mapping). Its largest model is scored; frames it did not register count as missing.
+With its defaults COLMAP rejects every initial pair of a camera driving forward (the KITTI snippet: no
+model), so for image folders, the footage that drives or walks into the scene, a second row relaxes its
+initial-pair checks (`FORWARD_INIT`).
 """
 from __future__ import annotations
 
@@ -39,7 +43,10 @@ from pathlib import Path
 import numpy as np
 
 FLOWS = ("dis", "spynet", "raft")
-METHODS = ("static", *(f"fgslam-{flow}" for flow in FLOWS), "fgslam-slam", "fgslam-full", "colmap")
+METHODS = ("static", *(f"fgslam-{flow}" for flow in FLOWS), "fgslam-slam", "fgslam-full", "colmap", "colmap-forward")
+FORWARD_INIT = {"init_max_forward_motion": 1.0, "init_min_tri_angle": 4.0}
+"""COLMAP mapper options of `colmap-forward`: accept an initial pair whose motion is along the viewing direction
+(default 0.95) with a triangulation angle of 4 degrees (default 16, which a forward step rarely reaches)."""
 JSON_KEYS = ("method", "registered", "frames", "ate_rmse_m", "are_rmse_deg", "wall_s", "peak_mb")
 MIN_POSES_FOR_SIM3 = 3
 
@@ -138,7 +145,7 @@ def prepare_full(cfg: dict, scratch: Path, tracking_only: bool = False) -> Calla
     return run
 
 
-def prepare_colmap(cfg: dict, scratch: Path) -> Callable[[], Estimate]:
+def prepare_colmap(cfg: dict, scratch: Path, mapper_options: dict | None = None) -> Callable[[], Estimate]:
     try:
         import pycolmap
     except ImportError:
@@ -147,7 +154,7 @@ def prepare_colmap(cfg: dict, scratch: Path) -> Callable[[], Estimate]:
     def run() -> Estimate:
         dataset = open_from_config(cfg)
         stamps = write_images(dataset, scratch / "images")
-        models = run_colmap(pycolmap, scratch, dataset.camera, cfg["seed"])
+        models = run_colmap(pycolmap, scratch, dataset.camera, cfg["seed"], mapper_options or {})
         if not models:
             return Estimate(np.zeros(0), np.zeros((0, 4, 4)), "no model")
         largest = max(models, key=lambda m: m.num_reg_images())
@@ -173,8 +180,9 @@ def write_images(dataset, folder: Path) -> dict[str, float]:
     return stamps
 
 
-def run_colmap(pycolmap, scratch: Path, camera, seed: int) -> list:
-    """SIFT extraction, sequential matching and incremental mapping with one fixed PINHOLE camera."""
+def run_colmap(pycolmap, scratch: Path, camera, seed: int, mapper_options: dict) -> list:
+    """SIFT extraction, sequential matching and incremental mapping with one fixed PINHOLE camera;
+    `mapper_options` set attributes of the incremental mapper's options (`FORWARD_INIT`)."""
     database, images, sparse = scratch / "database.db", scratch / "images", scratch / "sparse"
     sparse.mkdir(parents=True, exist_ok=True)
     reader = pycolmap.ImageReaderOptions()
@@ -190,6 +198,8 @@ def run_colmap(pycolmap, scratch: Path, camera, seed: int) -> list:
     options.mapper.abs_pose_refine_focal_length = False
     options.mapper.abs_pose_refine_extra_params = False
     options.random_seed = int(seed)
+    for name, value in mapper_options.items():
+        setattr(options.mapper, name, value)
     return list(pycolmap.incremental_mapping(database, images, sparse, options).values())
 
 
@@ -219,6 +229,7 @@ PREPARE: dict[str, Callable[..., Callable[[], Estimate]]] = {
     "fgslam-slam": partial(prepare_full, tracking_only=True),
     "fgslam-full": prepare_full,
     "colmap": prepare_colmap,
+    "colmap-forward": partial(prepare_colmap, mapper_options=FORWARD_INIT),
 }
 
 
@@ -341,9 +352,11 @@ def json_line(rows: list[Row]) -> str:
 
 # ---------------------------------------------------------------------------------------------- main
 
-def selected_methods(only: str | None, full: bool) -> list[str]:
+def selected_methods(only: str | None, full: bool, kind: str = "tum") -> list[str]:
+    """`--only`'s methods, or by default all but `fgslam-full` (unless `full`) and `colmap-forward` (unless the
+    dataset `kind` is an image folder or video)."""
     if only is None:
-        return [m for m in METHODS if m != "fgslam-full" or full]
+        return [m for m in METHODS if (m != "fgslam-full" or full) and (m != "colmap-forward" or kind == "folder")]
     names = [n.strip() for n in only.split(",") if n.strip()]
     unknown = sorted(set(names) - set(METHODS))
     if unknown or not names:
@@ -370,12 +383,14 @@ def parse_args(argv=None) -> argparse.Namespace:
 
 
 def main(argv=None) -> list[Row]:
+    from fgslam.data import detect_kind
+
     args = parse_args(argv)
     cfg = resolve_config(args.data, args.config, args.frames, args.overrides)
     if args.worker is not None:
         worker(args.worker, cfg, Path(args.result_dir))
         return []
-    methods = selected_methods(args.only, args.full)
+    methods = selected_methods(args.only, args.full, cfg["data"]["kind"] or detect_kind(Path(args.data).expanduser()))
     if args.keep and Path(args.keep).is_dir() and any(Path(args.keep).iterdir()):
         raise SystemExit(f"--keep {args.keep}: folder is not empty (it would mix two runs)")
     dataset = open_from_config(cfg)

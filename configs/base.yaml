@@ -12,6 +12,7 @@ data:
   intrinsics: null     # [fx, fy, cx, cy] of the native image (folder datasets, or to override)
   distortion: null     # [k1, k2, p1, p2, k3]; null: per-sequence table or none
   depth_scale: null    # GT depth PNG scale; null: the dataset's default
+  groundtruth: null    # folder datasets: TUM trajectory of GT poses T_wc, timestamps the frames' (frame numbers for images)
   rolling_shutter: 0.0 # readout time (s) from the first sensor row to the last; > 0 rectifies every frame to the
                        # global-shutter image of its timestamp (that of the middle row), angular velocities from the
                        # DIS flow between consecutive frames or the given poses (fgslam/data/rolling_shutter.py)
@@ -31,7 +32,10 @@ tracking:
   stride: 8            # grid stride of the tracker's inverse depths
   flow_border: 8       # flow whose source or target is this close (image px) to the border gets no weight (DIS under-estimates it)
   motion_threshold: 1.0   # mean flow on the grid (grid pixels) that makes a keyframe (synthetic: 2.0 -> 1.3 cm ATE, 1.0 -> 1.0 cm)
-  warmup: 8
+  warmup: 8            # keyframes optimised together (keyframe 0 held) before the sliding window starts
+  warmup_init: flow    # how warm-up keyframes are placed: flow (motion-only on the current depths, 1 before any is
+                       # estimated) | essential (five-point essential matrix + triangulation: forward motion, where
+                       # constant depths read a forward step as a sideways one; fgslam/tracking/two_view.py)
   window: 10
   mode: dspo           # dba | dspo | joint (dspo/joint need a mono prior; without one they run dba)
   min_confidence: 0.2  # mean flow confidence under which a frame cannot become a keyframe (black, blurred)

@@ -283,6 +283,21 @@ def test_image_folder_reader(tmp_path):
     assert ds.camera.fx == 25 and dataset_info(ds)["frames_with_gt_pose"] == 0
 
 
+def test_image_folder_groundtruth_is_matched_by_frame_number(tmp_path):
+    folder = tmp_path / "images"
+    folder.mkdir()
+    for n in range(4):
+        write_image(folder / f"{n:06d}.png", np.full((20, 30, 3), 50, np.uint8))
+    poses = np.tile(np.eye(4), (3, 1, 1))
+    poses[:, 2, 3] = [0.0, 1.2, 3.6]
+    write_tum_trajectory(tmp_path / "gt.txt", np.array([0.0, 1.0, 3.0]), poses)   # frame 2 has no GT
+    ds = open_dataset(folder, size=None, frames="1:4", intrinsics=[25, 25, 14.5, 9.5], groundtruth=tmp_path / "gt.txt")
+    assert ds.frames_with_gt_pose == 2 and ds[0].pose[2, 3] == 1.2 and ds[1].pose is None
+    assert ds.gt_poses()[2][2, 3] == 3.6
+    with pytest.raises(DatasetError, match="data.groundtruth is for folder datasets"):
+        open_dataset(make_tum(tmp_path / "seq"), groundtruth=tmp_path / "gt.txt")
+
+
 def test_video_reader(tmp_path):
     video = tmp_path / "clip.avi"
     writer = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"MJPG"), 10.0, (64, 48))

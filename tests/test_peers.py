@@ -87,10 +87,18 @@ def test_colmap_rigid_matrix_convention():
     assert np.allclose(T_wc[:3, 3], rigid.inverse().translation)  # camera centre in world coordinates
 
 
+def test_forward_init_names_colmap_mapper_options():
+    pycolmap = pytest.importorskip("pycolmap")
+    mapper = pycolmap.IncrementalPipelineOptions().mapper
+    for name, value in peers.FORWARD_INIT.items():
+        assert hasattr(mapper, name) and getattr(mapper, name) != value   # a real change from COLMAP's default
+
+
 def test_selected_methods():
     assert "fgslam-full" not in peers.selected_methods(None, full=False)
     assert peers.selected_methods(None, full=True)[-2:] == ["fgslam-full", "colmap"]
     assert peers.selected_methods("static, colmap", full=False) == ["static", "colmap"]
+    assert peers.selected_methods(None, full=False, kind="folder")[-2:] == ["colmap", "colmap-forward"]
     with pytest.raises(SystemExit, match="unknown method"):
         peers.selected_methods("static,orbslam", full=False)
 

@@ -42,10 +42,11 @@ def detect_kind(path: Path) -> str:
 
 
 def open_dataset(path, kind=None, size=None, frames=None, intrinsics=None, distortion=None,
-                 depth_scale=None) -> Dataset:
+                 depth_scale=None, groundtruth=None) -> Dataset:
     """Open the dataset at ``path`` (``kind`` auto-detected when None). ``size`` [W, H] after resize +
     centre crop, ``frames`` "A:B[:S]", ``intrinsics`` [fx, fy, cx, cy] and ``distortion`` of the native
-    image override the dataset's own, ``depth_scale`` overrides its depth PNG scale."""
+    image override the dataset's own, ``depth_scale`` overrides its depth PNG scale, ``groundtruth`` is
+    a TUM trajectory of a folder dataset's GT poses (the other kinds carry their own)."""
     if path is None:
         raise DatasetError("data.path is not set")
     path = Path(path).expanduser()
@@ -54,7 +55,9 @@ def open_dataset(path, kind=None, size=None, frames=None, intrinsics=None, disto
     kind = kind or detect_kind(path)
     options = dict(size=size, frames=frames, intrinsics=intrinsics, distortion=distortion, depth_scale=depth_scale)
     if kind == "folder":
-        return (VideoDataset if path.is_file() else ImageFolderDataset)(path, **options)
+        return (VideoDataset if path.is_file() else ImageFolderDataset)(path, groundtruth=groundtruth, **options)
+    if groundtruth is not None:
+        raise DatasetError(f"data.groundtruth is for folder datasets; a {kind} dataset carries its own GT")
     readers = {"tum": TumDataset, "synthetic": SyntheticDataset, "replica": ReplicaDataset, "scannet": ScanNetDataset}
     if kind not in readers:
         raise DatasetError(f"data.kind={kind!r}: expected one of {', '.join(KINDS)}")
@@ -71,7 +74,7 @@ def dataset_from_config(cfg: dict, progress: bool = False, rectify: bool = True)
     calibration, methods compared on the raw video)."""
     d = cfg["data"]
     dataset = open_dataset(d["path"], kind=d["kind"], size=d["size"], frames=d["frames"], intrinsics=d["intrinsics"],
-                           distortion=d["distortion"], depth_scale=d["depth_scale"])
+                           distortion=d["distortion"], depth_scale=d["depth_scale"], groundtruth=d["groundtruth"])
     return rectified_dataset(dataset, cfg, progress) if rectify else dataset
 
 

@@ -5,6 +5,7 @@ from dataclasses import dataclass, fields
 
 MODES = ("dba", "dspo", "joint")
 NONKEYFRAME_MODES = ("refine", "interpolate")
+WARMUP_INITS = ("flow", "essential")
 
 
 @dataclass(frozen=True)
@@ -14,6 +15,7 @@ class TrackerSettings:
     motion_threshold: float
     min_confidence: float
     warmup: int
+    warmup_init: str
     window: int
     mode: str
     radius: int
@@ -57,6 +59,8 @@ class TrackerSettings:
             raise ValueError(f"tracking.mode must be one of {MODES}, got {self.mode!r}")
         if self.nonkeyframes not in NONKEYFRAME_MODES:
             raise ValueError(f"tracking.nonkeyframes must be one of {NONKEYFRAME_MODES}, got {self.nonkeyframes!r}")
+        if self.warmup_init not in WARMUP_INITS:
+            raise ValueError(f"tracking.warmup_init must be one of {WARMUP_INITS}, got {self.warmup_init!r}")
         if self.flow_border < 0:
             raise ValueError(f"tracking.flow_border must be >= 0, got {self.flow_border!r}")
         for name in ("stride", "warmup", "window", "radius", "iterations", "warmup_iterations"):

@@ -26,6 +26,7 @@ from fgslam.tracking.graph import Edge, KeyframeGraph
 from fgslam.tracking.motion_filter import FlowMeasurement, MotionFilter
 from fgslam.tracking.motion_only import refine_pose
 from fgslam.tracking.settings import TrackerSettings
+from fgslam.tracking.two_view import two_view_motion
 from fgslam.tracking.window import WindowOptimizer, WindowSettings
 
 
@@ -129,10 +130,23 @@ class Tracker:
         return np.eye(4)
 
     def _place(self, frame, m: FlowMeasurement) -> np.ndarray:
-        """A new keyframe's starting pose: motion-only refinement on its flow from the last keyframe."""
+        """A new keyframe's starting pose: motion-only refinement on its flow from the last keyframe
+        (during warm-up with `warmup_init: essential`, the two-view motion instead)."""
         ref = self.graph.keyframes[-1]
+        if not self.initialised and self.s.warmup_init == "essential":
+            two_view = two_view_motion(m.targets, m.weight, self.graph.intrinsics)
+            if two_view is not None:
+                return ref.pose @ self._scaled_step(two_view.pose, two_view.median_disparity / np.median(ref.disparity))
         placed = refine_pose(ref.pose, ref.disparity, m.targets, m.weight, self.graph.intrinsics, ref.pose)
         return placed.pose if placed.converged else ref.pose
+
+    @staticmethod
+    def _scaled_step(step: np.ndarray, length: float) -> np.ndarray:
+        """`step` (unit translation) with its translation of `length`: the step whose triangulated
+        inverse depths have the reference keyframe's median."""
+        step = step.copy()
+        step[:3, 3] *= length
+        return step
 
     def _initialise(self) -> None:
         """Warm-up: optimise every keyframe so far with keyframe 0 held, then fix the scale."""
