@@ -51,6 +51,10 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--size", default="320x240", help="WxH")
     p.add_argument("--loop", action="store_true", help="camera path returns to its start")
     p.add_argument("--laps", type=int, default=None, help="K full laps of the loop path in the N frames")
+    p.add_argument("--path", choices=["orbit", "corridor", "street"], default="orbit",
+                   help="orbit: the room; corridor / street: walking / driving forward (fgslam/synth_forward.py)")
+    p.add_argument("--speed", type=float, default=None,
+                   help="corridor / street: metres per frame (default 0.05 / 0.5)")
     p.add_argument("--seed", type=int, default=0)
 
     p = sub.add_parser("view", help="open a run's recording.rrd in the rerun viewer")
@@ -80,8 +84,17 @@ def _parse_size(text: str) -> tuple[int, int]:
 
 def _cmd_synth(args) -> None:
     from fgslam.synth import generate
-    out = generate(args.out, frames=args.frames, size=_parse_size(args.size), loop=args.loop, seed=args.seed,
-                   laps=args.laps, progress=True)
+    from fgslam.synth_forward import generate_forward
+    if args.path == "orbit":
+        if args.speed is not None:
+            raise SystemExit("fgslam synth: --speed is for --path corridor | street")
+        out = generate(args.out, frames=args.frames, size=_parse_size(args.size), loop=args.loop, seed=args.seed,
+                       laps=args.laps, progress=True)
+    else:
+        if args.loop or args.laps is not None:
+            raise SystemExit("fgslam synth: --loop and --laps are for --path orbit")
+        out = generate_forward(args.out, args.path, frames=args.frames, speed=args.speed, size=_parse_size(args.size),
+                               seed=args.seed, progress=True)
     print(f"synthetic scene written to {out}")
 
 

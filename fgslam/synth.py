@@ -40,7 +40,7 @@ OCTAVE_SHIFT = np.array([17.31, 31.77, 5.13])  # decorrelates noise octaves that
 # ------------------------------------------------------------------------------------------ textures
 
 
-def _lattice(seed: int) -> np.ndarray:
+def noise_lattice(seed: int) -> np.ndarray:
     """Random values on a periodic 3D lattice, flattened; value noise gathers from it."""
     return np.random.default_rng(seed).random(LATTICE**3, dtype=np.float32)
 
@@ -150,13 +150,13 @@ class Material:
 # ------------------------------------------------------------------------------------------------ scene
 
 
-def _box(lo, hi) -> o3d.geometry.TriangleMesh:
+def box(lo, hi) -> o3d.geometry.TriangleMesh:
     lo, hi = np.asarray(lo, float), np.asarray(hi, float)
     mesh = o3d.geometry.TriangleMesh.create_box(*(hi - lo))
     return mesh.translate(lo)
 
 
-def _material(rng: np.random.Generator, lattice: np.ndarray, pattern: str, scale: float) -> Material:
+def random_material(rng: np.random.Generator, lattice: np.ndarray, pattern: str, scale: float) -> Material:
     """Random high-contrast palette: base and alternate far apart in brightness, a dark/bright accent."""
     hue = rng.uniform(0, 1)
     light = np.array([0.5 + 0.4 * math.cos(2 * math.pi * (hue + k / 3)) for k in range(3)])
@@ -176,7 +176,7 @@ def build_scene(seed: int) -> list[tuple[o3d.geometry.TriangleMesh, Material]]:
     X, Y, Z = ROOM[0] / 2, ROOM[1] / 2, ROOM[2]
     parts: list[tuple[o3d.geometry.TriangleMesh, str, float]] = []
 
-    room = _box((-X, -Y, 0.0), (X, Y, Z))
+    room = box((-X, -Y, 0.0), (X, Y, Z))
     room.triangles = o3d.utility.Vector3iVector(np.asarray(room.triangles)[:, ::-1].copy())  # face inwards
     for name, keep in (("floor", lambda c: c[:, 2] < 1e-6), ("ceiling", lambda c: c[:, 2] > Z - 1e-6), ("walls", None)):
         centres = np.asarray(room.vertices)[np.asarray(room.triangles)].mean(axis=1)
@@ -187,34 +187,34 @@ def build_scene(seed: int) -> list[tuple[o3d.geometry.TriangleMesh, Material]]:
 
     # Table in front of the far (+y) wall, with legs and objects on it.
     tx, ty, top = 0.2 + jitter(0.15), 1.55 + jitter(0.1), 0.75
-    parts.append((_box((tx - 0.7, ty - 0.4, top - 0.05), (tx + 0.7, ty + 0.4, top)), "stripes", 0.06))
+    parts.append((box((tx - 0.7, ty - 0.4, top - 0.05), (tx + 0.7, ty + 0.4, top)), "stripes", 0.06))
     for sx in (-1, 1):
         for sy in (-1, 1):
             x, y = tx + sx * 0.62, ty + sy * 0.32
-            parts.append((_box((x - 0.03, y - 0.03, 0.0), (x + 0.03, y + 0.03, top - 0.05)), "stripes", 0.05))
+            parts.append((box((x - 0.03, y - 0.03, 0.0), (x + 0.03, y + 0.03, top - 0.05)), "stripes", 0.05))
     sphere = o3d.geometry.TriangleMesh.create_sphere(0.14, resolution=24).translate((tx - 0.35, ty, top + 0.14))
     vase = o3d.geometry.TriangleMesh.create_cylinder(0.08, 0.35, resolution=32, split=4).translate(
         (tx + 0.3, ty + 0.1, top + 0.175))
     torus = o3d.geometry.TriangleMesh.create_torus(0.12, 0.04, 32, 16).translate((tx + 0.05, ty - 0.18, top + 0.04))
     parts += [(sphere, "checker", 0.05), (vase, "noise", 0.08), (torus, "checker", 0.04)]
-    parts.append((_box((tx - 0.1, ty + 0.05, top), (tx + 0.12, ty + 0.3, top + 0.18)), "noise", 0.06))
+    parts.append((box((tx - 0.1, ty + 0.05, top), (tx + 0.12, ty + 0.3, top + 0.18)), "noise", 0.06))
 
     # Shelves against the far wall, with boxes on the boards.
     sx0 = -1.9 + jitter(0.15)
-    parts.append((_box((sx0, Y - 0.4, 0.0), (sx0 + 0.05, Y, 1.9)), "stripes", 0.07))
-    parts.append((_box((sx0 + 1.1, Y - 0.4, 0.0), (sx0 + 1.15, Y, 1.9)), "stripes", 0.07))
+    parts.append((box((sx0, Y - 0.4, 0.0), (sx0 + 0.05, Y, 1.9)), "stripes", 0.07))
+    parts.append((box((sx0 + 1.1, Y - 0.4, 0.0), (sx0 + 1.15, Y, 1.9)), "stripes", 0.07))
     for level in (0.05, 0.5, 0.95, 1.4, 1.85):
-        parts.append((_box((sx0, Y - 0.4, level), (sx0 + 1.15, Y, level + 0.04)), "stripes", 0.07))
+        parts.append((box((sx0, Y - 0.4, level), (sx0 + 1.15, Y, level + 0.04)), "stripes", 0.07))
         for k in range(2):
             x = sx0 + 0.12 + k * 0.5 + rng.uniform(0, 0.2)
             h = rng.uniform(0.15, 0.35)
-            parts.append((_box((x, Y - 0.32, level + 0.04), (x + 0.25, Y - 0.05, level + 0.04 + h)), "noise", 0.05))
+            parts.append((box((x, Y - 0.32, level + 0.04), (x + 0.25, Y - 0.05, level + 0.04 + h)), "noise", 0.05))
 
     # Cabinet and sofa on the side walls, a rug, posters on every wall.
-    parts.append((_box((X - 0.5, 0.6 + jitter(0.2), 0.0), (X, 1.8, 1.1)), "checker", 0.12))
-    parts.append((_box((-X, -0.2 + jitter(0.2), 0.0), (-X + 0.8, 1.6, 0.45)), "noise", 0.12))
-    parts.append((_box((-X, -0.2, 0.45), (-X + 0.25, 1.6, 0.95)), "noise", 0.12))
-    parts.append((_box((-1.2, 0.7, 0.0), (1.3, 2.0, 0.012)), "stripes", 0.15))
+    parts.append((box((X - 0.5, 0.6 + jitter(0.2), 0.0), (X, 1.8, 1.1)), "checker", 0.12))
+    parts.append((box((-X, -0.2 + jitter(0.2), 0.0), (-X + 0.8, 1.6, 0.45)), "noise", 0.12))
+    parts.append((box((-X, -0.2, 0.45), (-X + 0.25, 1.6, 0.95)), "noise", 0.12))
+    parts.append((box((-1.2, 0.7, 0.0), (1.3, 2.0, 0.012)), "stripes", 0.15))
     posters = [
         ((-0.6, Y - 0.02, 1.2), (0.6, Y, 2.1)),
         ((1.3, Y - 0.02, 1.0), (2.3, Y, 1.8)),
@@ -223,14 +223,14 @@ def build_scene(seed: int) -> list[tuple[o3d.geometry.TriangleMesh, Material]]:
         ((-0.8, -Y, 1.0), (0.8, -Y + 0.02, 2.0)),
     ]
     for lo, hi in posters:
-        parts.append((_box(lo, hi), ["noise", "checker", "stripes"][int(rng.integers(3))], rng.uniform(0.06, 0.2)))
+        parts.append((box(lo, hi), ["noise", "checker", "stripes"][int(rng.integers(3))], rng.uniform(0.06, 0.2)))
     cone = o3d.geometry.TriangleMesh.create_cone(0.25, 0.7, resolution=32, split=4).translate(
         (2.0, -1.6 + jitter(0.2), 0.0))
     ball = o3d.geometry.TriangleMesh.create_sphere(0.3, resolution=24).translate((-2.0, -1.5 + jitter(0.2), 0.3))
     parts += [(cone, "checker", 0.08), (ball, "noise", 0.1)]
 
-    lattice = _lattice(seed)
-    return [(mesh, _material(rng, lattice, pattern, scale)) for mesh, pattern, scale in parts]
+    lattice = noise_lattice(seed)
+    return [(mesh, random_material(rng, lattice, pattern, scale)) for mesh, pattern, scale in parts]
 
 
 # ------------------------------------------------------------------------------------------ trajectory
@@ -334,9 +334,15 @@ def default_intrinsics(width: int, height: int) -> tuple[float, float, float, fl
 
 def generate(out_dir, frames: int = 120, size=(320, 240), loop: bool = False, seed: int = 0,
              laps: int | None = None, progress: bool = False) -> Path:
-    """Render the scene into ``out_dir`` in the TUM layout (``rgb/``, ``depth/`` scale 5000,
-    ``rgb.txt``, ``depth.txt``, ``groundtruth.txt``) plus ``camera.yaml`` and ``mesh.ply``;
-    ``laps`` as in `camera_path`."""
+    """Render the room along `camera_path` into ``out_dir`` (`write_sequence`); ``laps`` as in `camera_path`."""
+    return write_sequence(out_dir, build_scene(seed), camera_path(frames, loop, laps), size, progress)
+
+
+def write_sequence(out_dir, scene: list[tuple[o3d.geometry.TriangleMesh, Material]], poses: np.ndarray,
+                   size=(320, 240), progress: bool = False) -> Path:
+    """Render ``scene`` from ``poses`` into ``out_dir`` in the TUM layout (``rgb/``, ``depth/`` scale 5000,
+    ``rgb.txt``, ``depth.txt``, ``groundtruth.txt``) plus ``camera.yaml`` and ``mesh.ply``."""
+    frames = len(poses)
     if frames < 2:
         raise ValueError(f"frames={frames}: need at least 2 frames")
     width, height = (int(v) for v in size)
@@ -345,10 +351,8 @@ def generate(out_dir, frames: int = 120, size=(320, 240), loop: bool = False, se
     out = Path(out_dir)
     (out / "rgb").mkdir(parents=True, exist_ok=True)
     (out / "depth").mkdir(parents=True, exist_ok=True)
-    scene = build_scene(seed)
     intrinsics = default_intrinsics(width, height)
     renderer = Renderer(scene, intrinsics, width, height)
-    poses = camera_path(frames, loop, laps)
     timestamps = np.arange(frames) / FPS
     rgb_lines, depth_lines = ["# color images\n# timestamp filename\n"], ["# depth maps\n# timestamp filename\n"]
     for t, T_wc in tqdm(list(zip(timestamps, poses)), unit="frame", desc="synth", disable=not progress):
