@@ -39,6 +39,8 @@ tracking:
   window: 10
   mode: dspo           # dba | dspo | joint (dspo/joint need a mono prior; without one they run dba)
   min_confidence: 0.2  # mean flow confidence under which a frame cannot become a keyframe (black, blurred)
+  keyframe_before_loss: false  # a frame under min_confidence makes the previous (trackable) frame a keyframe and is
+                               # measured again from it: motion that outruns the flow before crossing the threshold
   radius: 2            # temporal edges to this many previous keyframes, both directions
   proximity_max_flow: 12.0  # proximity edge only if the predicted mean grid flow is below this (grid px)
   proximity_nms: 2     # a chosen proximity keyframe suppresses its neighbours within this many ids

@@ -11,3 +11,6 @@ tracking:
   # Against the warm-up's constant initial depths a forward step reads as a sideways one (snippet: 44 deg
   # off and 2.5 deg of yaw per frame, then 7.7 m ATE); the essential matrix needs no depth.
   warmup_init: essential
+  # The flow of a forward step grows fastest at the border, so a frame can outrun the flow before the mean
+  # crosses the threshold: the frame before it becomes a keyframe instead.
+  keyframe_before_loss: true

@@ -14,6 +14,7 @@ class TrackerSettings:
     flow_border: int
     motion_threshold: float
     min_confidence: float
+    keyframe_before_loss: bool
     warmup: int
     warmup_init: str
     window: int

@@ -73,6 +73,7 @@ class Tracker:
         self.frames: list[_Frame] = []
         self.rejected = 0
         self.initialised = False
+        self._previous = None         # (frame, image, measurement) of the last trackable non-keyframe
 
     # ------------------------------------------------------------------------------------ streaming
 
@@ -83,13 +84,31 @@ class Tracker:
             return
         reference = self.graph.keyframes[-1]
         m = self.motion.measure(reference.image, image)
+        if m.confidence < self.s.min_confidence and self._promote_previous():
+            reference = self.graph.keyframes[-1]
+            m = self.motion.measure(reference.image, image)
+        self._previous = None
         if self.motion.is_keyframe(m):
             self._new_keyframe(frame, image, m)
             return
         if m.confidence < self.s.min_confidence:
             self.rejected += 1        # untrackable frame (black, blurred): it gets an interpolated pose
             m = None
+        elif self.s.keyframe_before_loss:
+            self._previous = (frame, image, m)
         self.frames.append(_Frame(frame.index, float(frame.timestamp), None, reference.id, m))
+
+    def _promote_previous(self) -> bool:
+        """With `keyframe_before_loss`: the previous frame, trackable from the last keyframe, becomes a
+        keyframe when this one is not. Motion that stays under the threshold per frame but outruns the flow
+        within a few frames (a camera driving forward: the flow at the image border grows fastest) would
+        otherwise never make another keyframe, every later frame being as untrackable."""
+        if self._previous is None:
+            return False
+        frame, image, m = self._previous
+        self.frames.pop()             # its non-keyframe record; _new_keyframe writes the keyframe's
+        self._new_keyframe(frame, image, m)
+        return True
 
     def _first_keyframe(self, frame, image) -> None:
         mono = self._mono(frame, image)
