@@ -26,6 +26,7 @@ from fgslam.tracking.graph import Edge, KeyframeGraph
 from fgslam.tracking.motion_filter import FlowMeasurement, MotionFilter
 from fgslam.tracking.motion_only import refine_pose
 from fgslam.tracking.settings import TrackerSettings
+from fgslam.tracking.two_view import two_view_motion
 from fgslam.tracking.window import WindowOptimizer, WindowSettings
 
 
@@ -72,6 +73,7 @@ class Tracker:
         self.frames: list[_Frame] = []
         self.rejected = 0
         self.initialised = False
+        self._previous = None         # (frame, image, measurement) of the last trackable non-keyframe
 
     # ------------------------------------------------------------------------------------ streaming
 
@@ -82,13 +84,31 @@ class Tracker:
             return
         reference = self.graph.keyframes[-1]
         m = self.motion.measure(reference.image, image)
+        if m.confidence < self.s.min_confidence and self._promote_previous():
+            reference = self.graph.keyframes[-1]
+            m = self.motion.measure(reference.image, image)
+        self._previous = None
         if self.motion.is_keyframe(m):
             self._new_keyframe(frame, image, m)
             return
         if m.confidence < self.s.min_confidence:
             self.rejected += 1        # untrackable frame (black, blurred): it gets an interpolated pose
             m = None
+        elif self.s.keyframe_before_loss:
+            self._previous = (frame, image, m)
         self.frames.append(_Frame(frame.index, float(frame.timestamp), None, reference.id, m))
+
+    def _promote_previous(self) -> bool:
+        """With `keyframe_before_loss`: the previous frame, trackable from the last keyframe, becomes a
+        keyframe when this one is not. Motion that stays under the threshold per frame but outruns the flow
+        within a few frames (a camera driving forward: the flow at the image border grows fastest) would
+        otherwise never make another keyframe, every later frame being as untrackable."""
+        if self._previous is None:
+            return False
+        frame, image, m = self._previous
+        self.frames.pop()             # its non-keyframe record; _new_keyframe writes the keyframe's
+        self._new_keyframe(frame, image, m)
+        return True
 
     def _first_keyframe(self, frame, image) -> None:
         mono = self._mono(frame, image)
@@ -129,10 +149,23 @@ class Tracker:
         return np.eye(4)
 
     def _place(self, frame, m: FlowMeasurement) -> np.ndarray:
-        """A new keyframe's starting pose: motion-only refinement on its flow from the last keyframe."""
+        """A new keyframe's starting pose: motion-only refinement on its flow from the last keyframe
+        (during warm-up with `warmup_init: essential`, the two-view motion instead)."""
         ref = self.graph.keyframes[-1]
+        if not self.initialised and self.s.warmup_init == "essential":
+            two_view = two_view_motion(m.targets, m.weight, self.graph.intrinsics)
+            if two_view is not None:
+                return ref.pose @ self._scaled_step(two_view.pose, two_view.median_disparity / np.median(ref.disparity))
         placed = refine_pose(ref.pose, ref.disparity, m.targets, m.weight, self.graph.intrinsics, ref.pose)
         return placed.pose if placed.converged else ref.pose
+
+    @staticmethod
+    def _scaled_step(step: np.ndarray, length: float) -> np.ndarray:
+        """`step` (unit translation) with its translation of `length`: the step whose triangulated
+        inverse depths have the reference keyframe's median."""
+        step = step.copy()
+        step[:3, 3] *= length
+        return step
 
     def _initialise(self) -> None:
         """Warm-up: optimise every keyframe so far with keyframe 0 held, then fix the scale."""
