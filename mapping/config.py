@@ -18,7 +18,7 @@ class MapperConfig:
     sh_degree: int = 0                # 0 = view-independent colour (the CPU default)
     exposure: bool = True             # per-keyframe affine colour correction (3x3 + 3)
     iters_per_keyframe: int = 40      # Mapper.optimize() default
-    downsample: int = 1               # optimisation views at 1/downsample resolution (seeding and renders stay full)
+    downsample: int = 2               # optimisation views at 1/downsample resolution (seeding, refinement, renders: full)
     window: int = 5                   # most recent keyframes in every optimisation window
     random_older: int = 2             # plus this many random older keyframes
     final_iters: int = 200            # Mapper.finalize() default (colour refinement)

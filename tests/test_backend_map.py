@@ -18,7 +18,7 @@ from mapping.losses import psnr
 FRAMES = 120
 # A smaller mapping budget than the demo's keeps the test's runtime down; tracking and backend are as
 # configured, and the loop must still close at the revisit (asserted below).
-OVERRIDES = ["mapping.iters_per_keyframe=15", "mapping.final_iters=1", "viz.rerun=off"]
+OVERRIDES = ["mapping.iters_per_keyframe=15", "mapping.final_iters=1", "viz.rerun=off", "pipeline.mode=sequential"]
 
 
 def _turn_deg(a: np.ndarray, b: np.ndarray) -> float:

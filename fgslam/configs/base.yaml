@@ -109,7 +109,8 @@ mapping:
   sh_degree: 0         # 0..3; 0 = view-independent colour
   exposure: true       # per-keyframe affine colour correction (3x3 + 3)
   iters_per_keyframe: 40
-  downsample: 1        # optimisation steps fit the keyframes at 1/downsample resolution (seeding, renders: full)
+  downsample: 2        # optimisation steps fit the keyframes at 1/downsample resolution; seeding, the closing
+                       # refinement and renders at full (TUM frames 0-39: 2.1x faster mapping, PSNR -0.03 dB)
   window: 5            # most recent keyframes in each window ...
   random_older: 2      # ... plus this many random older ones
   final_iters: 200     # closing colour refinement over all keyframes
@@ -170,7 +171,9 @@ backend:
                          # median depth (synth --loop's final BA changes some keyframes' depth by 2.5%)
 
 pipeline:
-  mode: sequential     # sequential | async
+  mode: async          # async: mapping on its own thread while tracking goes on (the trajectory is the sequential
+                       # one; the map depends on thread timing). sequential: every run identical, and what
+                       # Session(on_backend=...) needs. TUM frames 0-39: 246 s against 391 s wall, same trajectory.
 
 viz:
   rerun: save          # off | save | spawn | connect ADDR
