@@ -1,4 +1,14 @@
-"""fgslam: RGB-only 3D Gaussian Splatting SLAM around a GTSAM factor graph."""
+"""fgslam: RGB-only 3D Gaussian Splatting SLAM around a GTSAM factor graph.
+
+OpenMP threads (torch's and numba's pools) wait passively unless the environment says otherwise: by
+default an idle pool spins, and two pools spinning on two cores starve each other's work. With the
+default spin, a rasterizer step beside a busy process took 1.99 s against 0.37 s passive on 2 cores
+(`python -m bench.omp_wait --busy`, 2026-12-17, other work running). It only takes effect when fgslam
+is imported before torch or numba.
+"""
+import os
+
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
 
 def package_version() -> str:

@@ -17,8 +17,10 @@ class MapperConfig:
     backend: str = "cpu"              # rasterizer backend: torch | cpu | gsplat
     sh_degree: int = 0                # 0 = view-independent colour (the CPU default)
     exposure: bool = True             # per-keyframe affine colour correction (3x3 + 3)
-    iters_per_keyframe: int = 40      # Mapper.optimize() default
-    downsample: int = 2               # optimisation views at 1/downsample resolution (seeding, refinement, renders: full)
+    iters_per_keyframe: int = 40      # Mapper.optimize() budget for a keyframe the map does not explain at all
+    explained_iters_fraction: float = 1.0   # its fraction for one the map explains fully (Mapper.optimize)
+    downsample: int = 2               # optimisation views at 1/downsample resolution (seeding, refinement,
+                                      # renders: full)
     window: int = 5                   # most recent keyframes in every optimisation window
     random_older: int = 2             # plus this many random older keyframes
     final_iters: int = 200            # Mapper.finalize() default (colour refinement)
@@ -73,6 +75,9 @@ class MapperConfig:
             raise ValueError(f"{origin}.backend: expected torch | cpu | gsplat, got {self.backend!r}")
         if not 0 <= self.sh_degree <= 3:
             raise ValueError(f"{origin}.sh_degree: expected 0..3, got {self.sh_degree}")
+        if not 0.0 <= self.explained_iters_fraction <= 1.0:
+            raise ValueError(f"{origin}.explained_iters_fraction: expected in [0, 1], got "
+                             f"{self.explained_iters_fraction}")
         if self.downsample < 1:
             raise ValueError(f"{origin}.downsample: expected an integer >= 1, got {self.downsample}")
         if self.init_stride < 1 or self.window < 1 or self.random_older < 0:

@@ -69,6 +69,7 @@ class Mapper:
         self.keyframes: dict[int, Keyframe] = {}
         self.scene_scale: float | None = None    # median depth of the first keyframe
         self.steps = 0                           # optimisation steps so far (opacity reset clock)
+        self.last_novelty = 1.0                  # unexplained fraction of the newest keyframe's valid pixels
         self._optimizer: MapOptimizer | None = None
         self._rng = np.random.default_rng(seed)
         self._generator = torch.Generator().manual_seed(seed)
@@ -135,8 +136,17 @@ class Mapper:
 
     # ----------------------------------------------------------------------------- optimisation
     def optimize(self, iters: int | None = None) -> float:
-        """Optimise the window (recent + random older keyframes); returns the mean loss."""
-        iters = self.config.iters_per_keyframe if iters is None else iters
+        """Optimise the window (recent + random older keyframes); returns the mean loss.
+
+        Without `iters`, the budget follows what the newest keyframe brought: `iters_per_keyframe` times
+        `explained_iters_fraction` for a view the map explained fully, the whole budget for one it did not
+        explain at all (the first keyframe), in proportion to the unexplained fraction of its valid pixels
+        in between. A keyframe that sees an already mapped part of the scene (most of a handheld video of
+        one room) then costs a few steps, one that opens a new part the full budget."""
+        if iters is None:
+            cfg = self.config
+            share = cfg.explained_iters_fraction + (1.0 - cfg.explained_iters_fraction) * self.last_novelty
+            iters = max(1, round(cfg.iters_per_keyframe * share))
         window = self._window()
         losses = []
         for view in self._schedule(window, iters):
@@ -206,6 +216,7 @@ class Mapper:
                                     cfg.init_depth_tolerance)
         else:
             mask = kf.depth > 0
+        self.last_novelty = float(mask.sum()) / max(1, int((kf.depth > 0).sum()))
         new = seed_from_depth(kf.image, kf.depth, torch.from_numpy(kf.T_wc), kf.intrinsics, mask,
                               cfg.init_stride, cfg.init_opacity, self._generator,
                               existing_means=self.model.params["means"])

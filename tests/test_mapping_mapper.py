@@ -206,3 +206,19 @@ def test_mapping_at_half_resolution_renders_the_full_view():
     mapper.optimize()
     mapper.finalize()
     assert render_psnr(mapper, pose()) > max(before + 2.0, 25.0)
+
+
+def test_a_keyframe_the_map_explains_gets_the_reduced_budget():
+    """`explained_iters_fraction`: the same view twice; the second is explained, so it gets fewer steps."""
+    mapper = Mapper(dict(FAST, backend="cpu", exposure=False, iters_per_keyframe=20, explained_iters_fraction=0.25))
+    image, depth = view(pose())
+    mapper.add_keyframe(0, image, depth, pose(), K)
+    assert mapper.last_novelty == 1.0
+    before = mapper.steps
+    mapper.optimize()
+    assert mapper.steps - before == 20
+    mapper.add_keyframe(1, image, depth, pose(), K)
+    assert mapper.last_novelty < 0.05
+    before = mapper.steps
+    mapper.optimize()
+    assert 5 <= mapper.steps - before <= 6

@@ -74,9 +74,9 @@ def dataset_from_config(cfg: dict, progress: bool = False, rectify: bool = True)
     images it was fitted to. `rectify=False`: the frames as recorded (dataset summaries, the readout's own
     calibration, methods compared on the raw video)."""
     d = cfg["data"]
-    size = d["pixels"] if d["pixels"] else d["size"]
+    size = d.get("pixels") or d["size"]   # run folders written before data.pixels existed lack both keys
     dataset = open_dataset(d["path"], kind=d["kind"], size=size, frames=d["frames"], intrinsics=d["intrinsics"],
-                           distortion=d["distortion"], depth_scale=d["depth_scale"], groundtruth=d["groundtruth"])
+                           distortion=d["distortion"], depth_scale=d["depth_scale"], groundtruth=d.get("groundtruth"))
     return rectified_dataset(dataset, cfg, progress) if rectify else dataset
 
 
