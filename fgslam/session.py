@@ -72,26 +72,39 @@ class MappingWorker:
 
     def __init__(self, fn):
         self.fn, self.jobs, self.error = fn, queue.Queue(), None
+        self.on_done = None        # called after each job (close() shows the queue draining)
+        self.busy = False
         self.thread = threading.Thread(target=self._loop, name="mapping", daemon=True)
         self.thread.start()
 
     def _loop(self) -> None:
         while (ids := self.jobs.get()) is not None:
+            self.busy = True
             if self.error is None:
                 try:
                     self.fn(ids)
                 except BaseException as exc:  # surfaced in the caller's thread
                     self.error = exc
+            self.busy = False
+            if self.on_done is not None:
+                self.on_done()
 
     def _raise(self) -> None:
         if self.error is not None:
             raise RuntimeError("the mapping thread failed") from self.error
 
+    @property
+    def pending(self) -> int:
+        """Jobs submitted and not yet finished (approximate while the thread runs)."""
+        return self.jobs.qsize() + int(self.busy)
+
     def submit(self, ids: list[int]) -> None:
         self._raise()
         self.jobs.put(ids)
 
-    def close(self) -> None:
+    def close(self, on_done=None) -> None:
+        """Wait for every submitted job; `on_done()` after each one still to finish."""
+        self.on_done = on_done
         self.jobs.put(None)
         self.thread.join()
         self._raise()
@@ -354,8 +367,8 @@ class Session:
         if self.frames_done == 0:
             raise RuntimeError("no frame was processed; nothing to write")
         if self.worker is not None:
-            with stage("mapping queue", self.progress):
-                self.worker.close()
+            with stage("mapping queue", self.progress, self.worker.pending, "job") as s:
+                self.worker.close(on_done=s.step)
         if not interrupted:
             if self.backend is not None:
                 with stage("final BA", self.progress) as s:
