@@ -16,6 +16,10 @@ from fgslam import package_version
 from fgslam.console import NORMAL, QUIET, VERBOSE, configure_console, progress_enabled
 
 
+class UsageError(ValueError):
+    """A flag or value the command cannot use (one line, exit status 2)."""
+
+
 def _verbosity_flags() -> argparse.ArgumentParser:
     """-q / -v, shared by every subcommand."""
     flags = argparse.ArgumentParser(add_help=False)
@@ -31,7 +35,8 @@ def _add_run_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--config", default=None, help="dataset config: a packaged name (tum, replica, scannet, folder, "
                    "synthetic) or a YAML path; base only if omitted")
     p.add_argument("--data", default=None, help="dataset folder (overrides data.path)")
-    p.add_argument("--out", default=None, help="run directory (default runs/<dataset>-<time>)")
+    p.add_argument("--out", default=None, help="run directory, new or empty (default runs/<dataset>-<time>)")
+    p.add_argument("--overwrite", action="store_true", help="--out may hold an earlier run: it is replaced whole")
     p.add_argument("--frames", default=None, help="frame selection A:B[:S]")
     p.add_argument("--device", choices=["cpu", "cuda"], default=None)
     p.add_argument("--tracking-only", action="store_true", help="disable mapping: trajectory and metrics only")
@@ -54,6 +59,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = add("demo", help="generate the synthetic scene and run the full pipeline on it")
     p.add_argument("--out", default=None)
+    p.add_argument("--overwrite", action="store_true", help="replace an earlier demo run in --out")
 
     p = add("synth", help="render the procedural synthetic scene (TUM layout)")
     p.add_argument("--out", required=True)
@@ -93,21 +99,25 @@ def _parse_size(text: str) -> tuple[int, int]:
     try:
         w, h = (int(v) for v in text.lower().split("x"))
     except ValueError:
-        raise SystemExit(f"fgslam synth: --size expects WxH (e.g. 320x240), got '{text}'") from None
+        raise UsageError(f"--size expects WxH (e.g. 320x240), got '{text}'") from None
+    if w <= 0 or h <= 0:
+        raise UsageError(f"--size expects a positive WxH, got '{text}'")
     return w, h
 
 
 def _cmd_synth(args) -> None:
+    from fgslam.rundir import new_folder
     from fgslam.synth import generate
     from fgslam.synth_forward import generate_forward
+    new_folder(args.out, "fgslam synth")
     if args.path == "orbit":
         if args.speed is not None:
-            raise SystemExit("fgslam synth: --speed is for --path corridor | street")
+            raise UsageError("--speed is for --path corridor | street")
         out = generate(args.out, frames=args.frames, size=_parse_size(args.size), loop=args.loop, seed=args.seed,
                        laps=args.laps, progress=_progress(args))
     else:
         if args.loop or args.laps is not None:
-            raise SystemExit("fgslam synth: --loop and --laps are for --path orbit")
+            raise UsageError("--loop and --laps are for --path orbit")
         out = generate_forward(args.out, args.path, frames=args.frames, speed=args.speed, size=_parse_size(args.size),
                                seed=args.seed, progress=_progress(args))
     print(f"synthetic scene written to {out}")
@@ -157,7 +167,7 @@ def config_from_cli(args) -> dict:
         overrides.append(f"device={args.device}")
     cfg = load_config(args.config, overrides)
     if cfg["device"] == "cuda" and not torch.cuda.is_available():
-        raise SystemExit("fgslam run: --device cuda was asked for but torch has no CUDA device")
+        raise UsageError("--device cuda was asked for but torch has no CUDA device")
     return cfg
 
 
@@ -167,7 +177,8 @@ def _progress(args) -> bool:
 
 def run_from_cli(args) -> Path:
     from fgslam.pipeline import run
-    return run(config_from_cli(args), tracking_only=args.tracking_only, progress=_progress(args))
+    return run(config_from_cli(args), tracking_only=args.tracking_only, progress=_progress(args),
+               overwrite=args.overwrite)
 
 
 def _cmd_run(args) -> None:
@@ -176,18 +187,17 @@ def _cmd_run(args) -> None:
 
 def _cmd_eval(args) -> None:
     from fgslam.console import result, run_log
-    from fgslam.evaluate import evaluate_run_dir
+    from fgslam.evaluate import check_run_dir, evaluate_run_dir
     from fgslam.report import metrics_table
     run_dir = Path(args.run_dir)
-    if not run_dir.is_dir():
-        raise FileNotFoundError(f"{run_dir}: no such run directory")
+    check_run_dir(run_dir)
     with run_log(run_dir):
         result(metrics_table(evaluate_run_dir(run_dir, progress=_progress(args))))
 
 
 def _cmd_demo(args) -> None:
     from fgslam.pipeline import demo
-    demo(args.out, progress=_progress(args))
+    demo(args.out, progress=_progress(args), overwrite=args.overwrite)
 
 
 def _cmd_export(args) -> None:
@@ -209,13 +219,14 @@ COMMANDS = {"synth": _cmd_synth, "info": _cmd_info, "ate": _cmd_ate, "run": _cmd
 def user_errors() -> tuple[type[BaseException], ...]:
     """Exceptions that mean bad input (shown as one line), not a bug (shown as a traceback)."""
     from fgslam.config import ConfigError
-    errors: list[type[BaseException]] = [ConfigError, FileNotFoundError, NotImplementedError]
-    try:
-        from fgslam.data import DatasetError
-        errors.append(DatasetError)
-    except ImportError:
-        pass
-    return tuple(errors)
+    from fgslam.data.errors import DatasetError
+    from fgslam.rundir import RunDirError
+    return ConfigError, DatasetError, RunDirError, UsageError, FileNotFoundError, NotImplementedError
+
+
+def _failure_status(exc: BaseException) -> int:
+    """2 for bad input, 1 for a crash (the failed run's traceback is in its run.log)."""
+    return 2 if isinstance(exc.__cause__, user_errors()) else 1
 
 
 def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
@@ -235,11 +246,19 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
 def main(argv: list[str] | None = None) -> int:
     args = parse_args(argv)
     configure_console(args.verbosity)
+    from fgslam.rundir import RunFailed
+    from fgslam.stop import EXIT_INTERRUPTED
     try:
         COMMANDS[args.command](args)
     except user_errors() as exc:
-        print(f"fgslam {args.command}: error: {exc}", file=sys.stderr)
+        print(f"fgslam {args.command}: error: {' '.join(str(exc).split())}", file=sys.stderr)
         return 2
+    except RunFailed as exc:
+        print(f"fgslam {args.command}: error: {exc}", file=sys.stderr)
+        return _failure_status(exc)
+    except KeyboardInterrupt as exc:       # a signal outside a run's own handling (fgslam/stop.py)
+        print(f"fgslam {args.command}: interrupted{f' ({exc})' if str(exc) else ''}", file=sys.stderr)
+        return EXIT_INTERRUPTED
     return 0
 
 

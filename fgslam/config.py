@@ -22,6 +22,35 @@ CONFIG_DIR = Path(str(files("fgslam") / "configs"))
 # locally: otherwise they may be a hub id)
 PATH_KEYS = ("out", "data.path", "tracking.trajectory_file", "mono.path")
 WEIGHT_KEYS = ("tracking.weights", "mono.weights")
+# keys with a closed set of values (base.yaml's comments say what each means), checked when a config is loaded
+# so that a typo fails before a run starts, naming the key
+CHOICES = {
+    "device": ("cpu", "cuda"),
+    "data.kind": (None, "tum", "replica", "scannet", "folder", "synthetic"),
+    "tracking.source": ("slam", "gt", "file"),
+    "tracking.flow": ("dis", "spynet", "raft"),
+    "tracking.flow_preset": ("ultrafast", "fast", "medium", "fine"),
+    "tracking.flow_model": ("small", "large"),
+    "tracking.warmup_init": ("flow", "essential"),
+    "tracking.mode": ("dba", "dspo", "joint"),
+    "tracking.nonkeyframes": ("refine", "interpolate"),
+    "mono.kind": ("none", "pydnet", "dpt", "depth_anything", "files", "simulated"),
+    "mono.output": (None, "depth", "disparity"),
+    "fusion.mode": ("confidence", "splatslam", "mv", "mono"),
+    "fusion.weights": ("linear", "calibrated", "agreement"),
+    "fusion.prior_align": ("global", "local"),
+    "mapping.backend": ("torch", "cpu", "gsplat"),
+    "pipeline.mode": ("sequential", "async"),
+    "eval.align": ("sim3", "se3", "none"),
+}
+# numeric keys with a lower bound: (bound, whether the bound itself is allowed)
+MINIMA = {
+    "data.rolling_shutter": (0.0, True), "data.depth_scale": (0.0, False), "data.pixels": (1, True),
+    "tracking.stride": (1, True), "tracking.warmup": (2, True), "tracking.window": (2, True),
+    "tracking.motion_threshold": (0.0, False), "tracking.trajectory_max_diff": (0.0, False),
+    "mapping.iters_per_keyframe": (0, True), "mapping.final_iters": (0, True), "mapping.downsample": (1, True),
+    "eval.max_diff": (0.0, False), "eval.mesh_samples": (1, True), "eval.mesh_threshold": (0.0, False),
+}
 
 
 class _Yaml12Loader(yaml.SafeLoader):
@@ -143,7 +172,24 @@ def load_config(config: str | Path | None = None, overrides: list[str] | tuple[s
     for text in overrides:
         keys, value = parse_override(text)
         cfg = merge(cfg, nested(keys, value), f"override '{text}'")
+    check_values(cfg)
     return cfg
+
+
+def check_values(cfg: dict) -> None:
+    """Raise ConfigError naming the key for a value outside its CHOICES or under its MINIMA."""
+    for dotted, allowed in CHOICES.items():
+        value = get(cfg, dotted)
+        if value not in allowed:
+            names = " | ".join("null" if a is None else str(a) for a in allowed)
+            raise ConfigError(f"{dotted}: expected one of {names}, got {value!r}")
+    for dotted, (bound, inclusive) in MINIMA.items():
+        value = get(cfg, dotted)
+        if value is not None and (value < bound or (value == bound and not inclusive)):
+            raise ConfigError(f"{dotted}: expected {'>=' if inclusive else '>'} {bound}, got {value!r}")
+    rerun = get(cfg, "viz.rerun")
+    if rerun not in ("off", "save", "spawn") and not str(rerun).startswith("connect"):
+        raise ConfigError(f"viz.rerun: expected off | save | spawn | connect ADDR, got {rerun!r}")
 
 
 def absolute_paths(cfg: dict) -> dict:

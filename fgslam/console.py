@@ -17,6 +17,8 @@ from pathlib import Path
 
 from tqdm import tqdm
 
+from fgslam.stop import STOP
+
 LOG = logging.getLogger("fgslam")
 QUIET, NORMAL, VERBOSE = -1, 0, 1
 _CONSOLE_LEVELS = {QUIET: logging.WARNING, NORMAL: logging.INFO, VERBOSE: logging.DEBUG}
@@ -93,8 +95,10 @@ class Stage:
         self.bar, self.notes = bar, []
 
     def step(self, n: int = 1) -> None:
+        """Advance the bar; between two steps is where a stop request (fgslam/stop.py) ends the stage."""
         if self.bar is not None:
             self.bar.update(n)
+        STOP.check()
 
     def note(self, text: str) -> None:
         self.notes.append(text)
@@ -109,7 +113,9 @@ class Stage:
 @contextmanager
 def stage(name: str, progress: bool, total: int | None = None, unit: str = "step"):
     """One stage after the frame loop: a progress bar when it has `total` steps and bars are on, else a
-    starting line; its time and notes are logged at the verbose level when it ends."""
+    starting line; its time and notes are logged at the verbose level when it ends. A stop request
+    that has arrived ends the run here, before the stage starts."""
+    STOP.at(name)
     bar = tqdm(total=total, desc=name, unit=unit) if total and progress else None
     if bar is None:
         LOG.info("%s ...", name)

@@ -21,13 +21,14 @@ from fgslam.eval import depth as depth_metrics
 from fgslam.eval.image import lpips_or_none, psnr, ssim
 from fgslam.eval.trajectory import align_trajectories, ate
 from fgslam.report import write_report
+from fgslam.rundir import COMPLETE, RUNNING, RunDirError, read_status
 from fgslam.runio import write_json
 
 METRIC_KEYS = ("ate_rmse_m", "ate_rmse_kf_m", "ate_static_m", "are_rmse_deg", "are_orient_rmse_deg", "psnr_kf",
                "ssim_kf", "lpips_kf", "psnr_heldout", "ssim_heldout", "lpips_heldout", "depth_l1_m", "proxy_depth_l1_m",
                "mesh_acc_m", "mesh_comp_m", "mesh_comp_ratio", "num_frames", "num_keyframes", "num_gaussians",
-               "map_size_mb", "runtime_s", "fps", "rejected_updates", "fusion_mode", "flow", "pose_source",
-               "mono_prior")
+               "map_size_mb", "runtime_s", "fps", "rejected_updates", "uninformative_frames", "fusion_mode", "flow",
+               "pose_source", "mono_prior")
 HELDOUT_EVERY = 5
 
 
@@ -65,7 +66,9 @@ class Evaluation:
         m = self.metrics
         m.update(num_frames=self.info["frames_processed"], num_keyframes=len(self.kf_frames),
                  runtime_s=self.info["runtime_s"], fps=self.info["fps"],
-                 rejected_updates=self.info["rejected_updates"], fusion_mode=self.cfg["fusion"]["mode"],
+                 rejected_updates=self.info["rejected_updates"],
+                 uninformative_frames=len(self.info.get("uninformative_frames", [])),
+                 fusion_mode=self.cfg["fusion"]["mode"],
                  flow=self.cfg["tracking"]["flow"], pose_source=self.cfg["tracking"]["source"],
                  mono_prior=self.cfg["mono"]["kind"] + (" (SIMULATED from GT depth)"
                                                          if self.info.get("mono_simulated") else ""))
@@ -82,11 +85,12 @@ class Evaluation:
         else:
             self.null(["psnr_kf", "ssim_kf", "lpips_kf", "psnr_heldout", "ssim_heldout", "lpips_heldout",
                        "depth_l1_m", "mesh_acc_m", "mesh_comp_m", "mesh_comp_ratio", "num_gaussians",
-                       "map_size_mb"], "mapping was disabled (no gaussians.ply)")
+                       "map_size_mb"], "mapping was disabled (no gaussians.ply)" if not self.cfg["mapping"]["enabled"]
+                      else "the run stopped before it had a map (no gaussians.ply)")
         m["backend"] = self.info.get("backend", {})
         m["null_reasons"] = {k: v for k, v in self.reasons.items() if m.get(k) is None}
-        if self.info.get("interrupted"):
-            m["partial"] = f"interrupted after {self.info['frames_processed']} of {self.info['frames_total']} frames"
+        if self.info.get("status", COMPLETE) != COMPLETE:
+            m["partial"] = partial_note(self.info)
         return m
 
     # ----------------------------------------------------------------------------- trajectory
@@ -213,6 +217,41 @@ def _masked_l1(est: np.ndarray, gt: np.ndarray, scale: float) -> float:
     return depth_metrics.depth_l1(np.where(mask, est, 0), np.where(mask, gt, 0), scale)
 
 
+def partial_note(info: dict) -> str:
+    """How a run that did not complete ended, for metrics.json and the report."""
+    cause = info.get("signal") or info.get("error") or "unknown cause"
+    return (f"{info['status']} during {info.get('stopped_at', 'an unknown stage')} ({cause}), "
+            f"{info.get('frames_processed', 0)} of {info.get('frames_total', '?')} frames tracked")
+
+
+def check_run_dir(run_dir: Path) -> None:
+    """Raise RunDirError (one line) unless `run_dir` is a run folder that can be evaluated: complete,
+    or stopped (interrupted, failed) after tracking at least one frame."""
+    if not run_dir.is_dir():
+        raise RunDirError(f"{run_dir}: no such run directory")
+    for name in ("config.yaml", "run_info.json"):
+        if not (run_dir / name).is_file():
+            raise RunDirError(f"{run_dir / name}: missing, not an fgslam run directory")
+    info = read_status(run_dir)
+    if not info:
+        raise RunDirError(f"{run_dir / 'run_info.json'}: not valid JSON (a damaged run directory)")
+    if info.get("status") == RUNNING:
+        raise RunDirError(f"{run_dir}: the run never finished (killed, or still running, during "
+                          f"{info.get('stage', 'start-up')}, pid {info.get('pid')}): nothing to evaluate")
+    if not (run_dir / "trajectory.txt").is_file():
+        reason = partial_note(info) if info.get("status", COMPLETE) != COMPLETE else "missing"
+        raise RunDirError(f"{run_dir / 'trajectory.txt'}: {reason}; no trajectory to evaluate")
+    try:
+        cfg = yaml.safe_load((run_dir / "config.yaml").read_text())
+    except yaml.YAMLError as exc:
+        raise RunDirError(f"{run_dir / 'config.yaml'}: not valid YAML ({' '.join(str(exc).split())})") from None
+    if not isinstance(cfg, dict) or not isinstance(cfg.get("data"), dict):
+        raise RunDirError(f"{run_dir / 'config.yaml'}: not the config of an fgslam run (no data section)")
+    missing = [key for key in ("keyframe_frames", "frames_processed", "runtime_s") if key not in info]
+    if missing:
+        raise RunDirError(f"{run_dir / 'run_info.json'}: lacks {', '.join(missing)} (a damaged run directory)")
+
+
 def evaluate_run_dir(run_dir: Path, progress: bool = True, dataset=None) -> dict:
     """Recompute and write `metrics.json` and `report.md` of `run_dir`; returns the metrics.
 
@@ -220,9 +259,7 @@ def evaluate_run_dir(run_dir: Path, progress: bool = True, dataset=None) -> dict
     it (the run itself: re-opening would redo the rolling-shutter rate pass); else it is opened from
     the run's config.yaml."""
     run_dir = Path(run_dir)
-    for name in ("config.yaml", "run_info.json", "trajectory.txt"):
-        if not (run_dir / name).exists():
-            raise FileNotFoundError(f"{run_dir / name}: missing, not a complete fgslam run directory")
+    check_run_dir(run_dir)
     evaluation = Evaluation(run_dir, progress_enabled(progress), dataset)
     metrics = evaluation.run()
     write_json(run_dir / "metrics.json", metrics)

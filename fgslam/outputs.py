@@ -13,7 +13,7 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from fgslam.console import stage
+from fgslam.console import LOG, stage
 from fgslam.data.trajectory import write_tum_trajectory
 from fgslam.profiling import peak_rss_mb
 from fgslam.runio import atomic_path, save_npy, write_json
@@ -21,36 +21,81 @@ from fgslam.runio import atomic_path, save_npy, write_json
 SAMPLE_RENDERS = 6
 
 
-def write_outputs(session, result, interrupted: bool) -> None:
+def write_outputs(session, result, status: dict) -> dict:
+    """The whole run directory of a run that has completed; returns its `run_info.json`."""
     run_dir, progress = session.run_dir, session.progress
     with stage("writing the trajectory and proxy depths", progress):
-        write_tum_trajectory(run_dir / "trajectory.txt", result.timestamps, result.poses)
-        write_tum_trajectory(run_dir / "keyframes.txt", session.dataset.timestamps[result.keyframe_indices],
-                             result.keyframe_poses)
-        for k, fused in session.fused.items():
-            save_npy(run_dir / "proxy_depth" / f"{k:05d}.npy", fused.depth.astype(np.float16))
+        write_trajectory(session, result)
+        write_proxy_depths(session)
     if session.mapper is not None and session.mapper.num_gaussians:
         write_map(session, run_dir)
+        write_mesh(session, run_dir)
         with stage("renders", progress):
             write_renders(session, run_dir)
-    write_json(run_dir / "run_info.json", run_info(session, result, interrupted))
+    return write_run_info(session, status)
+
+
+def write_partial(session, result, status: dict, outputs: bool = True) -> dict:
+    """What a run that stopped early has finished: the trajectory of the frames tracked (when `result`
+    exists), the proxy depths and map so far, the recording, then `run_info.json` with `status`. Each
+    part on its own, so one that fails (the state that failed may be broken) does not take the others;
+    no mesh or renders, which would cost the time the user wanted back. `outputs=False`: run_info only."""
+    parts = []
+    if outputs:
+        if result is not None:
+            parts.append(("trajectory", write_trajectory, session, result))
+        parts.append(("proxy depths", write_proxy_depths, session))
+        if session.mapper is not None and session.mapper.num_gaussians:
+            parts.append(("map", write_map, session, session.run_dir))
+        if session.viz is not None:
+            parts.append(("recording", session.viz.close))
+    failed = []
+    for what, fn, *args in parts:
+        try:
+            fn(*args)
+        except Exception:
+            LOG.error("could not write the %s of the partial run", what, exc_info=True)
+            failed.append(what)
+    return write_run_info(session, {**status, "not_written": failed} if failed else status)
+
+
+def write_trajectory(session, result) -> None:
+    run_dir = session.run_dir
+    write_tum_trajectory(run_dir / "trajectory.txt", result.timestamps, result.poses)
+    write_tum_trajectory(run_dir / "keyframes.txt", session.dataset.timestamps[result.keyframe_indices],
+                         result.keyframe_poses)
+
+
+def write_proxy_depths(session) -> None:
+    for k, fused in list(session.fused.items()):
+        save_npy(session.run_dir / "proxy_depth" / f"{k:05d}.npy", fused.depth.astype(np.float16))
+
+
+def write_run_info(session, status: dict) -> dict:
+    info = {**run_info(session), **status}
+    write_json(session.run_dir / "run_info.json", info)
+    return info
 
 
 def write_map(session, run_dir: Path) -> None:
     from mapping.ply import save_ply
-    from mapping.tsdf import mapper_mesh, save_mesh
 
     mapper = session.mapper
     with stage("writing the map", session.progress) as s:
-        save_ply(run_dir / "gaussians.ply", mapper.model)
         ids = sorted(mapper.exposures.params)
         exposures = (np.stack([mapper.exposures.params[k].detach().numpy() for k in ids]) if ids
                      else np.zeros((0, 3, 4)))
-        with atomic_path(run_dir / "map_state.npz") as tmp:
+        with atomic_path(run_dir / "map_state.npz") as tmp:    # first: gaussians.ply is what says a map exists
             with open(tmp, "wb") as fh:
                 np.savez(fh, scene_scale=mapper.scene_scale, exposure_ids=np.array(ids), exposures=exposures)
+        save_ply(run_dir / "gaussians.ply", mapper.model)
         s.note(f"{mapper.num_gaussians} Gaussians")
-    c = session.camera
+
+
+def write_mesh(session, run_dir: Path) -> None:
+    from mapping.tsdf import mapper_mesh, save_mesh
+
+    mapper, c = session.mapper, session.camera
     poses = [kf.T_wc for kf in mapper.keyframes.values()]
     with stage("mesh", session.progress, len(poses), "view") as s:
         mesh = mapper_mesh(mapper, s.each(poses), session.intrinsics, c.width, c.height)
@@ -96,18 +141,20 @@ def write_renders(session, run_dir: Path) -> None:
             write_image(run_dir / "renders" / f"kf_{k:05d}_proxy_wmv.png", np.hstack([depth_img, weight_img]))
 
 
-def run_info(session, result, interrupted: bool) -> dict:
+def run_info(session) -> dict:
+    """Timings and counters that `fgslam eval` cannot recompute (the status keys come from the caller)."""
     runtime = time.perf_counter() - session.start
     backend = session.backend.metrics() if session.backend is not None else {}
     return {
-        "interrupted": interrupted,
+        "interrupted": False,
         "frames_processed": session.frames_done,
         "frames_total": len(session.dataset),
-        "keyframe_frames": result.keyframe_indices.tolist(),
+        "keyframe_frames": [kf.frame for kf in session.tracker.graph.keyframes],
         "runtime_s": runtime,
         "fps": session.frames_done / runtime if runtime > 0 else None,
         "timings_s": dict(session.timings),
-        "rejected_updates": int(result.rejected) + int(backend.get("rejected_updates", 0)),
+        "rejected_updates": int(session.tracker.rejected) + int(backend.get("rejected_updates", 0)),
+        "uninformative_frames": list(session.uninformative),
         "backend": backend,
         "mono_simulated": bool(getattr(session.prior, "simulated", False)),
         "fused_keyframes": sorted(session.fused),

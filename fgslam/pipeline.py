@@ -10,8 +10,6 @@ from __future__ import annotations
 
 import json
 import random
-import signal
-import threading
 import time
 from pathlib import Path
 
@@ -24,7 +22,9 @@ from fgslam.console import LOG, progress_enabled, result, run_log
 from fgslam.data import dataset_from_config
 from fgslam.evaluate import evaluate_run_dir
 from fgslam.report import metrics_table, summary_line
-from fgslam.runio import write_text
+from fgslam.rundir import FAILED, INTERRUPTED, RunFailed, claim_run_dir, one_line, unique_dir
+from fgslam.runio import write_json, write_text
+from fgslam.stop import EXIT_INTERRUPTED, STOP, Interrupted
 
 
 def seed_everything(seed: int) -> None:
@@ -34,56 +34,73 @@ def seed_everything(seed: int) -> None:
 
 
 def default_run_dir(dataset_name: str) -> Path:
-    return Path("runs") / f"{dataset_name}-{time.strftime('%Y%m%d-%H%M%S')}"
+    return unique_dir(Path("runs") / f"{dataset_name}-{time.strftime('%Y%m%d-%H%M%S')}")
 
 
-def run(cfg: dict, tracking_only: bool = False, progress: bool = True) -> Path:
-    """Run the configured pipeline; returns the run directory (see DESIGN "CLI and outputs")."""
+def run(cfg: dict, tracking_only: bool = False, progress: bool = True, overwrite: bool = False) -> Path:
+    """Run the configured pipeline; returns the run directory (see DESIGN "CLI and outputs").
+
+    `cfg["out"]` must be new or empty, or hold an earlier run that `overwrite` replaces (fgslam/rundir.py).
+    SIGINT or SIGTERM (fgslam/stop.py) stops the run between two steps; what is finished is written, marked
+    interrupted in run_info.json, and SystemExit(130) is raised. An exception in any stage writes what is
+    finished too, with the error, and raises `RunFailed` from it."""
     from fgslam.session import Session  # here, not above: `seed_everything` alone need not load the session
 
     progress = progress_enabled(progress)
     seed_everything(cfg["seed"])
     absolute_paths(cfg)
-    dataset = dataset_from_config(cfg, progress)
-    if tracking_only:
-        cfg["mapping"]["enabled"] = False
-    if not cfg["out"]:
-        cfg["out"] = str(default_run_dir(dataset.name).resolve())
-    run_dir = Path(cfg["out"])
-    run_dir.mkdir(parents=True, exist_ok=True)
-    write_text(run_dir / "config.yaml", dump(cfg))
-    with run_log(run_dir):
-        LOG.info("fgslam %s: %s, %d frames -> %s", package_version(), dataset.name, len(dataset), run_dir,
-                 extra={"console": False})
-        session = Session(cfg, dataset, run_dir, progress=progress)
-        interrupted = False
-        if threading.current_thread() is threading.main_thread():
-            signal.signal(signal.SIGTERM, _interrupt)
-        try:
-            session.process_frames()
-        except KeyboardInterrupt:
-            interrupted = True
-            LOG.warning("interrupted: writing the partial run (frames so far) to %s", run_dir)
-        LOG.info("frame loop: %d frames, %d keyframes, %d Gaussians, %.1f s", session.frames_done,
-                 len(session.tracker.graph.keyframes), session._num_gaussians(), time.perf_counter() - session.start)
-        LOG.debug("frame loop stage seconds: %s", ", ".join(f"{k} {v:.1f}" for k, v in session.timings.items()))
-        session.finish(interrupted=interrupted)
-        metrics = evaluate_run_dir(run_dir, progress=progress, dataset=dataset)
-        result(summary_line(run_dir, metrics, interrupted))
-    if interrupted:
-        raise SystemExit(130)
+    with STOP.catching():
+        STOP.at("opening the dataset")
+        dataset = dataset_from_config(cfg, progress)
+        STOP.check()
+        if tracking_only:
+            cfg["mapping"]["enabled"] = False
+        run_dir = claim_run_dir(cfg["out"] or default_run_dir(dataset.name), cfg["data"]["path"], overwrite)
+        cfg["out"] = str(run_dir)
+        write_text(run_dir / "config.yaml", dump(cfg))
+        with run_log(run_dir):
+            LOG.info("fgslam %s: %s, %d frames -> %s", package_version(), dataset.name, len(dataset), run_dir,
+                     extra={"console": False})
+            session = None
+            try:
+                session = Session(cfg, dataset, run_dir, progress=progress)
+                session.process_frames()
+                LOG.info("frame loop: %d frames, %d keyframes, %d Gaussians, %.1f s", session.frames_done,
+                         len(session.tracker.graph.keyframes), session._num_gaussians(),
+                         time.perf_counter() - session.start)
+                LOG.debug("frame loop stage seconds: %s", ", ".join(f"{k} {v:.1f}" for k, v in session.timings.items()))
+                session.finish()
+                STOP.at("evaluation")
+                metrics = evaluate_run_dir(run_dir, progress=progress, dataset=dataset)
+            except Interrupted as stop:
+                LOG.warning("interrupted (%s) during %s: writing what is finished to %s", stop.signame, stop.where,
+                            run_dir)
+                _write_partial(session, run_dir, {"status": INTERRUPTED, "interrupted": True, "signal": stop.signame,
+                                                  "stopped_at": stop.where})
+                result(f"PARTIAL run: {stop}; what was finished is in {run_dir} (`fgslam eval {run_dir}` scores it)")
+                raise SystemExit(EXIT_INTERRUPTED) from None
+            except Exception as error:
+                where = STOP.where
+                LOG.error("failed during %s: %s; writing what is finished to %s", where, one_line(error), run_dir)
+                _write_partial(session, run_dir, {"status": FAILED, "stopped_at": where, "error": one_line(error)})
+                raise RunFailed(run_dir, where, error) from error
+            result(summary_line(run_dir, metrics))
     return run_dir
 
 
-def _interrupt(signum, frame):
-    """SIGTERM (a job scheduler's stop) ends a run like Ctrl-C: with a valid partial run directory."""
-    raise KeyboardInterrupt
+def _write_partial(session, run_dir: Path, status: dict) -> None:
+    """The session's finished work (or, without one, the status alone), whatever signals come meanwhile."""
+    with STOP.holding():
+        if session is not None:
+            session.write_partial(status)
+        else:
+            write_json(run_dir / "run_info.json", {**status, "frames_processed": 0})
 
 
 DEMO_FRAMES = 100
 
 
-def demo(out: str | None = None, progress: bool = True) -> Path:
+def demo(out: str | None = None, progress: bool = True, overwrite: bool = False) -> Path:
     """Generate the synthetic scene and run the full CPU pipeline on it; print the metrics."""
     from fgslam.synth import generate  # open3d: only the demo renders a scene
 
@@ -93,7 +110,7 @@ def demo(out: str | None = None, progress: bool = True) -> Path:
         LOG.info("generating the synthetic scene in %s ...", scene)
         generate(scene, frames=DEMO_FRAMES, size=(320, 240), loop=False, seed=0, progress=progress)
     cfg = load_config(CONFIG_DIR / "synthetic.yaml", [f"data.path={scene}", f"out={out_dir / 'run'}"])
-    run_dir = run(cfg, progress=progress)
+    run_dir = run(cfg, progress=progress, overwrite=overwrite)
     metrics = json.loads((run_dir / "metrics.json").read_text())
     result(metrics_table(metrics))
     result(f"outputs: {run_dir}  (report: {run_dir / 'report.md'})")

@@ -72,12 +72,11 @@ def write_report(run_dir: Path, metrics: dict, evaluation) -> Path:
 
 
 
-def summary_line(run_dir: Path, metrics: dict, interrupted: bool = False) -> str:
+def summary_line(run_dir: Path, metrics: dict) -> str:
     def fmt(key, scale=1.0, unit="", digits=2):
         value = metrics.get(key)
         return "n/a" if value is None else f"{value * scale:.{digits}f}{unit}"
-    state = "PARTIAL run (interrupted)" if interrupted else "done"
-    return (f"{state}: {metrics.get('num_frames')} frames, {metrics.get('num_keyframes')} keyframes, "
+    return (f"done: {metrics.get('num_frames')} frames, {metrics.get('num_keyframes')} keyframes, "
             f"ATE {fmt('ate_rmse_m', 100, ' cm')}, PSNR(kf) {fmt('psnr_kf', unit=' dB')}, "
             f"{metrics.get('num_gaussians') or 0} Gaussians, {fmt('runtime_s', unit=' s', digits=0)} -> {run_dir}")
 

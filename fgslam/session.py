@@ -27,11 +27,13 @@ import torch
 from threadpoolctl import threadpool_limits
 from tqdm import tqdm
 
-from fgslam.console import stage
+from fgslam.console import LOG, stage
 from fgslam.data.pose_source import given_poses
 from fgslam.fusion import FusedDepth, proxy_depths
 from fgslam.geometry import rotation_angle_deg
 from fgslam.profiling import FrameLog
+from fgslam.rundir import COMPLETE, one_line
+from fgslam.stop import STOP, Interrupted
 from fgslam.tracking.posed import PosedTracker
 from fgslam.tracking.settings import TrackerSettings
 from fgslam.tracking.tracker import Tracker
@@ -67,34 +69,43 @@ class MappingWorker:
     """Runs `fn(kf_ids)` on one background thread, in submission order (`pipeline.mode: async`).
 
     Tracking goes on while the map is optimised, as in the paper's two threads; an exception in
-    the worker is re-raised in the caller at the next `submit` or at `close`.
+    the worker is re-raised in the caller at the next `submit` or at `close`. After a stop request
+    (`fgslam.stop`) the job in progress ends at its next step and the queued ones are dropped: the
+    caller's thread stops at its own next check.
     """
 
     def __init__(self, fn):
-        self.fn, self.jobs, self.error = fn, queue.Queue(), None
+        self.fn, self.jobs, self.error, self.cancelled = fn, queue.Queue(), None, False
         self.thread = threading.Thread(target=self._loop, name="mapping", daemon=True)
         self.thread.start()
 
     def _loop(self) -> None:
         while (ids := self.jobs.get()) is not None:
-            if self.error is None:
+            if self.error is None and not (self.cancelled or STOP.requested):
                 try:
                     self.fn(ids)
+                except Interrupted:
+                    pass
                 except BaseException as exc:  # surfaced in the caller's thread
                     self.error = exc
 
     def _raise(self) -> None:
         if self.error is not None:
-            raise RuntimeError("the mapping thread failed") from self.error
+            raise RuntimeError(f"the mapping thread failed: {one_line(self.error)}") from self.error
 
     def submit(self, ids: list[int]) -> None:
         self._raise()
         self.jobs.put(ids)
 
-    def close(self) -> None:
-        self.jobs.put(None)
-        self.thread.join()
-        self._raise()
+    def close(self, cancel: bool = False) -> None:
+        """Wait for the queued jobs (`cancel`: only the one in progress) and re-raise a worker error
+        (`cancel`: keep it, the caller is already handling a failure)."""
+        self.cancelled = self.cancelled or cancel
+        if self.thread.is_alive():
+            self.jobs.put(None)
+            self.thread.join()
+        if not cancel:
+            self._raise()
 
 
 def frontend_only(cfg: dict) -> dict:
@@ -151,7 +162,9 @@ class Session:
         self.viz = make_logger(cfg, self.run_dir, self.camera) if self.run_dir is not None else None
         self.last_update: BackendUpdate | None = None      # the newest backend update
         self.result = None                                 # TrackingResult, once complete() has run
+        self.info: dict | None = None                      # run_info.json, once finish() has written it
         self.frames_done = 0
+        self.uninformative: list[int] = []                 # frames whose image is a single value
         self.frame_log = FrameLog()
         self.start = time.perf_counter()
         self.lock = threading.RLock()   # the tracker's geometry, shared with the mapping thread
@@ -191,8 +204,10 @@ class Session:
 
     # -------------------------------------------------------------------------------- streaming
     def process_frames(self) -> None:
-        bar = tqdm(range(len(self.dataset)), unit="frame", desc="slam", disable=not self.progress)
+        total = len(self.dataset)
+        bar = tqdm(range(total), unit="frame", desc="slam", disable=not self.progress)
         for index in bar:
+            STOP.at(f"{'frame loop' if self.tracker.initialised else 'warm-up'}, frame {index + 1} of {total}")
             since, stages = time.perf_counter(), dict(self.timings)
             self._process_frame(index)
             self.frame_log.record(time.perf_counter() - since, stages, self.timings,
@@ -202,12 +217,17 @@ class Session:
     def _process_frame(self, index: int) -> None:
         """Track frame `index`; a new keyframe runs the backend and the mapping it makes due."""
         frame = self._timed("loading", self.dataset.__getitem__, index)
+        if not np.ptp(frame.image):
+            self.uninformative.append(index)
+            LOG.warning("frame %d (timestamp %.6f) is one value everywhere (a black or dropped frame): it carries no "
+                        "information, and it is counted in metrics.json (uninformative_frames)", index, frame.timestamp)
         before = len(self.tracker.graph.keyframes)
         # Tracking's linear algebra is many tiny problems: one BLAS thread is faster (run.py).
         with self.lock, threadpool_limits(limits=1, user_api="blas"):
             self._timed("tracking", self.tracker.track, frame)
         self.frames_done = index + 1
         if len(self.tracker.graph.keyframes) > before:
+            LOG.debug("keyframe %d: frame %d", before, index, extra={"console": False})
             self._on_new_keyframe()
             if self.viz is not None:
                 self._timed("viz", self._log_keyframe_state, index, frame)
@@ -232,6 +252,7 @@ class Session:
             update = self._timed("backend", call, *args)
         if update is not None:
             self.last_update = update
+            LOG.debug("backend update: %d keyframes moved", len(update.poses), extra={"console": False})
         if observe and update is not None and any(k in self.mapped for k in update.poses):
             since = time.perf_counter()
             refitted = self._timed("deformation", self._follow_geometry)
@@ -257,7 +278,7 @@ class Session:
             self._timed("mapping", self.mapper.add_keyframe, k, image, torch.from_numpy(fused.depth),
                         pose, self.intrinsics)
             self.mapped[k] = MappedKeyframe(pose, median)
-            self._timed("mapping", self.mapper.optimize)
+            self._timed("mapping", self.mapper.optimize, None, STOP.check)
             if self.viz is not None:
                 self._timed("viz", self.viz.keyframe, kf.frame, kf.image, fused, fused.mono_depth)
                 self._timed("viz", self._log_map, kf.frame, pose)
@@ -274,7 +295,7 @@ class Session:
         steps = self.cfg["backend"]["refit_steps"]
         if not (bent and steps):
             return []
-        self._timed("refit", self.mapper.refit, bent, steps)
+        self._timed("refit", self.mapper.refit, bent, steps, STOP.check)
         return bent
 
     def _collect_changes(self, poses: dict, ratios: dict) -> list[int]:
@@ -336,47 +357,65 @@ class Session:
         return 0 if self.mapper is None else self.mapper.num_gaussians
 
     # ----------------------------------------------------------------------------------- ending
-    def finish(self, interrupted: bool = False) -> None:
-        """`complete`, then write the run directory."""
+    def finish(self) -> None:
+        """`complete`, then write the run directory (`run_info.json` status complete)."""
         from fgslam.outputs import write_outputs
 
         if self.run_dir is None:
             raise RuntimeError("Session.finish: no run directory to write (Session(run_dir=None)); use complete()")
-        result = self.complete(interrupted)
+        result = self.complete()
         if self.viz is not None:
             with stage("recording", self.progress):
                 self._timed("viz", self._log_final, result)
-        self._timed("exports", write_outputs, self, result, interrupted)
+        self.info = self._timed("exports", write_outputs, self, result, {"status": COMPLETE})
 
-    def complete(self, interrupted: bool = False):
-        """Final global BA, remaining keyframes, refinement (all skipped when interrupted); returns the
-        `TrackingResult` (also `self.result`)."""
+    def write_partial(self, status: dict) -> None:
+        """After an interrupt or a failure: what is finished so far (trajectory of the frames tracked, map,
+        proxy depths, recording) and `run_info.json` with `status`. Never raises: a part that cannot be
+        written is logged and the others are still written."""
+        from fgslam.outputs import write_partial
+
+        if self.worker is not None:
+            self.worker.close(cancel=True)
+        if self.info is not None:       # everything was written: only the evaluation did not end
+            self.info = write_partial(self, None, status, outputs=False)
+            return
+        result = self.result
+        if result is None and self.frames_done:
+            try:
+                result = self.tracker.result()
+            except Exception:
+                LOG.error("the trajectory so far could not be computed", exc_info=True)
+        self.info = write_partial(self, result, status)
+
+    def complete(self):
+        """Final global BA, remaining keyframes, refinement; returns the `TrackingResult` (also
+        `self.result`)."""
         if self.frames_done == 0:
             raise RuntimeError("no frame was processed; nothing to write")
         if self.worker is not None:
             with stage("mapping queue", self.progress):
                 self.worker.close()
-        if not interrupted:
-            if self.backend is not None:
-                with stage("final BA", self.progress) as s:
-                    update = self._run_backend(self.backend.finish)
-                    s.note(f"{len(update.poses) if update is not None else 0} keyframes moved")
-            if self.mapper is not None:
-                remaining = [k for k in range(len(self.tracker.graph.keyframes)) if k not in self.submitted]
-                if remaining:
-                    self.submitted.update(remaining)
-                    with stage("mapping the last keyframes", self.progress, len(remaining), "kf") as s:
-                        for k in s.each(remaining):
-                            self._map([k])
-                with stage("deformation", self.progress) as s:
-                    refitted = self._timed("deformation", self._follow_geometry)
-                    s.note(f"{len(refitted)} keyframes re-fitted")
-                with stage("fusion", self.progress, len(self.mapped), "kf") as s:
-                    for k in s.each(list(self.mapped)):
-                        self._timed("fusion", self._fuse, k)
-                with stage("refinement", self.progress, self.mapper.config.final_iters) as s:
-                    loss = self._timed("refinement", self.mapper.finalize, None, s.step)
-                    s.note(f"loss {loss:.4f}, {self.mapper.num_gaussians} Gaussians")
+        if self.backend is not None:
+            with stage("final BA", self.progress) as s:
+                update = self._run_backend(self.backend.finish)
+                s.note(f"{len(update.poses) if update is not None else 0} keyframes moved")
+        if self.mapper is not None:
+            remaining = [k for k in range(len(self.tracker.graph.keyframes)) if k not in self.submitted]
+            if remaining:
+                self.submitted.update(remaining)
+                with stage("mapping the last keyframes", self.progress, len(remaining), "kf") as s:
+                    for k in s.each(remaining):
+                        self._map([k])
+            with stage("deformation", self.progress) as s:
+                refitted = self._timed("deformation", self._follow_geometry)
+                s.note(f"{len(refitted)} keyframes re-fitted")
+            with stage("fusion", self.progress, len(self.mapped), "kf") as s:
+                for k in s.each(list(self.mapped)):
+                    self._timed("fusion", self._fuse, k)
+            with stage("refinement", self.progress, self.mapper.config.final_iters) as s:
+                loss = self._timed("refinement", self.mapper.finalize, None, s.step)
+                s.note(f"loss {loss:.4f}, {self.mapper.num_gaussians} Gaussians")
         with stage("non-keyframe poses", self.progress):
             self.result = self._timed("tracking", self.tracker.result)
         return self.result

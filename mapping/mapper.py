@@ -116,7 +116,7 @@ class Mapper:
             kf.view.depth = kf.depth if self.config.downsample == 1 else kf.view.depth * ratio
         return moved
 
-    def refit(self, kf_ids, steps_per_keyframe: int) -> float:
+    def refit(self, kf_ids, steps_per_keyframe: int, on_step=None) -> float:
         """Short re-fit after a large update: `steps_per_keyframe` optimisation steps (colour + depth,
         no densification) per keyframe of `kf_ids`, in random order; returns the mean loss.
 
@@ -124,18 +124,23 @@ class Mapper:
         from many keyframes (the first keyframe's Gaussians cover most views of a small scene). When an
         update changes the relative geometry of keyframes that see the same Gaussians (a loop closure
         bends the trajectory), no per-anchor motion keeps every view aligned; the views that moved are
-        re-fitted instead."""
+        re-fitted instead. `on_step` as in `optimize`."""
         ids = sorted(set(int(k) for k in kf_ids))
         unknown = [k for k in ids if k not in self.keyframes]
         if unknown:
             raise KeyError(f"Mapper.refit: unknown keyframe ids {unknown}")
-        losses = [self._step(view, use_depth=True, track_gradients=False)
-                  for view in self._schedule(ids, steps_per_keyframe * len(ids))] if ids else []
+        losses = []
+        for view in self._schedule(ids, steps_per_keyframe * len(ids)) if ids else []:
+            losses.append(self._step(view, use_depth=True, track_gradients=False))
+            if on_step is not None:
+                on_step()
         return float(np.mean(losses)) if losses else float("nan")
 
     # ----------------------------------------------------------------------------- optimisation
-    def optimize(self, iters: int | None = None) -> float:
-        """Optimise the window (recent + random older keyframes); returns the mean loss."""
+    def optimize(self, iters: int | None = None, on_step=None) -> float:
+        """Optimise the window (recent + random older keyframes); returns the mean loss. `on_step()`, if
+        given, is called after every whole step: an exception it raises (a stop request) ends the
+        optimisation there, with the map consistent."""
         iters = self.config.iters_per_keyframe if iters is None else iters
         window = self._window()
         losses = []
@@ -147,6 +152,8 @@ class Mapper:
             if cfg.opacity_reset_every and self.steps % cfg.opacity_reset_every == 0:
                 reset_opacity(self.model, cfg.opacity_reset_value)
                 self._optimizer.reset_state("opacity_logits")
+            if on_step is not None:
+                on_step()
         return float(np.mean(losses)) if losses else float("nan")
 
     def finalize(self, iters: int | None = None, on_step=None) -> float:

@@ -29,6 +29,7 @@ tracking:
   flow_preset: medium  # dis: ultrafast | fast | medium | fine (medium, patches at full resolution: ~3x slower)
   flow_levels: null    # spynet: pyramid levels to run, coarsest first (1-6); null: all the image supports
   flow_model: small    # raft: small | large
+  allow_download: false  # raft: let torchvision fetch its default weights into the torch hub cache (else cache only)
   flow_iters: 12       # raft: recurrent update iterations
   flow_fb_check: true  # confidence from forward-backward consistency too (a second flow pass)
   stride: 8            # grid stride of the tracker's inverse depths

@@ -10,6 +10,7 @@ import numpy as np
 
 from fgslam.data.base import Camera, FileDataset, read_camera_yaml, read_rgb, resolve_camera
 from fgslam.data.errors import DatasetError
+from fgslam.data.trajectory import check_increasing, read_lines
 from fgslam.geometry import interpolate_pose, tum_to_matrix
 
 MAX_TIME_DIFF = 0.02
@@ -26,19 +27,27 @@ TUM_CAMERAS = {
 }
 
 
-def read_list(path: Path, columns: int) -> tuple[np.ndarray, list[list[str]]]:
-    """Timestamps and the remaining ``columns - 1`` fields of a TUM list file (``#`` lines skipped)."""
-    timestamps, fields = [], []
-    for number, line in enumerate(path.read_text().splitlines(), start=1):
+def read_list(path: Path, columns: int, numeric: bool = False) -> tuple[np.ndarray, list[list[str]]]:
+    """Timestamps and the remaining ``columns - 1`` fields of a TUM list file (``#`` lines skipped). Timestamps
+    must be finite and increase strictly; with `numeric` every field must be a finite number (DatasetError
+    naming the line otherwise)."""
+    timestamps, fields, previous = [], [], None
+    for number, line in enumerate(read_lines(path), start=1):
         parts = line.split("#", 1)[0].replace(",", " ").split()
         if not parts:
             continue
+        what = f"{columns} numbers" if numeric else f"{columns} columns starting with a timestamp"
         try:
             if len(parts) != columns:
                 raise ValueError
-            timestamps.append(float(parts[0]))
+            values = [float(v) for v in (parts if numeric else parts[:1])]
+            if not np.all(np.isfinite(values)):
+                raise ValueError
         except ValueError:
-            raise DatasetError(f"{path}:{number}: expected {columns} columns starting with a timestamp") from None
+            raise DatasetError(f"{path}:{number}: expected {what}, got '{line.strip()}'") from None
+        check_increasing(path, number, previous, values[0])
+        previous = (number, values[0])
+        timestamps.append(values[0])
         fields.append(parts[1:])
     return np.asarray(timestamps, dtype=np.float64), fields
 
@@ -123,7 +132,7 @@ class TumDataset(FileDataset):
 
         poses = [None] * len(times)
         if (path / "groundtruth.txt").is_file():
-            gt_times, gt_fields = read_list(path / "groundtruth.txt", 8)
+            gt_times, gt_fields = read_list(path / "groundtruth.txt", 8, numeric=True)
             if len(gt_times):
                 poses = lookup_poses(times, gt_times, tum_to_matrix(np.asarray(gt_fields, dtype=np.float64)))
 

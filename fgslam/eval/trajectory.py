@@ -19,6 +19,7 @@ from evo.core.geometry import GeometryException
 from evo.core.trajectory import PoseTrajectory3D
 from evo.tools import file_interface
 
+from fgslam.data.trajectory import read_tum_trajectory
 from fgslam.geometry import Sim3, nearest_rotation
 
 ALIGN_MODES = ("sim3", "se3", "none")
@@ -48,6 +49,7 @@ def load_trajectory(traj: TrajectoryInput, what: str = "trajectory") -> PoseTraj
         path = Path(traj)
         if not path.is_file():
             raise FileNotFoundError(f"{what} file not found: {path}")
+        read_tum_trajectory(path)     # one-line errors naming the line: bad tokens, non-finite values, order
         try:
             return file_interface.read_tum_trajectory_file(str(path))
         except file_interface.FileInterfaceException as e:

@@ -25,7 +25,8 @@ weights, ``tracking.flow_*`` the options; ``make_flow_from_config`` maps them):
   folder (default: fgslam/weights.py finds it). ``levels`` 1..6 stops the pyramid early for speed
   (default None: every level the image size supports).
 - ``raft``: torchvision's RAFT. ``model`` small | large, ``iters`` recurrent updates (default 12);
-  ``weights`` a ``.pth`` state dict, default torchvision's weights from the torch hub cache.
+  ``weights`` a ``.pth`` state dict, default torchvision's weights from the torch hub cache (fetched
+  only with ``allow_download``).
 
 All backends take ``fb_check`` (default True). The networks run on ``device``; DIS always on CPU.
 """
@@ -45,7 +46,7 @@ BACKENDS: dict[str, type[FlowEstimator]] = {"dis": DISFlow, "spynet": SpyNetFlow
 CONFIG_OPTIONS = {
     "dis": {"flow_preset": "preset"},
     "spynet": {"flow_levels": "levels"},
-    "raft": {"flow_model": "model", "flow_iters": "iters"},
+    "raft": {"flow_model": "model", "flow_iters": "iters", "allow_download": "allow_download"},
 }
 """``tracking.flow_*`` config keys -> backend options (``flow_fb_check`` applies to all)."""
 

@@ -1,9 +1,10 @@
 """torchvision's RAFT (Teed & Deng, ECCV 2020), small or large.
 
 Weights: a ``.pth`` state dict given as ``weights``, else torchvision's default weights for the
-model through its own loader (the torch hub cache, ``$TORCH_HOME/hub/checkpoints``, downloading
-when absent and the network allows). Preprocessing is torchvision's ``OpticalFlow`` preset: RGB
-scaled to [-1, 1]; images are padded (edge replicate) to multiples of 8, RAFT's feature stride.
+model through its own loader from the torch hub cache (``$TORCH_HOME/hub/checkpoints``), downloaded
+there only with ``allow_download`` (config ``tracking.allow_download``). Preprocessing is torchvision's
+``OpticalFlow`` preset: RGB scaled to [-1, 1]; images are padded (edge replicate) to multiples of 8,
+RAFT's feature stride.
 """
 
 from __future__ import annotations
@@ -21,7 +22,7 @@ MODELS = ("small", "large")
 MIN_SIZE = 128
 
 
-def build_raft(model: str, weights: str | Path | None) -> torch.nn.Module:
+def build_raft(model: str, weights: str | Path | None, allow_download: bool = False) -> torch.nn.Module:
     """RAFT ``model`` with weights from the given ``.pth`` or from torchvision's default weights."""
     if model not in MODELS:
         raise ValueError(f"raft flow: unknown model {model!r} (tracking.flow_model); expected one of {MODELS}")
@@ -36,6 +37,10 @@ def build_raft(model: str, weights: str | Path | None) -> torch.nn.Module:
     else:
         default = (raft.Raft_Small_Weights if model == "small" else raft.Raft_Large_Weights).DEFAULT
         cached = Path(torch.hub.get_dir()) / "checkpoints" / Path(default.url).name
+        if not (cached.is_file() or allow_download):
+            raise FileNotFoundError(
+                f"raft flow: RAFT-{model} weights are not in torchvision's cache ({cached}); set tracking.weights "
+                "to a .pth state dict, or tracking.allow_download=true to fetch them")
         try:
             state = default.get_state_dict(progress=False)
         except OSError as err:
@@ -55,13 +60,13 @@ class RaftFlow(ResidualNetworkFlow):
     name = "raft"
 
     def __init__(self, weights: str | Path | None = None, device: str = "cpu", model: str = "small",
-                 iters: int = 12, fb_check: bool = True):
+                 iters: int = 12, fb_check: bool = True, allow_download: bool = False):
         super().__init__(fb_check)
         if int(iters) < 1:
             raise ValueError(f"raft flow: iters (tracking.flow_iters) must be >= 1, got {iters}")
         self.iters = int(iters)
         self.device = torch.device(device)
-        self.net = build_raft(model, weights).to(self.device)
+        self.net = build_raft(model, weights, allow_download).to(self.device)
 
     @torch.inference_mode()
     def _infer(self, img1: np.ndarray, img2: np.ndarray) -> np.ndarray:
