@@ -168,6 +168,11 @@ def config_from_cli(args) -> dict:
     cfg = load_config(args.config, overrides)
     if cfg["device"] == "cuda" and not torch.cuda.is_available():
         raise UsageError("--device cuda was asked for but torch has no CUDA device")
+    if cfg["mapping"]["backend"] == "gsplat" and cfg["mapping"]["enabled"] and not args.tracking_only:
+        from mapping.rasterize import gsplat_unavailable_reason
+        reason = gsplat_unavailable_reason()
+        if reason is not None:
+            raise UsageError(f"mapping.backend=gsplat: {reason}")
     return cfg
 
 

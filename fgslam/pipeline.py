@@ -63,6 +63,7 @@ def run(cfg: dict, tracking_only: bool = False, progress: bool = True, overwrite
                      extra={"console": False})
             session = None
             try:
+                STOP.at("set-up")
                 session = Session(cfg, dataset, run_dir, progress=progress)
                 session.process_frames()
                 LOG.info("frame loop: %d frames, %d keyframes, %d Gaussians, %.1f s", session.frames_done,
@@ -82,7 +83,8 @@ def run(cfg: dict, tracking_only: bool = False, progress: bool = True, overwrite
             except Exception as error:
                 where = STOP.where
                 LOG.error("failed during %s: %s; writing what is finished to %s", where, one_line(error), run_dir)
-                _write_partial(session, run_dir, {"status": FAILED, "stopped_at": where, "error": one_line(error)})
+                _write_partial(session, run_dir, {"status": FAILED, "interrupted": False, "stopped_at": where,
+                                                  "error": one_line(error)})
                 raise RunFailed(run_dir, where, error) from error
             result(summary_line(run_dir, metrics))
     return run_dir

@@ -2,12 +2,13 @@
 
 `claim_run_dir` takes a run's folder before anything is written: a new or empty folder, or, with
 `overwrite`, one that holds only what an earlier run wrote (emptied first, so nothing of the old run
-survives beside the new one). A folder inside the dataset, or one holding anything a run does not
-write, is refused with or without `overwrite`. `new_folder` is the same rule for `fgslam synth`.
+survives beside the new one); a run that stopped before its first frame is replaced without asking. A
+folder inside the dataset, or one holding anything a run does not write, is refused with or without
+`overwrite`. `new_folder` is the same rule for `fgslam synth`.
 
 A run's `run_info.json` says how it ended (`status`: running, complete, interrupted, failed). It is
-written with status "running" when the folder is claimed and replaced when the run ends, so a run
-killed without a chance to write (SIGKILL, power loss) leaves a folder that says it is incomplete.
+written with status "running" when the folder is claimed and replaced when the run ends, so a run killed
+without a chance to write (SIGKILL, power loss) leaves a folder that says it is incomplete.
 """
 from __future__ import annotations
 
@@ -84,8 +85,10 @@ def claim_run_dir(out: str | Path, data_path: str | Path | None, overwrite: bool
         raise RunDirError(f"--out {out} holds files that fgslam run did not write ({_listing(foreign)}): "
                           "choose a new or empty folder")
     if [name for name in entries if not name.startswith(".")]:
-        if not overwrite:
-            status = read_status(out).get("status", "unknown")
+        info = read_status(out)
+        empty = info.get("status") in (FAILED, INTERRUPTED) and info.get("frames_processed") == 0
+        if not (overwrite or empty):        # a run that stopped before its first frame holds nothing to keep
+            status = info.get("status", "unknown")
             raise RunDirError(f"--out {out} holds another run (status {status}): --overwrite replaces it whole, "
                               "or choose another --out")
         for name in entries:

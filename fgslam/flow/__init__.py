@@ -36,6 +36,7 @@ from __future__ import annotations
 import inspect
 from collections.abc import Mapping
 
+from fgslam.config import ConfigError
 from fgslam.flow.base import FlowEstimator, FlowResult
 from fgslam.flow.dis import DISFlow
 from fgslam.flow.raft import RaftFlow
@@ -61,12 +62,12 @@ def make_flow(name: str, weights: str | None = None, device: str = "cpu", **opti
     accepted = set(inspect.signature(cls.__init__).parameters) - {"self"}
     unknown = sorted(set(options) - accepted)
     if unknown:
-        raise ValueError(f"flow backend {name!r} got unknown option(s) {unknown}; "
+        raise ConfigError(f"flow backend {name!r} got unknown option(s) {unknown}; "
                          f"it accepts {sorted(accepted - {'weights', 'device'})}")
     if "weights" in accepted:
         options["weights"] = weights
     elif weights is not None:
-        raise ValueError(f"flow backend {name!r} takes no weights (tracking.weights={weights!r})")
+        raise ConfigError(f"flow backend {name!r} takes no weights (tracking.weights={weights!r})")
     if "device" in accepted:
         options["device"] = device
     return cls(**options)

@@ -20,6 +20,8 @@ from pathlib import Path
 
 import numpy as np
 
+from fgslam.config import ConfigError
+
 from .base import VALUE_KINDS, MonoPrior, require_package
 
 MODEL_TYPES = {"dpt": ("dpt",), "depth_anything": ("depth_anything",)}
@@ -55,7 +57,7 @@ class TransformersDepthPrior(MonoPrior):
             raise ValueError(f"unknown transformers depth model {model_kind!r}; "
                              f"expected one of {sorted(MODEL_TYPES)}")
         if not weights:
-            raise ValueError(f"mono.kind={model_kind} needs mono.weights: a local checkpoint "
+            raise ConfigError(f"mono.kind={model_kind} needs mono.weights: a local checkpoint "
                              "directory or a hub id")
         if output is not None and output not in VALUE_KINDS:
             raise ValueError(f"mono.output must be one of {VALUE_KINDS} or null, got {output!r}")
@@ -75,7 +77,7 @@ class TransformersDepthPrior(MonoPrior):
             raise FileNotFoundError(f"mono.weights={source}: cannot load a transformers "
                                     f"checkpoint{hint}: {exc}") from None
         if config.model_type not in MODEL_TYPES[model_kind]:
-            raise ValueError(f"mono.weights={source} holds a '{config.model_type}' model, but "
+            raise ConfigError(f"mono.weights={source} holds a '{config.model_type}' model, but "
                              f"mono.kind={model_kind} expects model_type {MODEL_TYPES[model_kind]}")
         try:
             self._processor = transformers.AutoImageProcessor.from_pretrained(source, **kwargs)

@@ -1,0 +1,156 @@
+"""Every user error is one line on stderr naming the file, key or flag, with exit status 2, never a traceback."""
+from __future__ import annotations
+
+import json
+import shutil
+
+import pytest
+import torch
+import yaml
+
+from fgslam.cli import main
+from fgslam.config import CONFIG_DIR, dump, load_config
+from fgslam.synth import generate
+
+GT_LINE = "1.000000 0 0 0 0 0 0 1\n2.000000 1 0 0 0 0 0 1\n3.000000 1 1 0 0 0 0 1\n4.000000 0 1 1 0 0 0 1\n"
+
+
+@pytest.fixture(scope="module")
+def files(tmp_path_factory):
+    """The folders and files the cases point at (names only: each case formats its argv with them)."""
+    root = tmp_path_factory.mktemp("user_errors")
+    scene = generate(root / "scene", frames=6, size=(64, 48), seed=8)
+    paths = {"root": root, "scene": scene, "missing": root / "missing"}
+
+    def scene_with(name: str, edit) -> None:
+        copy = root / name
+        shutil.copytree(scene, copy)
+        edit(copy)
+        paths[name] = copy
+
+    def swap_lines(path, a, b):
+        lines = path.read_text().splitlines(keepends=True)
+        lines[a], lines[b] = lines[b], lines[a]
+        path.write_text("".join(lines))
+
+    def replace_token(path, line, token):
+        lines = path.read_text().splitlines(keepends=True)
+        fields = lines[line].split()
+        lines[line] = " ".join([fields[0], token, *fields[2:]]) + "\n"
+        path.write_text("".join(lines))
+
+    first_data_line = next(i for i, ln in enumerate((scene / "rgb.txt").read_text().splitlines())
+                           if not ln.startswith("#"))
+    paths["rgb_line"] = first_data_line + 3         # 1-based number of the 3rd data line (swapped with the 2nd)
+    scene_with("unsorted", lambda d: swap_lines(d / "rgb.txt", first_data_line + 1, first_data_line + 2))
+    gt_first = next(i for i, ln in enumerate((scene / "groundtruth.txt").read_text().splitlines())
+                    if not ln.startswith("#"))
+    paths["gt_line"] = gt_first + 2
+    scene_with("gt_token", lambda d: replace_token(d / "groundtruth.txt", gt_first + 1, "1.2x"))
+    scene_with("gt_nan", lambda d: replace_token(d / "groundtruth.txt", gt_first + 1, "nan"))
+
+    for name, text in {"gt.txt": GT_LINE, "est_bad.txt": GT_LINE.replace("2 1 0", "2 one 0"), "est_empty.txt": "# x\n",
+                       "est_unsorted.txt": "".join(sorted(GT_LINE.splitlines(keepends=True), reverse=True)),
+                       "est_nan.txt": GT_LINE.replace("3.000000 1 1 0", "3.000000 1 inf 0"),
+                       "binary.txt": None, "bad.yaml": "tracking: [unclosed\n"}.items():
+        path = root / name
+        path.write_bytes(b"\x89PNG\r\n\x1a\n\xff\xfe") if text is None else path.write_text(text)
+        paths[name.replace(".", "_")] = path
+
+    cfg = load_config(CONFIG_DIR / "synthetic.yaml", [f"data.path={scene}"])
+    info = {"status": "complete", "keyframe_frames": [0, 2], "frames_processed": 6, "frames_total": 6,
+            "runtime_s": 1.0, "fps": 6.0, "rejected_updates": 0}
+    for name, files_ in {
+        "run_bad_info": {"config.yaml": dump(cfg), "run_info.json": "{not json", "trajectory.txt": GT_LINE},
+        "run_bad_config": {"config.yaml": "data: [", "run_info.json": json.dumps(info), "trajectory.txt": GT_LINE},
+        "run_killed": {"config.yaml": dump(cfg), "run_info.json": json.dumps({"status": "running", "stage": "x",
+                                                                               "pid": 1})},
+        "run_bad_trajectory": {"config.yaml": dump(cfg), "run_info.json": json.dumps(info),
+                               "trajectory.txt": GT_LINE.replace("2 1 0", "2 1 x"), "keyframes.txt": GT_LINE},
+        "run_no_info": {"config.yaml": dump(cfg)},
+    }.items():
+        folder = root / name
+        folder.mkdir()
+        for filename, text in files_.items():
+            (folder / filename).write_text(text)
+        paths[name] = folder
+    return paths
+
+
+RUN = ["run", "--config", "synthetic", "-q", "viz.rerun=off"]
+# (argv, what the message must name); {name} is a path from `files`, {out} a fresh run folder
+CASES = [
+    (["run", "--config", "nope"], "nope"),
+    ([*RUN, "tracking.flw=dis"], "tracking.flw"),
+    ([*RUN, "tracking.flow=foo"], "tracking.flow"),
+    ([*RUN, "tracking.warmup=abc"], "tracking.warmup"),
+    ([*RUN, "data.rolling_shutter=-0.01"], "data.rolling_shutter"),
+    ([*RUN, "pipeline.mode=fast"], "pipeline.mode"),
+    ([*RUN, "fusion.mode=best"], "fusion.mode"),
+    ([*RUN, "mono.kind=midas"], "mono.kind"),
+    ([*RUN, "viz.rerun=maybe"], "viz.rerun"),
+    ([*RUN, "mapping.final_iters=-5"], "mapping.final_iters"),
+    (["run", "--config", "{bad_yaml}"], "bad.yaml"),
+    ([*RUN, "--data", "{missing}"], "missing"),
+    ([*RUN, "--data", "{scene}", "--frames", "9:3"], "data.frames"),
+    ([*RUN, "--data", "{scene}", "--out", "{out}", "tracking.source=file"], "tracking.trajectory_file"),
+    ([*RUN, "--data", "{scene}", "--out", "{out}", "mono.kind=dpt"], "mono.weights"),
+    ([*RUN, "--data", "{scene}", "--out", "{out}", "tracking.flow=raft"], "tracking.allow_download"),
+    ([*RUN, "--data", "{scene}", "--out", "{out}", "tracking.flow=dis", "tracking.weights={gt_txt}"],
+     "tracking.weights"),
+    ([*RUN, "--data", "{unsorted}", "--out", "{out}"], "rgb.txt:{rgb_line}"),
+    ([*RUN, "--data", "{gt_token}", "--out", "{out}"], "groundtruth.txt:{gt_line}"),
+    ([*RUN, "--data", "{gt_nan}", "--out", "{out}"], "groundtruth.txt:{gt_line}"),
+    ([*RUN, "--data", "{scene}", "--out", "{scene}"], "inside the dataset folder"),
+    ([*RUN, "--data", "{scene}", "--out", "{root}"], "did not write"),
+    (["synth", "--out", "{scene}", "--frames", "2"], "not empty"),
+    (["synth", "--out", "{out}", "--size", "big"], "--size"),
+    (["synth", "--out", "{out}", "--size", "0x48"], "--size"),
+    (["synth", "--out", "{out}", "--speed", "0.1"], "--speed"),
+    (["eval", "{missing}"], "missing"),
+    (["eval", "{run_no_info}"], "run_info.json"),
+    (["eval", "{run_bad_info}"], "run_info.json"),
+    (["eval", "{run_bad_config}"], "config.yaml"),
+    (["eval", "{run_killed}"], "never finished"),
+    (["eval", "{run_bad_trajectory}"], "trajectory.txt:3"),
+    (["ate", "{est_bad_txt}", "{gt_txt}"], "est_bad.txt:2"),
+    (["ate", "{est_empty_txt}", "{gt_txt}"], "est_empty.txt: no poses"),
+    (["ate", "{est_unsorted_txt}", "{gt_txt}"], "est_unsorted.txt:2: timestamp"),
+    (["ate", "{est_nan_txt}", "{gt_txt}"], "est_nan.txt:3"),
+    (["ate", "{binary_txt}", "{gt_txt}"], "binary.txt: not a text file"),
+    (["ate", "{missing}", "{gt_txt}"], "missing"),
+    (["ate", "{gt_txt}", "{gt_txt}", "--align", "affine"], "--align"),
+    (["export", "{missing}", "--to", "colmap"], "missing"),
+    (["info", "--data", "{missing}"], "missing"),
+]
+if not torch.cuda.is_available():
+    CASES += [([*RUN, "--data", "{scene}", "--device", "cuda"], "--device cuda"),
+              ([*RUN, "--data", "{scene}", "mapping.backend=gsplat"], "mapping.backend=gsplat")]
+
+
+@pytest.mark.parametrize("argv, names", CASES, ids=[" ".join(a[:1] + a[-1:]) for a, _ in CASES])
+def test_a_user_error_is_one_line_with_status_2(files, tmp_path, capfd, monkeypatch, argv, names):
+    monkeypatch.setenv("TORCH_HOME", str(tmp_path / "torch"))     # no RAFT weights cached: nothing to find
+    values = {**{k: str(v) for k, v in files.items()}, "out": str(tmp_path / "out")}
+    argv = [a.format(**values) for a in argv]
+    try:
+        status = main(argv)
+    except SystemExit as exc:                                     # argparse's own usage errors
+        status = exc.code
+    err = capfd.readouterr().err.strip()
+    assert status == 2, err
+    assert "Traceback" not in err and len(err.splitlines()) <= 2, err     # argparse adds its usage line
+    assert names.format(**values) in err.splitlines()[-1], err
+
+
+def test_the_table_is_large_enough():
+    assert len(CASES) >= 25
+
+
+def test_a_run_that_failed_in_set_up_leaves_its_folder_free_for_the_next(files, tmp_path, capfd):
+    out = tmp_path / "out"
+    assert main([*RUN, "--data", str(files["scene"]), "--out", str(out), "mono.kind=dpt"]) == 2
+    info = yaml.safe_load((out / "run_info.json").read_text())
+    assert info["status"] == "failed" and info["stopped_at"] == "set-up" and "mono.weights" in info["error"]
+    assert main([*RUN, "--data", str(files["scene"]), "--out", str(out), "--tracking-only",
+                 "tracking.warmup=3"]) == 0
