@@ -15,7 +15,7 @@ import torch
 import yaml
 
 from fgslam.console import progress_enabled, stage
-from fgslam.data import dataset_from_config
+from fgslam.data import DatasetError, dataset_from_config
 from fgslam.data.trajectory import read_tum_trajectory
 from fgslam.eval import depth as depth_metrics
 from fgslam.eval.image import lpips_or_none, psnr, ssim
@@ -102,7 +102,13 @@ class Evaluation:
         gt = self._gt_trajectory()
         align, max_diff = self.cfg["eval"]["align"], self.cfg["eval"]["max_diff"]
         est_file = self.run_dir / "trajectory.txt"
-        result = ate(str(est_file), gt, align=align, max_diff=max_diff)
+        try:
+            result = ate(str(est_file), gt, align=align, max_diff=max_diff)
+        except DatasetError:
+            raise
+        except ValueError as exc:      # too few poses for an alignment (a run stopped after a few frames)
+            self.null(keys, f"no {align} alignment: {exc}")
+            return
         self.metrics.update(ate_rmse_m=result["ate_rmse_m"], ate_static_m=result["ate_static_m"],
                             are_rmse_deg=result["are_rmse_deg"], are_orient_rmse_deg=result["are_orient_rmse_deg"])
         self.scale = result["scale"]

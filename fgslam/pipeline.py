@@ -82,7 +82,8 @@ def run(cfg: dict, tracking_only: bool = False, progress: bool = True, overwrite
                 raise SystemExit(EXIT_INTERRUPTED) from None
             except Exception as error:
                 where = STOP.where
-                LOG.error("failed during %s: %s; writing what is finished to %s", where, one_line(error), run_dir)
+                LOG.error("failed during %s: %s; writing what is finished to %s", where, one_line(error), run_dir,
+                          extra={"console": False})
                 _write_partial(session, run_dir, {"status": FAILED, "interrupted": False, "stopped_at": where,
                                                   "error": one_line(error)})
                 raise RunFailed(run_dir, where, error) from error
@@ -91,7 +92,10 @@ def run(cfg: dict, tracking_only: bool = False, progress: bool = True, overwrite
 
 
 def _write_partial(session, run_dir: Path, status: dict) -> None:
-    """The session's finished work (or, without one, the status alone), whatever signals come meanwhile."""
+    """The session's finished work (or, without one, the status alone), whatever signals come meanwhile (the
+    mapping thread is stopped first: it stops at its next step only while stop requests still count)."""
+    if session is not None:
+        session.stop_mapping()
     with STOP.holding():
         if session is not None:
             session.write_partial(status)

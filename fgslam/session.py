@@ -375,8 +375,7 @@ class Session:
         written is logged and the others are still written."""
         from fgslam.outputs import write_partial
 
-        if self.worker is not None:
-            self.worker.close(cancel=True)
+        self.stop_mapping()
         if self.info is not None:       # everything was written: only the evaluation did not end
             self.info = write_partial(self, None, status, outputs=False)
             return
@@ -387,6 +386,11 @@ class Session:
             except Exception:
                 LOG.error("the trajectory so far could not be computed", exc_info=True)
         self.info = write_partial(self, result, status)
+
+    def stop_mapping(self) -> None:
+        """End the mapping thread after its current step (a stop request) or job (a failure elsewhere)."""
+        if self.worker is not None:
+            self.worker.close(cancel=True)
 
     def complete(self):
         """Final global BA, remaining keyframes, refinement; returns the `TrackingResult` (also

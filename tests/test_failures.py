@@ -17,8 +17,8 @@ from conftest import REPO
 from fgslam.cli import main
 from fgslam.synth import generate
 
-RUN = ["run", "--config", "synthetic", "-q", "tracking.warmup=4", "backend.every=3", "viz.rerun=save",
-       "mapping.iters_per_keyframe=4", "mapping.final_iters=10", "eval.mesh_samples=5000"]
+RUN = ["run", "--config", "synthetic", "-q", "tracking.warmup=3", "tracking.motion_threshold=0.7", "backend.every=4",
+       "viz.rerun=save", "mapping.iters_per_keyframe=3", "mapping.final_iters=10", "eval.mesh_samples=5000"]
 FRAMES = 16
 
 

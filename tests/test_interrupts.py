@@ -20,16 +20,17 @@ import time
 import pytest
 from conftest import REPO
 
+from fgslam.cli import main
 from fgslam.synth import generate
 
-TINY = ["tracking.warmup=4", "backend.every=3", "mapping.iters_per_keyframe=6", "mapping.final_iters=150",
-        "viz.rerun=save", "eval.mesh_samples=20000"]
+TINY = ["tracking.warmup=3", "tracking.motion_threshold=0.7", "backend.every=4", "mapping.iters_per_keyframe=3",
+        "mapping.final_iters=60", "viz.rerun=save", "eval.mesh_samples=5000"]
 SIGNAL_TO_EXIT_S = 20.0          # generous for a loaded 2-core machine; a case takes 1-3 s when idle
 
 # point -> the run.log line after which the signal is sent (the stage's start or a keyframe in the loop)
 POINTS = {
     "warm-up": r"keyframe 1: frame",
-    "frame loop": r"keyframe 6: frame",
+    "frame loop": r"keyframe 5: frame",
     "backend update": r"keyframe 8: frame",
     "final BA": r"final BA \.\.\.",
     "remaining mapping": r"mapping the last keyframes \.\.\.",
@@ -41,23 +42,15 @@ POINTS = {
 STAGES = re.compile(r"^(warm-up|frame loop), frame \d+ of \d+$|^(mapping queue|final BA|mapping the last keyframes|"
                     r"deformation|fusion|refinement|non-keyframe poses|recording|writing the trajectory and proxy "
                     r"depths|writing the map|mesh|renders|evaluation|eval [a-z -]+)$")
-DEFAULT = [("warm-up", "SIGINT", "async", 1), ("backend update", "SIGTERM", "sequential", 1),
-           ("final BA", "SIGINT", "sequential", 2), ("refinement", "SIGTERM", "async", 1),
-           ("mesh", "SIGINT", "async", 2), ("evaluation", "SIGTERM", "sequential", 1)]
+DEFAULT = [("warm-up", "SIGINT", "async", 1), ("backend update", "SIGTERM", "sequential", 2),
+           ("refinement", "SIGTERM", "async", 1), ("mesh", "SIGINT", "sequential", 2)]
 GRID = [(p, s, m, n) for p in POINTS for s in ("SIGINT", "SIGTERM") for m in ("sequential", "async") for n in (1, 2)
         if (p, s, m, n) not in DEFAULT]
 
 
 @pytest.fixture(scope="module")
 def scene(tmp_path_factory):
-    return generate(tmp_path_factory.mktemp("interrupts") / "scene", frames=20, size=(96, 72), seed=5)
-
-
-def cli(*args, timeout=120, **kwargs):
-    """`python -m fgslam.cli ARGS` of this checkout, progress bars off."""
-    env = {**os.environ, "PYTHONPATH": str(REPO), "TQDM_DISABLE": "1"}
-    return subprocess.run([sys.executable, "-m", "fgslam.cli", *args], cwd=REPO, env=env, capture_output=True,
-                          text=True, timeout=timeout, **kwargs)
+    return generate(tmp_path_factory.mktemp("interrupts") / "scene", frames=16, size=(96, 72), seed=5)
 
 
 def start_run(scene, out, *extra):
@@ -103,7 +96,7 @@ def interrupt_case(scene, tmp_path, point: str, signame: str, mode: str, signals
     info = json.loads((out / "run_info.json").read_text())
     assert info["status"] == "interrupted" and info["interrupted"] is True and info["signal"] == signame
     assert STAGES.match(info["stopped_at"]), info["stopped_at"]
-    assert 0 < info["frames_processed"] <= info["frames_total"] == 20
+    assert 0 < info["frames_processed"] <= info["frames_total"] == 16
     lines = [ln for ln in (out / "trajectory.txt").read_text().splitlines() if not ln.startswith("#")]
     assert len(lines) == info["frames_processed"]
     assert len(info["keyframe_frames"]) == len((out / "keyframes.txt").read_text().splitlines()) - 1
@@ -111,8 +104,7 @@ def interrupt_case(scene, tmp_path, point: str, signame: str, mode: str, signals
     if (out / "gaussians.ply").exists():
         assert (out / "map_state.npz").exists()
     assert leftovers(out) == []
-    evaluated = cli("eval", str(out), "-q")
-    assert evaluated.returncode == 0, evaluated.stderr
+    assert main(["eval", str(out), "-q"]) == 0
     metrics = json.loads((out / "metrics.json").read_text())
     assert metrics["partial"].startswith(f"interrupted during {info['stopped_at']} ({signame})")
     assert metrics["num_frames"] == info["frames_processed"]

@@ -13,13 +13,13 @@ from fgslam.rundir import RunDirError, claim_run_dir, new_folder, read_status
 from fgslam.runio import write_text
 from fgslam.synth import generate
 
-RUN = ["run", "--config", "synthetic", "-q", "tracking.warmup=4", "viz.rerun=off", "mapping.iters_per_keyframe=4",
-       "mapping.final_iters=10", "eval.mesh_samples=5000"]
+RUN = ["run", "--config", "synthetic", "-q", "tracking.warmup=3", "tracking.motion_threshold=0.7", "viz.rerun=off",
+       "mapping.iters_per_keyframe=3", "mapping.final_iters=10", "eval.mesh_samples=5000"]
 
 
 @pytest.fixture(scope="module")
 def scene(tmp_path_factory):
-    return generate(tmp_path_factory.mktemp("folders") / "scene", frames=12, size=(96, 72), seed=6)
+    return generate(tmp_path_factory.mktemp("folders") / "scene", frames=10, size=(96, 72), seed=6)
 
 
 def _tree(folder):
