@@ -49,7 +49,8 @@ def files(tmp_path_factory):
     scene_with("gt_token", lambda d: replace_token(d / "groundtruth.txt", gt_first + 1, "1.2x"))
     scene_with("gt_nan", lambda d: replace_token(d / "groundtruth.txt", gt_first + 1, "nan"))
 
-    for name, text in {"gt.txt": GT_LINE, "est_bad.txt": GT_LINE.replace("2 1 0", "2 one 0"), "est_empty.txt": "# x\n",
+    for name, text in {"gt.txt": GT_LINE, "est_bad.txt": GT_LINE.replace("2.000000 1 0", "2.000000 one 0"),
+                       "est_empty.txt": "# x\n",
                        "est_unsorted.txt": "".join(sorted(GT_LINE.splitlines(keepends=True), reverse=True)),
                        "est_nan.txt": GT_LINE.replace("3.000000 1 1 0", "3.000000 1 inf 0"),
                        "binary.txt": None, "bad.yaml": "tracking: [unclosed\n"}.items():
@@ -66,7 +67,8 @@ def files(tmp_path_factory):
         "run_killed": {"config.yaml": dump(cfg), "run_info.json": json.dumps({"status": "running", "stage": "x",
                                                                                "pid": 1})},
         "run_bad_trajectory": {"config.yaml": dump(cfg), "run_info.json": json.dumps(info),
-                               "trajectory.txt": GT_LINE.replace("2 1 0", "2 1 x"), "keyframes.txt": GT_LINE},
+                               "trajectory.txt": GT_LINE.replace("2.000000 1 0", "2.000000 1 x"),
+                               "keyframes.txt": GT_LINE},
         "run_no_info": {"config.yaml": dump(cfg)},
     }.items():
         folder = root / name
@@ -112,7 +114,7 @@ CASES = [
     (["eval", "{run_bad_info}"], "run_info.json"),
     (["eval", "{run_bad_config}"], "config.yaml"),
     (["eval", "{run_killed}"], "never finished"),
-    (["eval", "{run_bad_trajectory}"], "trajectory.txt:3"),
+    (["eval", "{run_bad_trajectory}"], "trajectory.txt:2"),
     (["ate", "{est_bad_txt}", "{gt_txt}"], "est_bad.txt:2"),
     (["ate", "{est_empty_txt}", "{gt_txt}"], "est_empty.txt: no poses"),
     (["ate", "{est_unsorted_txt}", "{gt_txt}"], "est_unsorted.txt:2: timestamp"),
