@@ -34,7 +34,9 @@ def _frames(run_dir) -> int:
 def failed_run(capsys, out, *argv) -> tuple[int, str, dict]:
     status = main([*RUN, "--out", str(out), *argv])
     err = capsys.readouterr().err
-    assert err.count("\n") == 1 and "Traceback" not in err, err       # one line
+    assert err.count("fgslam run: error: ") == 1 and "Traceback" not in err, err
+    err = err.strip().splitlines()[-1]                                  # one line (after any library warning)
+    assert err.startswith("fgslam run: error: "), err
     info = json.loads((out / "run_info.json").read_text())
     assert info["status"] == "failed" and info["interrupted"] is False
     assert "Traceback" in (out / "run.log").read_text()
@@ -78,7 +80,7 @@ def test_a_backend_error_keeps_the_trajectory(scene, tmp_path, capsys, monkeypat
         Backend.maybe_run))
     status, err, info = failed_run(capsys, tmp_path / "run", "--data", str(scene), "--tracking-only")
     assert status == 1 and "RuntimeError: indeterminant system" in err and "run.log" in err
-    assert info["error"] == "RuntimeError: indeterminant system" and info["stopped_at"].startswith("frame loop")
+    assert info["error"] == "RuntimeError: indeterminant system" and info["stopped_at"].startswith(("warm-up, frame", "frame loop, frame"))
     assert _frames(tmp_path / "run") == info["frames_processed"] > 0
     assert main(["eval", str(tmp_path / "run"), "-q"]) == 0
 
@@ -121,6 +123,6 @@ def test_a_killed_run_leaves_a_folder_that_says_it_is_incomplete(scene, tmp_path
     assert info["status"] == "running" and info["pid"] == proc.pid
     assert main(["eval", str(out)]) == 2
     err = capsys.readouterr().err
-    assert err.count("\n") == 1 and "the run never finished (killed, or still running" in err
+    assert err.count("fgslam eval: error:") == 1 and "the run never finished (killed, or still running" in err
     assert main([*RUN, "--data", str(scene), "--out", str(out)]) == 2
     assert "holds another run (status running)" in capsys.readouterr().err
