@@ -249,10 +249,14 @@ def parse_args(argv: list[str] | None = None) -> argparse.Namespace:
 
 
 def main(argv: list[str] | None = None) -> int:
+    """The command line; `argv` None: this process's own (the console script, `python -m fgslam.cli`), whose
+    signal handling then lasts until the process has exited (fgslam/stop.py `install`)."""
+    from fgslam.rundir import RunFailed
+    from fgslam.stop import EXIT_INTERRUPTED, STOP
+    if argv is None:
+        STOP.install()
     args = parse_args(argv)
     configure_console(args.verbosity)
-    from fgslam.rundir import RunFailed
-    from fgslam.stop import EXIT_INTERRUPTED
     try:
         COMMANDS[args.command](args)
     except user_errors() as exc:

@@ -36,6 +36,8 @@ class StopFlag:
         self.count = 0
         self.where = "start-up"
         self.held = False
+        self.active = False      # inside `catching()`
+        self.installed = False   # `install()`: the handlers are this process's for good
 
     @property
     def requested(self) -> bool:
@@ -75,21 +77,33 @@ class StopFlag:
             os._exit(EXIT_INTERRUPTED)
 
     def _handle(self, signum, _frame) -> None:
+        if not self.active:     # outside a run (synth, eval): stop at once, as Python would
+            raise KeyboardInterrupt(signal.Signals(signum).name)
         self.request(signum)
+
+    def install(self) -> None:
+        """The handlers for the rest of the process (the command line's own process). After a stopped run
+        the process only exits, and later signals are ignored: the interpreter's shutdown resets Python's
+        handlers to the default, so a second Ctrl-C then would kill it or print a traceback."""
+        if threading.current_thread() is threading.main_thread():
+            for s in SIGNALS:
+                signal.signal(s, self._handle)
+            self.installed = True
 
     @contextmanager
     def catching(self):
         """Turn SIGINT and SIGTERM into the flag for the block (main thread only: elsewhere Python cannot
         install handlers, and the caller keeps its own)."""
-        self.signum, self.count, self.where, self.held = None, 0, "start-up", False
+        self.signum, self.count, self.where, self.held, self.active = None, 0, "start-up", False, True
         main = threading.current_thread() is threading.main_thread()
         previous = {s: signal.signal(s, self._handle) for s in SIGNALS} if main else {}
         try:
             yield self
         finally:
+            ending = self.installed and self.signum is not None
             for s, handler in previous.items():
-                signal.signal(s, handler)
-            self.signum, self.count = None, 0
+                signal.signal(s, signal.SIG_IGN if ending else handler)
+            self.signum, self.active = None, False
 
 
 STOP = StopFlag()

@@ -80,7 +80,8 @@ def test_a_backend_error_keeps_the_trajectory(scene, tmp_path, capsys, monkeypat
         Backend.maybe_run))
     status, err, info = failed_run(capsys, tmp_path / "run", "--data", str(scene), "--tracking-only")
     assert status == 1 and "RuntimeError: indeterminant system" in err and "run.log" in err
-    assert info["error"] == "RuntimeError: indeterminant system" and info["stopped_at"].startswith(("warm-up, frame", "frame loop, frame"))
+    assert info["error"] == "RuntimeError: indeterminant system"
+    assert info["stopped_at"].startswith(("warm-up, frame", "frame loop, frame"))
     assert _frames(tmp_path / "run") == info["frames_processed"] > 0
     assert main(["eval", str(tmp_path / "run"), "-q"]) == 0
 

@@ -42,8 +42,8 @@ POINTS = {
 STAGES = re.compile(r"^(warm-up|frame loop), frame \d+ of \d+$|^(mapping queue|final BA|mapping the last keyframes|"
                     r"deformation|fusion|refinement|non-keyframe poses|recording|writing the trajectory and proxy "
                     r"depths|writing the map|mesh|renders|evaluation|eval [a-z -]+)$")
-DEFAULT = [("warm-up", "SIGINT", "async", 1), ("backend update", "SIGTERM", "sequential", 2),
-           ("refinement", "SIGTERM", "async", 1), ("mesh", "SIGINT", "sequential", 2)]
+DEFAULT = [("backend update", "SIGTERM", "sequential", 1), ("refinement", "SIGINT", "async", 2),
+           ("mesh", "SIGTERM", "sequential", 2)]
 GRID = [(p, s, m, n) for p in POINTS for s in ("SIGINT", "SIGTERM") for m in ("sequential", "async") for n in (1, 2)
         if (p, s, m, n) not in DEFAULT]
 
