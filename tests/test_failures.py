@@ -86,7 +86,7 @@ def test_a_backend_error_keeps_the_trajectory(scene, tmp_path, capsys, monkeypat
     assert main(["eval", str(tmp_path / "run"), "-q"]) == 0
 
 
-@pytest.mark.parametrize("mode", ["sequential", "async"])
+@pytest.mark.parametrize("mode", [pytest.param("sequential", marks=pytest.mark.slow), "async"])
 def test_out_of_memory_in_mapping_keeps_the_map_so_far(scene, tmp_path, capsys, monkeypatch, mode):
     from mapping.mapper import Mapper
     monkeypatch.setattr(Mapper, "optimize", _fail_on_call(3, torch.OutOfMemoryError("CUDA out of memory"))(

@@ -4,8 +4,9 @@ Each case runs the CLI in a child process on a tiny synthetic scene, waits for t
 run's run.log (progress bars off: every stage logs its start), sends the signal (and, in some cases, a
 second one soon after), and checks: exit status 130 within seconds of the signal, `run_info.json` marked
 interrupted with where it stopped, the files finished so far, `fgslam eval` accepting the folder and
-marking its metrics partial, no temporary file left behind. The default run covers one point per stage
-group; the full grid (every point x both signals x both modes x one or two signals) is marked slow.
+marking its metrics partial, no temporary file left behind. The default run covers one point in the frame
+loop and one after it (both signals, both modes, one a double signal); the full grid (every point x both
+signals x both modes x one or two signals) is marked slow.
 """
 from __future__ import annotations
 
@@ -42,8 +43,7 @@ POINTS = {
 STAGES = re.compile(r"^(warm-up|frame loop), frame \d+ of \d+$|^(mapping queue|final BA|mapping the last keyframes|"
                     r"deformation|fusion|refinement|non-keyframe poses|recording|writing the trajectory and proxy "
                     r"depths|writing the map|mesh|renders|evaluation|eval [a-z -]+)$")
-DEFAULT = [("backend update", "SIGTERM", "sequential", 1), ("refinement", "SIGINT", "async", 2),
-           ("mesh", "SIGTERM", "sequential", 2)]
+DEFAULT = [("backend update", "SIGINT", "async", 1), ("mesh", "SIGTERM", "sequential", 2)]
 GRID = [(p, s, m, n) for p in POINTS for s in ("SIGINT", "SIGTERM") for m in ("sequential", "async") for n in (1, 2)
         if (p, s, m, n) not in DEFAULT]
 
