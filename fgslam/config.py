@@ -42,6 +42,7 @@ CHOICES = {
     "mapping.backend": ("torch", "cpu", "gsplat"),
     "pipeline.mode": ("sequential", "async"),
     "eval.align": ("sim3", "se3", "none"),
+    "eval.lpips_net": ("alex", "vgg", "squeeze"),
 }
 # numeric keys with a lower bound: (bound, whether the bound itself is allowed)
 MINIMA = {
