@@ -21,7 +21,7 @@ from fgslam.eval import depth as depth_metrics
 from fgslam.eval.image import lpips_or_none, psnr, ssim
 from fgslam.eval.trajectory import align_trajectories, ate
 from fgslam.report import write_report
-from fgslam.rundir import COMPLETE, RUNNING, RunDirError, read_status
+from fgslam.rundir import COMPLETE, INTERRUPTED, RUNNING, RunDirError, read_status
 from fgslam.runio import write_json
 
 METRIC_KEYS = ("ate_rmse_m", "ate_rmse_kf_m", "ate_static_m", "are_rmse_deg", "are_orient_rmse_deg", "psnr_kf",
@@ -89,7 +89,7 @@ class Evaluation:
                       else "the run stopped before it had a map (no gaussians.ply)")
         m["backend"] = self.info.get("backend", {})
         m["null_reasons"] = {k: v for k, v in self.reasons.items() if m.get(k) is None}
-        if self.info.get("status", COMPLETE) != COMPLETE:
+        if run_status(self.info) != COMPLETE:
             m["partial"] = partial_note(self.info)
         return m
 
@@ -223,10 +223,15 @@ def _masked_l1(est: np.ndarray, gt: np.ndarray, scale: float) -> float:
     return depth_metrics.depth_l1(np.where(mask, est, 0), np.where(mask, gt, 0), scale)
 
 
+def run_status(info: dict) -> str:
+    """run_info.json's status; folders written before it existed say only whether they were interrupted."""
+    return info.get("status") or (INTERRUPTED if info.get("interrupted") else COMPLETE)
+
+
 def partial_note(info: dict) -> str:
     """How a run that did not complete ended, for metrics.json and the report."""
     cause = info.get("signal") or info.get("error") or "unknown cause"
-    return (f"{info['status']} during {info.get('stopped_at', 'an unknown stage')} ({cause}), "
+    return (f"{run_status(info)} during {info.get('stopped_at', 'an unknown stage')} ({cause}), "
             f"{info.get('frames_processed', 0)} of {info.get('frames_total', '?')} frames tracked")
 
 
@@ -245,7 +250,7 @@ def check_run_dir(run_dir: Path) -> None:
         raise RunDirError(f"{run_dir}: the run never finished (killed, or still running, during "
                           f"{info.get('stage', 'start-up')}, pid {info.get('pid')}): nothing to evaluate")
     if not (run_dir / "trajectory.txt").is_file():
-        reason = partial_note(info) if info.get("status", COMPLETE) != COMPLETE else "missing"
+        reason = partial_note(info) if run_status(info) != COMPLETE else "missing"
         raise RunDirError(f"{run_dir / 'trajectory.txt'}: {reason}; no trajectory to evaluate")
     try:
         cfg = yaml.safe_load((run_dir / "config.yaml").read_text())
