@@ -8,7 +8,9 @@ the library form `stream(cfg, dataset)` (benchmarks, tests: no run directory) bo
 keyframes its fusion neighbours need (the largest positive offset in `fusion.neighbours`) exist,
 or at the end. Before each mapping step, every mapped keyframe that the frontend window or the
 backend has moved is deformed in the map (`Mapper.update_keyframes`), so the map follows the
-geometry. `finish()` runs the final global BA, maps what is left, refines, and writes outputs.
+geometry. `finish()` runs the final global BA, maps what is left, refines, and writes outputs;
+after a stop request (fgslam/stop.py: checked before every frame and every mapping step) or a failure,
+`write_partial()` writes what is finished instead.
 An `on_backend` observer sees the map in step with the geometry right before and right after every
 backend update (`BackendEvent`): how the map's alignment through loop closures is measured.
 """
