@@ -25,7 +25,8 @@ weights, ``tracking.flow_*`` the options; ``make_flow_from_config`` maps them):
   folder (default: fgslam/weights.py finds it). ``levels`` 1..6 stops the pyramid early for speed
   (default None: every level the image size supports).
 - ``raft``: torchvision's RAFT. ``model`` small | large, ``iters`` recurrent updates (default 12);
-  ``weights`` a ``.pth`` state dict, default torchvision's weights from the torch hub cache.
+  ``weights`` a ``.pth`` state dict, default torchvision's weights from the torch hub cache (fetched
+  only with ``allow_download``).
 
 All backends take ``fb_check`` (default True). The networks run on ``device``; DIS always on CPU.
 """
@@ -35,6 +36,7 @@ from __future__ import annotations
 import inspect
 from collections.abc import Mapping
 
+from fgslam.config import ConfigError
 from fgslam.flow.base import FlowEstimator, FlowResult
 from fgslam.flow.dis import DISFlow
 from fgslam.flow.raft import RaftFlow
@@ -45,7 +47,7 @@ BACKENDS: dict[str, type[FlowEstimator]] = {"dis": DISFlow, "spynet": SpyNetFlow
 CONFIG_OPTIONS = {
     "dis": {"flow_preset": "preset"},
     "spynet": {"flow_levels": "levels"},
-    "raft": {"flow_model": "model", "flow_iters": "iters"},
+    "raft": {"flow_model": "model", "flow_iters": "iters", "allow_download": "allow_download"},
 }
 """``tracking.flow_*`` config keys -> backend options (``flow_fb_check`` applies to all)."""
 
@@ -60,12 +62,12 @@ def make_flow(name: str, weights: str | None = None, device: str = "cpu", **opti
     accepted = set(inspect.signature(cls.__init__).parameters) - {"self"}
     unknown = sorted(set(options) - accepted)
     if unknown:
-        raise ValueError(f"flow backend {name!r} got unknown option(s) {unknown}; "
+        raise ConfigError(f"flow backend {name!r} got unknown option(s) {unknown}; "
                          f"it accepts {sorted(accepted - {'weights', 'device'})}")
     if "weights" in accepted:
         options["weights"] = weights
     elif weights is not None:
-        raise ValueError(f"flow backend {name!r} takes no weights (tracking.weights={weights!r})")
+        raise ConfigError(f"flow backend {name!r} takes no weights (tracking.weights={weights!r})")
     if "device" in accepted:
         options["device"] = device
     return cls(**options)
