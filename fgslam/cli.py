@@ -1,4 +1,4 @@
-"""The `fgslam` command line: run, eval, demo, synth, view, export, info, ate.
+"""The `fgslam` command line: run, batch, eval, demo, synth, view, export, info, ate.
 
 Each subcommand parses its arguments here and calls one library function, so everything the CLI
 does is also available from Python. Errors a user can fix (bad paths, bad keys) print one line and
@@ -49,6 +49,17 @@ def build_parser() -> argparse.ArgumentParser:
 
     _add_run_args(add("run", help="run SLAM on a dataset and evaluate it"))
 
+    p = add("batch", help="a sweep (datasets x configs x override grids x repeats) as Ray tasks, with a results table")
+    p.add_argument("spec", help="sweep spec YAML (bench/specs/ has examples)")
+    p.add_argument("--address", default=None, help="join this Ray cluster (e.g. HEAD:6379 or auto); default: a "
+                   "local Ray on this machine")
+    p.add_argument("--out", default=None, help="sweep folder (default: the spec's `out`, else runs/<spec name>)")
+    p.add_argument("--max-parallel", type=int, default=None, help="at most N runs at once (default: as many "
+                   "as the CPUs hold, num_cpus each)")
+    p.add_argument("--num-cpus", type=int, default=None, help="local Ray: CPUs it may use (default all)")
+    p.add_argument("--table-only", action="store_true", help="rebuild results.csv and results.md from the run "
+                   "directories; run nothing")
+
     p = add("eval", help="recompute metrics.json and report.md of a run directory")
     p.add_argument("run_dir")
 
@@ -97,7 +108,8 @@ def _parse_size(text: str) -> tuple[int, int]:
     return w, h
 
 
-def _cmd_synth(args) -> None:
+def synth_from_cli(args) -> Path:
+    """`fgslam synth`: the orbit room or a forward path, as the flags select."""
     from fgslam.synth import generate
     from fgslam.synth_forward import generate_forward
     if args.path == "orbit":
@@ -110,7 +122,11 @@ def _cmd_synth(args) -> None:
             raise SystemExit("fgslam synth: --loop and --laps are for --path orbit")
         out = generate_forward(args.out, args.path, frames=args.frames, speed=args.speed, size=_parse_size(args.size),
                                seed=args.seed, progress=_progress(args))
-    print(f"synthetic scene written to {out}")
+    return out
+
+
+def _cmd_synth(args) -> None:
+    print(f"synthetic scene written to {synth_from_cli(args)}")
 
 
 def _cmd_info(args) -> None:
@@ -143,8 +159,6 @@ def _cmd_ate(args) -> None:
 
 def config_from_cli(args) -> dict:
     """The config of `fgslam run`: --config, then the key=value overrides, then --data, --out, --frames, --device."""
-    import torch
-
     from fgslam.config import load_config
     overrides = list(args.overrides)
     if args.data is not None:
@@ -155,10 +169,7 @@ def config_from_cli(args) -> dict:
         overrides.append(f"data.frames='{args.frames}'")
     if args.device is not None:
         overrides.append(f"device={args.device}")
-    cfg = load_config(args.config, overrides)
-    if cfg["device"] == "cuda" and not torch.cuda.is_available():
-        raise SystemExit("fgslam run: --device cuda was asked for but torch has no CUDA device")
-    return cfg
+    return load_config(args.config, overrides)
 
 
 def _progress(args) -> bool:
@@ -166,12 +177,23 @@ def _progress(args) -> bool:
 
 
 def run_from_cli(args) -> Path:
+    import torch
+
     from fgslam.pipeline import run
-    return run(config_from_cli(args), tracking_only=args.tracking_only, progress=_progress(args))
+    cfg = config_from_cli(args)
+    if cfg["device"] == "cuda" and not torch.cuda.is_available():
+        raise SystemExit("fgslam run: --device cuda was asked for but torch has no CUDA device")
+    return run(cfg, tracking_only=args.tracking_only, progress=_progress(args))
 
 
 def _cmd_run(args) -> None:
     run_from_cli(args)
+
+
+def _cmd_batch(args) -> None:
+    from fgslam.batch import run_batch
+    run_batch(args.spec, out=args.out, address=args.address, max_parallel=args.max_parallel, num_cpus=args.num_cpus,
+              table_only=args.table_only, progress=_progress(args))
 
 
 def _cmd_eval(args) -> None:
@@ -202,7 +224,7 @@ def _cmd_view(args) -> None:
     view(Path(args.run_dir))
 
 
-COMMANDS = {"synth": _cmd_synth, "info": _cmd_info, "ate": _cmd_ate, "run": _cmd_run,
+COMMANDS = {"synth": _cmd_synth, "info": _cmd_info, "ate": _cmd_ate, "run": _cmd_run, "batch": _cmd_batch,
             "eval": _cmd_eval, "demo": _cmd_demo, "view": _cmd_view, "export": _cmd_export}
 
 

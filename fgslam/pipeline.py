@@ -37,16 +37,23 @@ def default_run_dir(dataset_name: str) -> Path:
     return Path("runs") / f"{dataset_name}-{time.strftime('%Y%m%d-%H%M%S')}"
 
 
+def resolve_config(cfg: dict, tracking_only: bool = False) -> dict:
+    """`cfg` as the run directory's `config.yaml` records it (in place): paths absolute, mapping off for
+    `tracking_only`. `fgslam batch` compares a finished run's config.yaml with this to decide whether to skip it."""
+    absolute_paths(cfg)
+    if tracking_only:
+        cfg["mapping"]["enabled"] = False
+    return cfg
+
+
 def run(cfg: dict, tracking_only: bool = False, progress: bool = True) -> Path:
     """Run the configured pipeline; returns the run directory (see DESIGN "CLI and outputs")."""
     from fgslam.session import Session  # here, not above: `seed_everything` alone need not load the session
 
     progress = progress_enabled(progress)
     seed_everything(cfg["seed"])
-    absolute_paths(cfg)
+    resolve_config(cfg, tracking_only)
     dataset = dataset_from_config(cfg, progress)
-    if tracking_only:
-        cfg["mapping"]["enabled"] = False
     if not cfg["out"]:
         cfg["out"] = str(default_run_dir(dataset.name).resolve())
     run_dir = Path(cfg["out"])

@@ -1,0 +1,54 @@
+"""What a sweep knows about one run directory: its `batch.json` record and whether it is finished.
+
+`batch.json` holds the run's command line, its status (`running`, `ok`, `failed`, `interrupted`), its error
+and wall time. A run counts as finished when its record says ok, `metrics.json` exists and its saved
+`config.yaml` equals the config the spec resolves to now: a changed config file or override reruns it, an
+interrupted one (whose partial run directory also has a metrics.json) is run again from the start.
+"""
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import yaml
+
+from fgslam.batch.spec import Run, parse_cli
+from fgslam.runio import write_json
+
+RECORD = "batch.json"
+
+
+def read_json(path: Path) -> dict | None:
+    try:
+        return json.loads(path.read_text())
+    except (FileNotFoundError, json.JSONDecodeError):
+        return None
+
+
+def read_record(folder: Path) -> dict | None:
+    return read_json(folder / RECORD)
+
+
+def write_record(run: Run, status: str, error: str | None = None, wall_s: float | None = None) -> dict:
+    record = {"status": status, "error": error, "wall_s": wall_s, "command": ["fgslam", *run.argv]}
+    write_json(run.folder / RECORD, record)
+    return record
+
+
+def resolved_config(run: Run) -> dict:
+    """The config.yaml that `fgslam <run.argv>` writes."""
+    from fgslam.cli import config_from_cli
+    from fgslam.pipeline import resolve_config
+    args = parse_cli(list(run.argv))
+    return resolve_config(config_from_cli(args), args.tracking_only)
+
+
+def is_finished(run: Run) -> bool:
+    record = read_record(run.folder)
+    if not record or record["status"] != "ok" or not (run.folder / "metrics.json").is_file():
+        return False
+    try:
+        saved = yaml.safe_load((run.folder / "config.yaml").read_text())
+    except (FileNotFoundError, yaml.YAMLError):
+        return False
+    return saved == yaml.safe_load(yaml.safe_dump(resolved_config(run)))   # through YAML: tuples read back as lists

@@ -1,0 +1,62 @@
+"""The work of one Ray task, in the worker process: one `fgslam run`, or rendering one synthetic scene.
+
+Nothing here imports Ray: a task is a plain function, so it can be tested and rerun by hand. A run's
+outcome goes into its `batch.json` before the task returns, so the run directory tells its own story
+even when the driver is gone.
+"""
+from __future__ import annotations
+
+import shutil
+import time
+import traceback
+
+from fgslam.batch.spec import Run, Scene, parse_cli
+from fgslam.batch.state import read_json, write_record
+from fgslam.console import QUIET, configure_console
+from fgslam.runio import write_json
+
+SCENE_RECORD = "batch_scene.json"
+
+
+def execute(run: Run, *scenes) -> dict:
+    """`fgslam <run.argv>` into a fresh `run.folder`; returns its record. A failure is recorded, not raised
+    (its traceback is in the folder's run.log when the run got that far); an interruption is recorded and
+    re-raised. `scenes`: the scene tasks this run waits for (Ray resolves them before calling)."""
+    from fgslam.cli import run_from_cli
+
+    configure_console(QUIET)
+    shutil.rmtree(run.folder, ignore_errors=True)       # a rerun starts clean: no stale files of an older config
+    run.folder.mkdir(parents=True)
+    write_record(run, "running")
+    since = time.perf_counter()
+    try:
+        run_from_cli(parse_cli(list(run.argv)))
+    except (KeyboardInterrupt, SystemExit) as exc:
+        interrupted = isinstance(exc, KeyboardInterrupt) or exc.code == 130
+        if interrupted:
+            write_record(run, "interrupted", "interrupted", time.perf_counter() - since)
+            raise
+        return write_record(run, "failed", f"{run.entry}: {exc}", time.perf_counter() - since)
+    except Exception as exc:
+        (run.folder / "batch_traceback.txt").write_text(traceback.format_exc())
+        return write_record(run, "failed", f"{run.entry}: {type(exc).__name__}: {exc}", time.perf_counter() - since)
+    return write_record(run, "ok", None, time.perf_counter() - since)
+
+
+def scene_ready(scene: Scene) -> bool:
+    """The scene was rendered to the end with these flags (the record is written last)."""
+    return read_json(scene.folder / SCENE_RECORD) == {"flags": list(scene.flags)}
+
+
+def render_scene(scene: Scene) -> str:
+    """`fgslam synth --out scene.folder <scene.flags>`; returns the folder."""
+    from fgslam.cli import synth_from_cli
+
+    configure_console(QUIET)
+    shutil.rmtree(scene.folder, ignore_errors=True)
+    try:
+        synth_from_cli(parse_cli(["synth", "--out", str(scene.folder), *scene.flags, "-q"]))
+    except SystemExit as exc:        # the synth command's own usage errors
+        raise ValueError(f"{scene.entry}.synth: {exc}") from None
+    write_json(scene.folder / SCENE_RECORD, {"flags": list(scene.flags)})
+    return str(scene.folder)
