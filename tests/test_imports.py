@@ -1,4 +1,5 @@
-"""The import graph of `fgslam`, `factors` and `mapping` has no cycle, and the libraries stay below fgslam.
+"""The import graph of `fgslam`, `factors` and `mapping` has no cycle, the libraries stay below fgslam, and
+only `fgslam batch` loads Ray.
 
 Every `import` / `from ... import` statement counts, at module level or inside a function (a lazy import
 hides a cycle from Python, not from the structure). An import of `a.b.c` executes the `__init__` of
@@ -9,6 +10,8 @@ the importing module (`fgslam.tracking.x` importing `fgslam.data.base` imports `
 from __future__ import annotations
 
 import ast
+import subprocess
+import sys
 from pathlib import Path
 
 REPO = Path(__file__).resolve().parents[1]
@@ -117,3 +120,24 @@ def test_factors_and_mapping_never_import_fgslam():
     wrong = sorted(f"{name} imports {target}" for name, targets in import_graph().items()
                    if name.split(".")[0] in LIBRARIES for target in targets if target.split(".")[0] == "fgslam")
     assert not wrong, "; ".join(wrong)
+
+
+def _imports_top_level(path: Path, top: str) -> bool:
+    """Whether the file has an `import top...` / `from top... import` statement anywhere."""
+    for node in ast.walk(ast.parse(path.read_text(), str(path))):
+        names = [alias.name for alias in node.names] if isinstance(node, ast.Import) else (
+            [node.module] if isinstance(node, ast.ImportFrom) and not node.level and node.module else [])
+        if any(name == top or name.startswith(top + ".") for name in names):
+            return True
+    return False
+
+
+def test_only_the_batch_engine_imports_ray():
+    importers = sorted(name for name, path in _modules().items() if _imports_top_level(path, "ray"))
+    assert importers == ["fgslam.batch.engine"]
+
+
+def test_the_single_run_cli_loads_no_ray():
+    code = ("import sys; import fgslam.cli, fgslam.pipeline, fgslam.session, fgslam.batch; "
+            "sys.exit('ray' in sys.modules)")
+    assert subprocess.run([sys.executable, "-c", code], cwd=REPO).returncode == 0

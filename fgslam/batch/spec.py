@@ -23,6 +23,7 @@ from typing import Any
 
 import yaml
 
+from fgslam.arguments import config_from_cli, parse_args
 from fgslam.config import ConfigError, config_path, parse_yaml
 
 SPEC_KEYS = {"datasets", "config", "overrides", "repeats", "vary_seed", "args", "num_cpus", "out", "table"}
@@ -133,7 +134,6 @@ def _flags(mapping: dict) -> list[str]:
 
 def parse_cli(argv: list[str]) -> argparse.Namespace:
     """The fgslam CLI's own reading of `argv`; its usage errors as a ConfigError."""
-    from fgslam.cli import parse_args
     usage = io.StringIO()
     try:
         with contextlib.redirect_stderr(usage):
@@ -260,7 +260,6 @@ def load_spec(path: str | Path, out: str | Path | None = None) -> Spec:
 def _repeat_seed(spec: Path, where: str, argv: list[str], repeat: int, vary: bool) -> list[str]:
     """Repeat k > 0 runs with the config's seed + k (`vary_seed: false`: the same seed, a timing spread only).
     Loading the config here also checks every override key and value, naming the entry."""
-    from fgslam.cli import config_from_cli
     try:
         cfg = config_from_cli(parse_cli(argv))
     except ConfigError as exc:

@@ -12,6 +12,7 @@ from pathlib import Path
 
 import yaml
 
+from fgslam.arguments import config_from_cli
 from fgslam.batch.spec import Run, parse_cli
 from fgslam.runio import write_json
 
@@ -37,7 +38,6 @@ def write_record(run: Run, status: str, error: str | None = None, wall_s: float 
 
 def resolved_config(run: Run) -> dict:
     """The config.yaml that `fgslam <run.argv>` writes."""
-    from fgslam.cli import config_from_cli
     from fgslam.pipeline import resolve_config
     args = parse_cli(list(run.argv))
     return resolve_config(config_from_cli(args), args.tracking_only)

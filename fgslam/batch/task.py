@@ -10,6 +10,7 @@ import shutil
 import time
 import traceback
 
+from fgslam.arguments import run_from_cli, synth_from_cli
 from fgslam.batch.spec import Run, Scene, parse_cli
 from fgslam.batch.state import read_json, write_record
 from fgslam.console import QUIET, configure_console
@@ -22,7 +23,6 @@ def execute(run: Run, *scenes) -> dict:
     """`fgslam <run.argv>` into a fresh `run.folder`; returns its record. A failure is recorded, not raised
     (its traceback is in the folder's run.log when the run got that far); an interruption is recorded and
     re-raised. `scenes`: the scene tasks this run waits for (Ray resolves them before calling)."""
-    from fgslam.cli import run_from_cli
 
     configure_console(QUIET)
     shutil.rmtree(run.folder, ignore_errors=True)       # a rerun starts clean: no stale files of an older config
@@ -50,7 +50,6 @@ def scene_ready(scene: Scene) -> bool:
 
 def render_scene(scene: Scene) -> str:
     """`fgslam synth --out scene.folder <scene.flags>`; returns the folder."""
-    from fgslam.cli import synth_from_cli
 
     configure_console(QUIET)
     shutil.rmtree(scene.folder, ignore_errors=True)
