@@ -106,6 +106,12 @@ table: [{metric: ate_rmse_m, label: ATE (cm), scale: 100}, num_keyframes]
     assert f"- {b1.name}: failed: datasets[0]: DatasetError: broken second line" in md
 
 
+@pytest.mark.parametrize("path", sorted((Path(__file__).parents[1] / "bench" / "specs").glob("*.yaml")),
+                         ids=lambda p: p.name)
+def test_the_bench_specs_load(path, tmp_path):
+    assert load_spec(path, tmp_path).runs
+
+
 # ------------------------------------------------------------------------------------ sweeps on Ray
 
 @pytest.fixture(scope="module")
