@@ -53,6 +53,8 @@ def _metrics(folder: Path) -> dict:
     ("datasets: [{path: x}]\nargs: [--frames, '0:5']\n", "args: --frames is set by the spec"),
     ("datasets: [{path: x}]\nrepeats: 0\n", "repeats: expected an integer >= 1"),
     ("datasets: [{path: a/x}, {path: b/x}]\n", "two runs would share the folder x--base--r0"),
+    ("datasets: [{synth: {seed: 1}, name: s}, {synth: {seed: 2}, name: s, frames: '0:5'}]\n",
+     "datasets[1]: the scene name 's' is also that of datasets[0]"),
 ])
 def test_spec_errors_name_the_entry(tmp_path, text, message):
     path = _spec(tmp_path, text)

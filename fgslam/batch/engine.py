@@ -15,8 +15,8 @@ import logging
 from tqdm import tqdm
 
 from fgslam.batch.spec import Run, Spec, SpecError
-from fgslam.batch.state import write_record
-from fgslam.batch.task import execute, render_scene, scene_ready
+from fgslam.batch.state import scene_ready, write_record
+from fgslam.batch.task import execute, render_scene
 from fgslam.console import LOG
 
 CANCEL_GRACE_S = 60          # after Ctrl-C: time the interrupted runs get to write their partial run directories
@@ -55,6 +55,8 @@ def run_all(spec: Spec, todo: list[Run], address: str | None = None, max_paralle
             num_cpus: int | None = None, progress: bool = True, on_done=None) -> None:
     """Run `todo` on Ray; `on_done(run, record)` after each. Ctrl-C cancels what has not finished, gives the
     running ones CANCEL_GRACE_S to write their partial run directories, and re-raises."""
+    if max_parallel is not None and max_parallel < 1:
+        raise SpecError(f"--max-parallel expects a number >= 1, got {max_parallel}")
     ray = _ray()
     started = connect(address, num_cpus)
     try:
@@ -71,8 +73,8 @@ def run_all(spec: Spec, todo: list[Run], address: str | None = None, max_paralle
 def _run(ray, spec: Spec, todo: list[Run], limit: int, progress: bool, on_done) -> None:
     render = ray.remote(num_cpus=1, max_calls=1)(render_scene)
     task = ray.remote(num_cpus=spec.num_cpus, max_calls=1, max_retries=0)(execute)
-    scenes = {run.scene for run in todo if run.scene and not scene_ready(run.scene)}
-    rendered = {scene.name: render.remote(scene) for scene in sorted(scenes, key=lambda s: s.name)}
+    scenes = {run.scene.name: run.scene for run in todo if run.scene and not scene_ready(run.scene)}
+    rendered = {name: render.remote(scene) for name, scene in scenes.items()}
     queue, pending = list(reversed(todo)), {}
     bar = tqdm(total=len(spec.runs), initial=len(spec.runs) - len(todo), unit="run", desc="batch",
                disable=not progress)

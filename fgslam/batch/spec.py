@@ -17,6 +17,7 @@ import contextlib
 import io
 import itertools
 import re
+from collections import Counter
 from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
@@ -111,7 +112,7 @@ def _read(path: Path) -> dict:
     unknown = sorted(set(data) - SPEC_KEYS)
     if unknown:
         raise _fail(path, f"unknown key '{unknown[0]}'", f"known keys: {', '.join(sorted(SPEC_KEYS))}")
-    if not data.get("datasets"):
+    if not data.get("datasets") or not isinstance(data["datasets"], list):
         raise _fail(path, "datasets", "a list of at least one {path: ...} or {synth: {...}} entry is required")
     return data
 
@@ -203,58 +204,78 @@ def _table(spec: Path, table: Any) -> list[Column]:
     return columns
 
 
+@dataclass(frozen=True)
+class _Dataset:
+    label: str
+    path: Path
+    frames: str | None
+    overrides: dict
+    scene: Scene | None
+
+
+def _dataset(spec: Path, where: str, entry: Any, scenes_dir: Path) -> _Dataset:
+    """One entry of `datasets`, checked."""
+    if not isinstance(entry, dict):
+        raise _fail(spec, where, f"expected a mapping with path or synth, got {entry!r}")
+    unknown = sorted(set(entry) - DATASET_KEYS)
+    if unknown:
+        raise _fail(spec, where, f"unknown key '{unknown[0]}' (known: {', '.join(sorted(DATASET_KEYS))})")
+    if ("path" in entry) == ("synth" in entry):
+        raise _fail(spec, where, "give exactly one of path (a dataset on disk) or synth (`fgslam synth` flags)")
+    scene = _scene(spec, where, entry["synth"], entry.get("name"), scenes_dir) if "synth" in entry else None
+    path = scene.folder if scene else Path(str(entry["path"])).expanduser().resolve()
+    frames = entry.get("frames")
+    if frames is not None and not isinstance(frames, str):
+        raise _fail(spec, f"{where}.frames", f"expected a quoted string 'A:B[:S]', got {frames!r}")
+    fixed = entry.get("overrides") or {}
+    if not isinstance(fixed, dict):
+        raise _fail(spec, f"{where}.overrides", f"expected a mapping of key: value, got {fixed!r}")
+    label = _label(entry.get("name") or path.name) + (f".f{frames.replace(':', '-')}" if frames else "")
+    return _Dataset(label, path, frames, fixed, scene)
+
+
 def load_spec(path: str | Path, out: str | Path | None = None) -> Spec:
     """The runs of the spec at `path`; relative paths in it are taken from the working directory, as on the
     command line. `out` (the --out flag) wins over the spec's `out`, whose default is runs/<spec name>."""
     path = Path(path)
     data = _read(path)
     out = Path(out or data.get("out") or Path("runs") / path.stem).resolve()
-    repeats, num_cpus = data.get("repeats", 1), data.get("num_cpus", 1)
+    repeats, num_cpus, vary_seed = data.get("repeats", 1), data.get("num_cpus", 1), data.get("vary_seed", True)
     if not isinstance(repeats, int) or isinstance(repeats, bool) or repeats < 1:
         raise _fail(path, "repeats", f"expected an integer >= 1, got {repeats!r}")
     if not isinstance(num_cpus, int | float) or isinstance(num_cpus, bool) or num_cpus <= 0:
         raise _fail(path, "num_cpus", f"expected a number > 0, got {num_cpus!r}")
+    if not isinstance(vary_seed, bool):
+        raise _fail(path, "vary_seed", f"expected true or false, got {vary_seed!r}")
     args = [str(a) for a in _as_list(data.get("args") or [])]
     _check_args(path, args)
-    configs = [_resolve_config(path, c, f"config[{i}]") for i, c in enumerate(_as_list(data.get("config", "base")))]
+    config = data.get("config", "base")
+    configs = ([_resolve_config(path, c, f"config[{i}]") for i, c in enumerate(config)] if isinstance(config, list)
+               else [_resolve_config(path, config, "config")])
     grid = _grid(path, data.get("overrides"))
     labels = _override_labels([key for key, _ in grid[0]])
+    datasets = [_dataset(path, f"datasets[{i}]", entry, out / "scenes") for i, entry in enumerate(data["datasets"])]
 
-    runs, scenes = [], []
-    for i, entry in enumerate(_as_list(data["datasets"])):
+    runs = []
+    for (i, ds), config, values, repeat in itertools.product(enumerate(datasets), configs, grid, range(repeats)):
         where = f"datasets[{i}]"
-        if not isinstance(entry, dict):
-            raise _fail(path, where, f"expected a mapping with path or synth, got {entry!r}")
-        unknown = sorted(set(entry) - DATASET_KEYS)
-        if unknown:
-            raise _fail(path, where, f"unknown key '{unknown[0]}' (known: {', '.join(sorted(DATASET_KEYS))})")
-        if ("path" in entry) == ("synth" in entry):
-            raise _fail(path, where, "give exactly one of path (a dataset on disk) or synth (`fgslam synth` flags)")
-        scene = _scene(path, where, entry["synth"], entry.get("name"), out / "scenes") if "synth" in entry else None
-        if scene:
-            scenes.append(scene)
-        data_path = scene.folder if scene else Path(str(entry["path"])).expanduser().resolve()
-        frames = entry.get("frames")
-        if frames is not None and not isinstance(frames, str):
-            raise _fail(path, f"{where}.frames", f"expected a quoted string 'A:B[:S]', got {frames!r}")
-        fixed = entry.get("overrides") or {}
-        if not isinstance(fixed, dict):
-            raise _fail(path, f"{where}.overrides", f"expected a mapping of key: value, got {fixed!r}")
-        dataset = _label(entry.get("name") or data_path.name) + (f".f{frames.replace(':', '-')}" if frames else "")
-        for config, values, repeat in itertools.product(configs, grid, range(repeats)):
-            varied = [_label(f"{labels[k]}={yaml_value(v)}") for k, v in values]
-            name = "--".join([dataset, _label(config.stem), *varied, f"r{repeat}"])
-            folder = out / "runs" / name
-            argv = ["run", "--config", str(config), "--data", str(data_path), "--out", str(folder),
-                    *(["--frames", frames] if frames else []), *args, "-q",
-                    *(f"{k}={yaml_value(v)}" for k, v in [*fixed.items(), *values])]
-            argv += _repeat_seed(path, where, argv, repeat, data.get("vary_seed", True))
-            runs.append(Run(name, where, dataset, config.stem, values, repeat, tuple(argv), folder, scene))
-    names = [run.name for run in runs]
-    twice = next((name for name in names if names.count(name) > 1), None)
+        varied = [_label(f"{labels[k]}={yaml_value(v)}") for k, v in values]
+        name = "--".join([ds.label, _label(config.stem), *varied, f"r{repeat}"])
+        folder = out / "runs" / name
+        argv = ["run", "--config", str(config), "--data", str(ds.path), "--out", str(folder),
+                *(["--frames", ds.frames] if ds.frames else []), *args, "-q",
+                *(f"{k}={yaml_value(v)}" for k, v in [*ds.overrides.items(), *values])]
+        argv += _repeat_seed(path, where, argv, repeat, vary_seed)
+        runs.append(Run(name, where, ds.label, config.stem, values, repeat, tuple(argv), folder, ds.scene))
+    twice = [name for name, count in Counter(run.name for run in runs).items() if count > 1]
     if twice:
-        raise _fail(path, "datasets", f"two runs would share the folder {twice}: give the datasets distinct `name`s")
-    return Spec(path, out, runs, scenes, float(num_cpus), _table(path, data.get("table")))
+        raise _fail(path, "datasets", f"two runs would share the folder {twice[0]}: give the datasets distinct `name`s")
+    scenes: dict[str, Scene] = {}
+    for scene in (ds.scene for ds in datasets if ds.scene):
+        if scenes.setdefault(scene.name, scene).flags != scene.flags:
+            raise _fail(path, scene.entry, f"the scene name '{scene.name}' is also that of {scenes[scene.name].entry}, "
+                        "with other synth flags: give it its own name")
+    return Spec(path, out, runs, list(scenes.values()), float(num_cpus), _table(path, data.get("table")))
 
 
 def _repeat_seed(spec: Path, where: str, argv: list[str], repeat: int, vary: bool) -> list[str]:

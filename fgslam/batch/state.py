@@ -3,7 +3,8 @@
 `batch.json` holds the run's command line, its status (`running`, `ok`, `failed`, `interrupted`), its error
 and wall time. A run counts as finished when its record says ok, `metrics.json` exists and its saved
 `config.yaml` equals the config the spec resolves to now: a changed config file or override reruns it, an
-interrupted one (whose partial run directory also has a metrics.json) is run again from the start.
+interrupted one (whose partial run directory also has a metrics.json) is run again from the start, and so are
+the runs on a synthetic scene that has to be rendered (again).
 """
 from __future__ import annotations
 
@@ -13,10 +14,11 @@ from pathlib import Path
 import yaml
 
 from fgslam.arguments import config_from_cli
-from fgslam.batch.spec import Run, parse_cli
+from fgslam.batch.spec import Run, Scene, parse_cli
 from fgslam.runio import write_json
 
 RECORD = "batch.json"
+SCENE_RECORD = "batch_scene.json"
 
 
 def read_json(path: Path) -> dict | None:
@@ -43,7 +45,14 @@ def resolved_config(run: Run) -> dict:
     return resolve_config(config_from_cli(args), args.tracking_only)
 
 
+def scene_ready(scene: Scene) -> bool:
+    """The scene was rendered to the end with these flags (its record is written last)."""
+    return read_json(scene.folder / SCENE_RECORD) == {"flags": list(scene.flags)}
+
+
 def is_finished(run: Run) -> bool:
+    if run.scene and not scene_ready(run.scene):          # re-rendered scenes rerun their runs
+        return False
     record = read_record(run.folder)
     if not record or record["status"] != "ok" or not (run.folder / "metrics.json").is_file():
         return False

@@ -12,18 +12,15 @@ import traceback
 
 from fgslam.arguments import run_from_cli, synth_from_cli
 from fgslam.batch.spec import Run, Scene, parse_cli
-from fgslam.batch.state import read_json, write_record
+from fgslam.batch.state import SCENE_RECORD, write_record
 from fgslam.console import QUIET, configure_console
 from fgslam.runio import write_json
-
-SCENE_RECORD = "batch_scene.json"
 
 
 def execute(run: Run, *scenes) -> dict:
     """`fgslam <run.argv>` into a fresh `run.folder`; returns its record. A failure is recorded, not raised
-    (its traceback is in the folder's run.log when the run got that far); an interruption is recorded and
-    re-raised. `scenes`: the scene tasks this run waits for (Ray resolves them before calling)."""
-
+    (its traceback goes to the folder's batch_traceback.txt); an interruption is recorded and re-raised.
+    `scenes`: the scene tasks this run waits for (Ray resolves them before calling)."""
     configure_console(QUIET)
     shutil.rmtree(run.folder, ignore_errors=True)       # a rerun starts clean: no stale files of an older config
     run.folder.mkdir(parents=True)
@@ -41,11 +38,6 @@ def execute(run: Run, *scenes) -> dict:
         (run.folder / "batch_traceback.txt").write_text(traceback.format_exc())
         return write_record(run, "failed", f"{run.entry}: {type(exc).__name__}: {exc}", time.perf_counter() - since)
     return write_record(run, "ok", None, time.perf_counter() - since)
-
-
-def scene_ready(scene: Scene) -> bool:
-    """The scene was rendered to the end with these flags (the record is written last)."""
-    return read_json(scene.folder / SCENE_RECORD) == {"flags": list(scene.flags)}
 
 
 def render_scene(scene: Scene) -> str:
