@@ -35,7 +35,9 @@ def _rows(out: Path) -> dict[str, dict]:
 
 
 def _metrics(folder: Path) -> dict:
+    """metrics.json without its timings."""
     metrics = json.loads((folder / "metrics.json").read_text())
+    metrics["backend"].pop("seconds")
     return {key: value for key, value in metrics.items() if key not in TIMING_KEYS}
 
 
@@ -131,7 +133,7 @@ def sweep(local_ray, tmp_path_factory):
     spec_path = _spec(tmp, f"""
 datasets: [{{synth: {dict(SCENE, seed=3)}, name: a}}, {{synth: {dict(SCENE, seed=4)}, name: b}}]
 config: synthetic
-overrides: {{tracking.motion_threshold: [1.0, 2.5]}}
+overrides: {{tracking.motion_threshold: [0.7, 1.0]}}
 args: {TINY}
 """)
     since = time.perf_counter()
@@ -150,6 +152,7 @@ def test_sweep_gives_the_runs_of_fgslam_run(sweep, tmp_path):
         assert main(argv) == 0                                   # the same run through `fgslam run`
         alone = _metrics(tmp_path / run.name)
         assert _metrics(run.folder) == alone
+        assert (run.folder / "trajectory.txt").read_bytes() == (tmp_path / run.name / "trajectory.txt").read_bytes()
         assert float(rows[run.name]["ate_rmse_m"]) == alone["ate_rmse_m"]
         assert int(rows[run.name]["num_keyframes"]) == alone["num_keyframes"]
     assert len({_metrics(run.folder)["num_keyframes"] for run in spec.runs}) > 1    # the overrides act
@@ -184,17 +187,23 @@ def test_sweep_resumes_without_a_task_and_redoes_only_what_is_missing(sweep, mon
 def test_a_failing_run_is_a_row_and_the_others_finish(sweep, tmp_path):
     scene = sweep[0].runs[0].scene.folder
     spec = run_batch(_spec(tmp_path, f"""
-datasets: [{{path: {scene}}}, {{path: {tmp_path / 'nowhere'}}}, {{path: {scene}, frames: "40:50", name: late}}]
+datasets:
+  - {{path: {scene}}}
+  - {{path: {tmp_path / 'nowhere'}}}
+  - {{path: {scene}, frames: "40:50", name: late}}
+  - {{synth: {{path: corridor, loop: true}}, name: unrenderable}}
 config: synthetic
 args: {TINY}
 """), out=tmp_path / "out", progress=False)
     rows = _rows(spec.out)
-    good, missing, late = (rows[run.name] for run in spec.runs)
+    good, missing, late, unrendered = (rows[run.name] for run in spec.runs)
     assert good["status"] == "ok" and float(good["ate_rmse_m"]) >= 0
     assert missing["status"] == "failed" and missing["error"].startswith("datasets[1]: DatasetError: ")
     assert "nowhere: no such dataset folder" in missing["error"]
     assert late["status"] == "failed"
     assert "datasets[2]: DatasetError: data.frames='40:50' selects no frames" in late["error"]
+    assert unrendered["status"] == "failed" and unrendered["error"].startswith("datasets[3]: ValueError: ")
+    assert "--loop and --laps are for --path orbit" in unrendered["error"]
     md = (spec.out / "results.md").read_text()
     assert "| late.f40-50 | synthetic | 0 / 1 |" in md and "nowhere: no such dataset folder" in md
 

@@ -3,7 +3,9 @@
 The only module that imports Ray. Without an address Ray starts on this machine and stops at the end;
 with one (`ray start --head` on one node, `ray start --address=HEAD:6379` on the others) the tasks go to
 that cluster, whose nodes must see the same paths (a shared file system) and have fgslam installed.
-Each run gets a fresh worker process (`max_calls=1`), as a `fgslam run` would. Ray's scheduler decides
+Workers are reused between runs (Ray's default: a fresh process would pay the imports and numba's
+compilation, about 15 s, per run); every run seeds itself, so it does not depend on what ran before it in
+the same process (tests/test_batch.py compares batch runs with `fgslam run`). Ray's scheduler decides
 how many run at once from the spec's `num_cpus`; `max_parallel` caps that by keeping at most that many
 submitted (Ray's pattern for limiting pending tasks). Worker output stays in the run directories
 (`run.log`); the driver shows one bar and one line per finished run.
@@ -71,8 +73,8 @@ def run_all(spec: Spec, todo: list[Run], address: str | None = None, max_paralle
 
 
 def _run(ray, spec: Spec, todo: list[Run], limit: int, progress: bool, on_done) -> None:
-    render = ray.remote(num_cpus=1, max_calls=1)(render_scene)
-    task = ray.remote(num_cpus=spec.num_cpus, max_calls=1, max_retries=0)(execute)
+    render = ray.remote(num_cpus=1)(render_scene)
+    task = ray.remote(num_cpus=spec.num_cpus, max_retries=0)(execute)
     scenes = {run.scene.name: run.scene for run in todo if run.scene and not scene_ready(run.scene)}
     rendered = {name: render.remote(scene) for name, scene in scenes.items()}
     queue, pending = list(reversed(todo)), {}

@@ -34,6 +34,7 @@ def read_record(folder: Path) -> dict | None:
 
 def write_record(run: Run, status: str, error: str | None = None, wall_s: float | None = None) -> dict:
     record = {"status": status, "error": error, "wall_s": wall_s, "command": ["fgslam", *run.argv]}
+    run.folder.mkdir(parents=True, exist_ok=True)         # a run whose scene failed never made its folder
     write_json(run.folder / RECORD, record)
     return record
 
