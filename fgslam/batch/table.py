@@ -56,6 +56,10 @@ def _cell(values: list, column: Column) -> str:
     return f"{mean:.4g} ± {statistics.stdev(numbers):.2g}" if len(numbers) > 1 else f"{mean:.4g}"
 
 
+def _error(error: str | None) -> str:
+    return f": {' '.join(error.split())}" if error else ""
+
+
 def markdown(spec: Spec, rows: list[dict]) -> str:
     groups: dict[tuple, list[dict]] = {}
     for row in rows:
@@ -74,6 +78,5 @@ def markdown(spec: Spec, rows: list[dict]) -> str:
         lines.append("| " + " | ".join(cells) + " |")
     failed = [row for row in rows if row["status"] not in ("ok", "not run")]
     if failed:
-        lines += ["", "Not finished:", ""] + [f"- {row['run']}: {row['status']}: {' '.join(str(row['error']).split())}"
-                                                  for row in failed]
+        lines += ["", "Not finished:", ""] + [f"- {row['run']}: {row['status']}{_error(row['error'])}" for row in failed]
     return "\n".join(lines) + "\n"

@@ -31,7 +31,7 @@ def execute(run: Run, *scenes) -> dict:
     except (KeyboardInterrupt, SystemExit) as exc:
         interrupted = isinstance(exc, KeyboardInterrupt) or exc.code == 130
         if interrupted:
-            write_record(run, "interrupted", "interrupted", time.perf_counter() - since)
+            write_record(run, "interrupted", None, time.perf_counter() - since)
             raise
         return write_record(run, "failed", f"{run.entry}: {exc}", time.perf_counter() - since)
     except Exception as exc:
