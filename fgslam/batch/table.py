@@ -78,5 +78,6 @@ def markdown(spec: Spec, rows: list[dict]) -> str:
         lines.append("| " + " | ".join(cells) + " |")
     failed = [row for row in rows if row["status"] not in ("ok", "not run")]
     if failed:
-        lines += ["", "Not finished:", ""] + [f"- {row['run']}: {row['status']}{_error(row['error'])}" for row in failed]
+        lines += ["", "Not finished:", ""]
+        lines += [f"- {row['run']}: {row['status']}{_error(row['error'])}" for row in failed]
     return "\n".join(lines) + "\n"
