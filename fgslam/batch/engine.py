@@ -48,9 +48,9 @@ def connect(address: str | None, num_cpus: int | None) -> bool:
 
 def _error(exc: Exception, run: Run) -> str:
     """One line for a task that Ray could not complete (its scene failed, its worker died)."""
-    cause = getattr(exc, "cause", None) or exc
-    lines = str(cause).strip().splitlines() or [type(cause).__name__]
-    return f"{run.entry}: {type(cause).__name__}: {lines[-1] if cause is exc else lines[0]}"
+    cause = getattr(exc, "cause", None) or exc             # a task's own exception, inside Ray's wrapper
+    lines = str(cause).strip().splitlines() or [""]
+    return f"{run.entry}: {type(cause).__name__}: {lines[0]}"
 
 
 def run_all(spec: Spec, todo: list[Run], address: str | None = None, max_parallel: int | None = None,
@@ -103,7 +103,8 @@ def _run(ray, spec: Spec, todo: list[Run], limit: int, progress: bool, on_done) 
         LOG.warning("interrupted: cancelling %d runs (finished run directories stay)", len(pending) + len(queue))
         for ref in pending:
             ray.cancel(ref)
-        ray.wait(list(pending), num_returns=len(pending), timeout=CANCEL_GRACE_S)
+        if pending:
+            ray.wait(list(pending), num_returns=len(pending), timeout=CANCEL_GRACE_S)
         raise
     finally:
         bar.close()
