@@ -7,6 +7,7 @@ from __future__ import annotations
 
 import csv
 import json
+import sys
 import time
 from pathlib import Path
 
@@ -114,6 +115,13 @@ table: [{metric: ate_rmse_m, label: ATE (cm), scale: 100}, num_keyframes]
                          ids=lambda p: p.name)
 def test_the_bench_specs_load(path, tmp_path):
     assert load_spec(path, tmp_path).runs
+
+
+def test_without_ray_the_batch_says_what_to_install(tmp_path, monkeypatch, capsys):
+    monkeypatch.setitem(sys.modules, "ray", None)                # `import ray` raises ImportError
+    spec = _spec(tmp_path, f"datasets: [{{path: {tmp_path}}}]\n")
+    assert main(["batch", str(spec), "--out", str(tmp_path / "out"), "-q"]) == 2
+    assert "Ray, which is not installed: pip install 'fgslam[batch]'" in capsys.readouterr().err
 
 
 # ------------------------------------------------------------------------------------ sweeps on Ray
