@@ -79,10 +79,9 @@ class Column:
 @dataclass(frozen=True)
 class Spec:
     path: Path
-    out: Path
+    out: Path            # the sweep folder
     runs: list[Run]
-    scenes: list[Scene]
-    num_cpus: float
+    num_cpus: float      # Ray CPUs per run
     table: list[Column]
 
 
@@ -275,7 +274,7 @@ def load_spec(path: str | Path, out: str | Path | None = None) -> Spec:
         if scenes.setdefault(scene.name, scene).flags != scene.flags:
             raise _fail(path, scene.entry, f"the scene name '{scene.name}' is also that of {scenes[scene.name].entry}, "
                         "with other synth flags: give it its own name")
-    return Spec(path, out, runs, list(scenes.values()), float(num_cpus), _table(path, data.get("table")))
+    return Spec(path, out, runs, float(num_cpus), _table(path, data.get("table")))
 
 
 def _repeat_seed(spec: Path, where: str, argv: list[str], repeat: int, vary: bool) -> list[str]:
