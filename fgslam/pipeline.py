@@ -37,6 +37,15 @@ def default_run_dir(dataset_name: str) -> Path:
     return unique_dir(Path("runs") / f"{dataset_name}-{time.strftime('%Y%m%d-%H%M%S')}")
 
 
+def resolve_config(cfg: dict, tracking_only: bool = False) -> dict:
+    """`cfg` as the run directory's `config.yaml` records it (in place): paths absolute, mapping off for
+    `tracking_only`. `fgslam batch` compares a finished run's config.yaml with this to decide whether to skip it."""
+    absolute_paths(cfg)
+    if tracking_only:
+        cfg["mapping"]["enabled"] = False
+    return cfg
+
+
 def run(cfg: dict, tracking_only: bool = False, progress: bool = True, overwrite: bool = False) -> Path:
     """Run the configured pipeline; returns the run directory (see DESIGN "CLI and outputs").
 
@@ -48,13 +57,11 @@ def run(cfg: dict, tracking_only: bool = False, progress: bool = True, overwrite
 
     progress = progress_enabled(progress)
     seed_everything(cfg["seed"])
-    absolute_paths(cfg)
+    resolve_config(cfg, tracking_only)
     with STOP.catching():
         STOP.at("opening the dataset")
         dataset = dataset_from_config(cfg, progress)
         STOP.check()
-        if tracking_only:
-            cfg["mapping"]["enabled"] = False
         run_dir = claim_run_dir(cfg["out"] or default_run_dir(dataset.name), cfg["data"]["path"], overwrite)
         cfg["out"] = str(run_dir)
         write_text(run_dir / "config.yaml", dump(cfg))
