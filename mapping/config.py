@@ -18,7 +18,7 @@ class MapperConfig:
     sh_degree: int = 0                # 0 = view-independent colour (the CPU default)
     exposure: bool = True             # per-keyframe affine colour correction (3x3 + 3)
     iters_per_keyframe: int = 40      # Mapper.optimize() budget for a keyframe the map does not explain at all
-    explained_iters_fraction: float = 1.0   # its fraction for one the map explains fully (Mapper.optimize)
+    explained_iters_fraction: float = 0.25  # its fraction for one the map explains fully (Mapper.optimize)
     downsample: int = 2               # optimisation views at 1/downsample resolution (seeding, refinement,
                                       # renders: full)
     window: int = 5                   # most recent keyframes in every optimisation window

@@ -210,7 +210,7 @@ args: {TINY}
     assert "nowhere: no such dataset folder" in missing["error"]
     assert late["status"] == "failed"
     assert "datasets[2]: DatasetError: data.frames='40:50' selects no frames" in late["error"]
-    assert unrendered["status"] == "failed" and unrendered["error"].startswith("datasets[3]: ValueError: ")
+    assert unrendered["status"] == "failed" and unrendered["error"].startswith("datasets[3]: UsageError: ")
     assert "--loop and --laps are for --path orbit" in unrendered["error"]
     md = (spec.out / "results.md").read_text()
     assert "| late.f40-50 | synthetic | 0 / 1 |" in md and "nowhere: no such dataset folder" in md

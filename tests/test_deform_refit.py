@@ -37,7 +37,9 @@ def _psnr(mapper, kf_id):
 
 def test_refit_realigns_a_view_that_deformation_bent(views):
     frames, intrinsics = views
-    mapper = Mapper(load_config()["mapping"], seed=0)
+    # full-resolution steps: the default half-resolution views of these 64x48 frames (32x24) blur the
+    # 3-degree turn this test measures
+    mapper = Mapper({**load_config()["mapping"], "downsample": 1}, seed=0)
     for k, (T, image, depth) in enumerate(frames):
         mapper.add_keyframe(k, torch.from_numpy(image.astype(np.float32) / 255).permute(2, 0, 1),
                             torch.from_numpy(depth), T, intrinsics)

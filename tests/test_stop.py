@@ -9,6 +9,7 @@ from fgslam.stop import STOP, Interrupted
 
 
 def test_a_signal_is_a_flag_until_the_next_check(capfd):
+    previous = signal.getsignal(signal.SIGINT)       # whatever the test process had (pytest, Ray, ...)
     with STOP.catching():
         STOP.at("frame loop, frame 3 of 9")
         os.kill(os.getpid(), signal.SIGTERM)          # handled in this thread at the next bytecode: no exception
@@ -26,7 +27,7 @@ def test_a_signal_is_a_flag_until_the_next_check(capfd):
             with stage("mesh", False):
                 pass
     assert not STOP.requested                         # reset, and the previous handlers are back
-    assert signal.getsignal(signal.SIGINT) is signal.default_int_handler
+    assert signal.getsignal(signal.SIGINT) is previous
 
 
 def test_a_stage_step_is_a_stop_point():

@@ -45,9 +45,6 @@ def render_scene(scene: Scene) -> str:
 
     configure_console(QUIET)
     shutil.rmtree(scene.folder, ignore_errors=True)
-    try:
-        synth_from_cli(parse_cli(["synth", "--out", str(scene.folder), *scene.flags, "-q"]))
-    except SystemExit as exc:        # the synth command's own usage errors: a task error like any other
-        raise ValueError(str(exc)) from None
+    synth_from_cli(parse_cli(["synth", "--out", str(scene.folder), *scene.flags, "-q"]))
     write_json(scene.folder / SCENE_RECORD, {"flags": list(scene.flags)})
     return str(scene.folder)

@@ -110,8 +110,9 @@ mapping:
   sh_degree: 0         # 0..3; 0 = view-independent colour
   exposure: true       # per-keyframe affine colour correction (3x3 + 3)
   iters_per_keyframe: 40     # steps for a keyframe whose view the map does not explain at all ...
-  explained_iters_fraction: 1.0  # ... times this for one it explains fully; in between in proportion to the
-                                 # unexplained fraction of its pixels (Mapper.optimize)
+  explained_iters_fraction: 0.25 # ... times this for one it explains fully; in between in proportion to the
+                                 # unexplained fraction of its pixels (Mapper.optimize). TUM fr1/rpy 200 frames:
+                                 # PSNR 24.67 / 22.94 dB (keyframes / held-out), 91 keyframes (docs/RESULTS.md)
   downsample: 2        # optimisation steps fit the keyframes at 1/downsample resolution; seeding, the closing
                        # refinement and renders at full (TUM frames 0-39: 2.1x faster mapping, PSNR -0.03 dB)
   window: 5            # most recent keyframes in each window ...
