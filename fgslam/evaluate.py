@@ -19,11 +19,13 @@ from fgslam.data import dataset_from_config
 from fgslam.data.trajectory import read_tum_trajectory
 from fgslam.eval import depth as depth_metrics
 from fgslam.eval.image import lpips_or_none, psnr, ssim
+from fgslam.eval.relative import relative_errors
 from fgslam.eval.trajectory import align_trajectories, ate
 from fgslam.report import write_report
 from fgslam.runio import write_json
 
-METRIC_KEYS = ("ate_rmse_m", "ate_rmse_kf_m", "ate_static_m", "are_rmse_deg", "are_orient_rmse_deg", "psnr_kf",
+METRIC_KEYS = ("ate_rmse_m", "ate_rmse_kf_m", "ate_static_m", "are_rmse_deg", "are_orient_rmse_deg", "rpe_trans_m_s",
+               "rpe_rot_deg_s", "rpe_frame_trans_m", "jitter_ratio", "psnr_kf",
                "ssim_kf", "lpips_kf", "psnr_heldout", "ssim_heldout", "lpips_heldout", "depth_l1_m", "proxy_depth_l1_m",
                "mesh_acc_m", "mesh_comp_m", "mesh_comp_ratio", "num_frames", "num_keyframes", "num_gaussians",
                "map_size_mb", "runtime_s", "fps", "rejected_updates", "fusion_mode", "flow", "pose_source",
@@ -91,7 +93,8 @@ class Evaluation:
 
     # ----------------------------------------------------------------------------- trajectory
     def trajectory(self) -> None:
-        keys = ["ate_rmse_m", "ate_rmse_kf_m", "ate_static_m", "are_rmse_deg", "are_orient_rmse_deg"]
+        keys = ["ate_rmse_m", "ate_rmse_kf_m", "ate_static_m", "are_rmse_deg", "are_orient_rmse_deg", "rpe_trans_m_s",
+                "rpe_rot_deg_s", "rpe_frame_trans_m", "jitter_ratio"]
         if not self.dataset.has_gt_pose:
             self.null(keys, "the dataset has no GT poses")
             return
@@ -104,6 +107,9 @@ class Evaluation:
         self.scale = result["scale"]
         self.aligned = align_trajectories(str(est_file), gt, align, max_diff)   # for the mesh and the plot
         self.alignment = self.aligned.alignment
+        relative, reasons = relative_errors(self.aligned)
+        self.metrics.update(relative)
+        self.reasons.update(reasons)
         if len(self.kf_frames) >= 3:
             self.metrics["ate_rmse_kf_m"] = ate(str(self.run_dir / "keyframes.txt"), gt, align=align,
                                                 max_diff=max_diff)["ate_rmse_m"]

@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import open3d as o3d
 import pytest
-from conftest import OFFICE_MESH, needs_office_mesh, tum_sources
+from conftest import OFFICE_MESH, TUM_SHARED, needs_office_mesh, needs_tum_shared, tum_sources
 from scipy.spatial.transform import Rotation
 
 from fgslam.eval import depth, image, mesh, trajectory
@@ -320,3 +320,72 @@ def test_orientation_error_is_independent_of_the_world_rotation():
     err = orientation_error_deg(est, gt)
     assert err == pytest.approx(1.0, abs=0.15)
     assert orientation_error_deg(gt, gt) == pytest.approx(0.0, abs=1e-6)
+
+
+# ---------------------------------------------------------------- relative errors
+
+EVO_RPE = Path(sys.executable).parent / "evo_rpe"
+
+
+def evo_rpe_rmse(gt_file, est_file, delta, relation):
+    """`evo_rpe ... --align --correct_scale --all_pairs`: the figure our RPE must equal."""
+    out = est_file.parent / f"rpe_{delta}_{relation}.zip"
+    subprocess.run([str(EVO_RPE), "tum", str(gt_file), str(est_file), "--t_max_diff", "0.02", "--no_warnings",
+                    "--align", "--correct_scale", "--all_pairs", "--delta", str(delta), "--delta_unit", "f",
+                    "-r", relation, "--save_results", str(out)], check=True, capture_output=True)
+    with zipfile.ZipFile(out) as z:
+        return json.loads(z.read("stats.json"))["rmse"]
+
+
+@pytest.mark.parametrize("source", ["synthetic", pytest.param("tum", marks=needs_tum_shared)])
+def test_rpe_equals_evo_rpe(tmp_path, source):
+    """RPE over 1 s (30 frames at 30 Hz) and over one frame, against evo_rpe's CLI on the same files."""
+    from fgslam.eval.relative import relative_errors, rpe_delta_frames
+
+    if source == "tum":
+        gt_file = TUM_SHARED / "groundtruth.txt"
+        gt_traj = trajectory.load_trajectory(gt_file)
+        stamps = rgb_stamps(TUM_SHARED)
+        gt_poses = np.array(gt_traj.poses_se3)[np.abs(gt_traj.timestamps[None, :] - stamps[:, None]).argmin(axis=1)]
+    else:
+        stamps, gt_poses = smooth_gt()
+        gt_file = write_tum(tmp_path / "gt.txt", stamps, gt_poses)
+    est, _ = sim3_of_gt_with_noise(gt_poses, np.random.default_rng(4), 0.01, 1.0)
+    est_file = write_tum(tmp_path / "est.txt", stamps, est)
+    aligned = trajectory.align_trajectories(est_file, gt_file)
+    ours, reasons = relative_errors(aligned)
+    assert reasons == {}
+    delta = rpe_delta_frames(aligned.timestamps)
+    assert delta == 30
+    assert ours["rpe_trans_m_s"] == pytest.approx(evo_rpe_rmse(gt_file, est_file, delta, "trans_part"), rel=1e-9)
+    assert ours["rpe_rot_deg_s"] == pytest.approx(evo_rpe_rmse(gt_file, est_file, delta, "angle_deg"), rel=1e-9)
+    assert ours["rpe_frame_trans_m"] == pytest.approx(evo_rpe_rmse(gt_file, est_file, 1, "trans_part"), rel=1e-9)
+
+
+def test_jitter_ratio_measures_white_position_noise():
+    """A Sim(3) copy of GT has ratio 1; white noise of sigma per axis adds 6 sigma^2 per axis to the second
+    difference's mean square (coefficients 1, -2, 1)."""
+    from fgslam.eval.relative import relative_errors, second_difference_rms
+
+    stamps, gt = smooth_gt()
+    exact, _ = sim3_of_gt_with_noise(gt, np.random.default_rng(5), 0.0, 0.0)
+    assert relative_errors(trajectory.align_trajectories((stamps, exact), (stamps, gt)))[0]["jitter_ratio"] == \
+        pytest.approx(1.0, abs=1e-9)
+    sigma = 0.002
+    noisy = gt.copy()
+    noisy[:, :3, 3] += np.random.default_rng(6).normal(scale=sigma, size=(len(gt), 3))
+    values, _ = relative_errors(trajectory.align_trajectories((stamps, noisy), (stamps, gt)))
+    gt_rms = second_difference_rms(gt[:, :3, 3])
+    expected = np.sqrt(gt_rms**2 + 18 * sigma**2) / gt_rms
+    assert values["jitter_ratio"] == pytest.approx(expected, rel=0.1)
+    assert values["jitter_ratio"] > 5
+
+
+def test_relative_errors_null_on_short_trajectories():
+    from fgslam.eval.relative import relative_errors
+
+    stamps, gt = smooth_gt(20)
+    values, reasons = relative_errors(trajectory.align_trajectories((stamps, gt), (stamps, gt)))
+    assert values["rpe_trans_m_s"] is None and "less than 1 s" in reasons["rpe_trans_m_s"]
+    assert values["rpe_frame_trans_m"] == pytest.approx(0.0, abs=1e-12)
+    assert values["jitter_ratio"] == pytest.approx(1.0, abs=1e-9)
