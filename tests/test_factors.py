@@ -316,3 +316,33 @@ def test_bad_inputs_raise_clear_errors(window):
                         fixed_poses={k: window.poses[k] for k in range(4)})
     with pytest.raises(ValueError, match="kind"):
         RobustKernel("tukey", 1.0)
+
+
+# ---------------------------------------------------------------- constant-velocity motion prior
+
+def test_constant_velocity_factor_jacobians_match_finite_differences():
+    from factors.motion import constant_velocity_factor
+
+    rng = np.random.default_rng(7)
+    values = gtsam.Values()
+    pose = gtsam.Pose3(gtsam.Rot3.Rodrigues(rng.normal(size=3)), rng.normal(size=3))
+    for k in range(3):
+        values.insert(k, pose)
+        pose = pose.compose(gtsam.Pose3.Expmap(rng.normal(scale=0.3, size=6)))
+    factor = constant_velocity_factor((0, 1, 2), 0.033, 0.05, gtsam.noiseModel.Unit.Create(6))
+    jacobians, b = factor.linearize(values).jacobian()
+    np.testing.assert_allclose(-b, factor.unwhitenedError(values))
+    for column, key in enumerate(factor.keys()):
+        numeric = tangent_fd(factor.unwhitenedError, values, key, 6)
+        assert relative_error(jacobians[:, 6 * column:6 * column + 6], numeric) < 1e-6, key
+
+
+def test_constant_velocity_factor_is_zero_on_a_screw_motion_at_any_speed():
+    from factors.motion import twist_change
+
+    start = gtsam.Pose3(gtsam.Rot3.Rz(0.4), np.array([1.0, -2.0, 0.5]))
+    twist = np.array([0.3, -0.2, 0.9, 1.5, 0.1, -0.7])         # rad/s and units/s
+    poses = tuple(start.compose(gtsam.Pose3.Expmap(twist * t)) for t in (0.0, 0.04, 0.07))
+    np.testing.assert_allclose(twist_change(poses, 0.04, 0.03), 0.0, atol=1e-9)
+    braking = (poses[0], poses[1], poses[1].compose(gtsam.Pose3.Expmap(twist * 0.015)))
+    np.testing.assert_allclose(twist_change(braking, 0.04, 0.03), -0.5 * twist, atol=1e-9)
