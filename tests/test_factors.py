@@ -337,12 +337,19 @@ def test_constant_velocity_factor_jacobians_match_finite_differences():
         assert relative_error(jacobians[:, 6 * column:6 * column + 6], numeric) < 1e-6, key
 
 
-def test_constant_velocity_factor_is_zero_on_a_screw_motion_at_any_speed():
-    from factors.motion import twist_change
+def test_constant_velocity_factor_is_zero_at_constant_velocity_of_any_speed():
+    from factors.motion import velocity_change
 
-    start = gtsam.Pose3(gtsam.Rot3.Rz(0.4), np.array([1.0, -2.0, 0.5]))
-    twist = np.array([0.3, -0.2, 0.9, 1.5, 0.1, -0.7])         # rad/s and units/s
-    poses = tuple(start.compose(gtsam.Pose3.Expmap(twist * t)) for t in (0.0, 0.04, 0.07))
-    np.testing.assert_allclose(twist_change(poses, 0.04, 0.03), 0.0, atol=1e-9)
-    braking = (poses[0], poses[1], poses[1].compose(gtsam.Pose3.Expmap(twist * 0.015)))
-    np.testing.assert_allclose(twist_change(braking, 0.04, 0.03), -0.5 * twist, atol=1e-9)
+    start, omega, velocity = gtsam.Rot3.Rz(0.4), np.array([0.3, -0.2, 0.9]), np.array([1.5, 0.1, -0.7])
+
+    def pose(t, scale=1.0):
+        return gtsam.Pose3(start.compose(gtsam.Rot3.Expmap(scale * omega * t)), np.array([1.0, -2.0, 0.5]) +
+                           scale * velocity * t)
+
+    poses = tuple(pose(t) for t in (0.0, 0.04, 0.07))
+    np.testing.assert_allclose(velocity_change(poses, 0.04, 0.03), 0.0, atol=1e-9)
+    # Halving both velocities over the second interval: a change of minus half of each.
+    second = gtsam.Pose3(poses[1].rotation().compose(gtsam.Rot3.Expmap(0.5 * omega * 0.03)),
+                         poses[1].translation() + 0.5 * velocity * 0.03)
+    np.testing.assert_allclose(velocity_change((poses[0], poses[1], second), 0.04, 0.03),
+                               -0.5 * np.concatenate([omega, velocity]), atol=1e-9)

@@ -4,7 +4,7 @@ from __future__ import annotations
 from dataclasses import dataclass, fields
 
 MODES = ("dba", "dspo", "joint")
-NONKEYFRAME_MODES = ("refine", "interpolate")
+NONKEYFRAME_MODES = ("smooth", "refine", "interpolate")
 WARMUP_INITS = ("flow", "essential")
 
 

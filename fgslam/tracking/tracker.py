@@ -26,6 +26,7 @@ from fgslam.tracking.graph import Edge, KeyframeGraph
 from fgslam.tracking.motion_filter import FlowMeasurement, MotionFilter
 from fgslam.tracking.motion_only import refine_pose
 from fgslam.tracking.settings import TrackerSettings
+from fgslam.tracking.smoothing import moment_noise, smooth_poses
 from fgslam.tracking.two_view import two_view_motion
 from fgslam.tracking.window import WindowOptimizer, WindowSettings
 
@@ -58,7 +59,7 @@ class Tracker:
     (`fgslam.flow.make_flow`); `prior` an optional mono-depth prior (`fgslam.priors.make_prior`):
     with it, keyframe depths start from it and DSPO's second stage fits its scale/shift.
     Where the poses come from is in `_initial_pose`, `_place`, `_stages`, `_normalise_scale`,
-    `_depth_anchor` and `_frame_pose`: `PosedTracker` (fgslam/tracking/posed.py) overrides them to hold
+    `_depth_anchor` and `_frame_poses`: `PosedTracker` (fgslam/tracking/posed.py) overrides them to hold
     given poses.
     """
 
@@ -261,7 +262,7 @@ class Tracker:
         if not self.frames:
             raise RuntimeError("Tracker.result(): no frame was tracked")
         kfs = self.graph.keyframes
-        poses = np.stack([self._frame_pose(f) for f in self.frames])
+        poses = self._frame_poses()
         scale_shift = np.array([kf.scale_shift if kf.scale_shift is not None else [np.nan, np.nan] for kf in kfs],
                                dtype=np.float64).reshape(-1, 2)
         return TrackingResult(
@@ -270,10 +271,24 @@ class Tracker:
             keyframe_poses=self.graph.poses, keyframe_disparities=self.graph.disparities,
             scale_shift=scale_shift, rejected=self.rejected, graph=self.graph)
 
-    def _frame_pose(self, f: _Frame) -> np.ndarray:
+    def _frame_poses(self) -> np.ndarray:
+        """Every frame's pose: keyframes as the graph has them; non-keyframes refined on their own flow
+        (`refine`), then, with `smooth`, solved together under a constant-velocity prior (smoothing.py)."""
+        measured = [self._measured_pose(f) for f in self.frames]
+        poses = np.stack([pose for pose, _ in measured])
+        if self.s.nonkeyframes != "smooth":
+            return poses
+        timestamps = np.array([f.timestamp for f in self.frames])
+        held = np.array([f.keyframe is not None for f in self.frames])
+        return smooth_poses(timestamps, poses, held, [info for _, info in measured], moment_noise(timestamps, poses))
+
+    def _measured_pose(self, f: _Frame) -> tuple[np.ndarray, np.ndarray | None]:
+        """(pose, flow information of its refinement or None): a keyframe's own pose; a non-keyframe's
+        refined on its flow from its reference keyframe, started between the keyframes around it (the
+        interpolation alone with `interpolate`, or when it has no usable flow)."""
         kfs = self.graph.keyframes
         if f.keyframe is not None:
-            return kfs[f.keyframe].pose.copy()
+            return kfs[f.keyframe].pose.copy(), None
         ref = kfs[f.reference]
         after = kfs[f.reference + 1] if f.reference + 1 < len(kfs) else None
         if after is None:
@@ -282,7 +297,7 @@ class Tracker:
             alpha = (f.timestamp - ref.timestamp) / max(after.timestamp - ref.timestamp, 1e-9)
             guess = interpolate_pose(ref.pose, after.pose, float(np.clip(alpha, 0.0, 1.0)))
         if self.s.nonkeyframes == "interpolate" or f.measurement is None:
-            return guess
+            return guess, None
         refined = refine_pose(ref.pose, ref.disparity, f.measurement.targets, f.measurement.weight,
                               self.graph.intrinsics, guess)
-        return refined.pose if refined.converged else guess
+        return (refined.pose, refined.information) if refined.converged else (guess, None)

@@ -1,0 +1,81 @@
+"""The per-frame pose solve: noise levels from the poses alone, and smoothing that keeps keyframes and the path."""
+import gtsam
+import numpy as np
+import pytest
+
+from fgslam.eval.relative import relative_errors
+from fgslam.eval.trajectory import align_trajectories
+from fgslam.tracking.smoothing import MotionNoise, moment_noise, smooth_poses
+
+N, DT = 240, 1 / 30
+
+
+def handheld_path(seed=0):
+    """A camera turning and walking smoothly (about 0.4 m and 60 degrees in 8 s), as T_wc at 30 Hz."""
+    t = np.arange(N) * DT
+    rng = np.random.default_rng(seed)
+    phases = rng.uniform(0, 2 * np.pi, 6)
+    twist = np.stack([a * np.sin(f * t + p) for a, f, p in zip([0.6, 0.4, 0.3, 0.08, 0.05, 0.06],
+                                                              [1.1, 0.7, 1.6, 0.9, 1.3, 0.5], phases)], axis=1)
+    poses = [gtsam.Pose3()]
+    for xi in twist[:-1]:
+        poses.append(poses[-1].compose(gtsam.Pose3.Expmap(xi * DT)))
+    return t, np.stack([p.matrix() for p in poses])
+
+
+def with_noise(poses, rot_sigma, trans_sigma, seed=1):
+    rng = np.random.default_rng(seed)
+    sigmas = np.array([rot_sigma] * 3 + [trans_sigma] * 3)
+    return np.stack([(gtsam.Pose3(p) * gtsam.Pose3.Expmap(rng.normal(size=6) * sigmas)).matrix() for p in poses])
+
+
+def test_moment_noise_recovers_white_measurement_noise():
+    t, truth = handheld_path()
+    noise = moment_noise(t, with_noise(truth, np.radians(0.2), 0.002))
+    np.testing.assert_allclose(noise.measurement, [np.radians(0.2) ** 2, 0.002 ** 2], rtol=0.25)
+    clean = moment_noise(t, truth)
+    assert np.all(clean.measurement < 0.01 * noise.measurement)
+
+
+def test_smoothing_removes_jitter_and_holds_keyframes():
+    t, truth = handheld_path()
+    held = np.zeros(N, bool)
+    held[::3] = True                              # a keyframe every third frame, as on TUM
+    measured = with_noise(truth, np.radians(0.2), 0.002)
+    measured[held] = with_noise(truth[held], np.radians(0.05), 0.0005, seed=2)   # keyframes: jointly optimised
+    information = [None if h else np.diag([1 / np.radians(0.2) ** 2] * 3 + [1 / 0.002 ** 2] * 3) for h in held]
+    smoothed = smooth_poses(t, measured, held, information, moment_noise(t, measured))
+    np.testing.assert_allclose(smoothed[held], measured[held], atol=1e-12)
+
+    def scores(poses):
+        aligned = align_trajectories((t, poses), (t, truth))
+        errors = np.linalg.norm(aligned.est_poses[:, :3, 3] - truth[:, :3, 3], axis=1)
+        return relative_errors(aligned)[0]["jitter_ratio"], np.sqrt(np.mean(errors ** 2))
+
+    jitter_before, ate_before = scores(measured)
+    jitter_after, ate_after = scores(smoothed)
+    assert jitter_before > 5
+    assert jitter_after < 0.4 * jitter_before
+    assert ate_after < ate_before
+
+
+def test_frames_without_measurement_follow_the_motion():
+    """An untrackable frame (no flow prior) lands on the constant-velocity path of its neighbours."""
+    t, truth = handheld_path()
+    held = np.zeros(N, bool)
+    held[::3] = True
+    measured = truth.copy()
+    measured[100] = np.eye(4)                     # its guess is far off; nothing measures it
+    information = [None if h or i == 100 else np.eye(6) * 1e8 for i, h in enumerate(held)]
+    noise = MotionNoise(np.array([1e-8, 1e-8]), np.array([1.0, 1.0]))
+    smoothed = smooth_poses(t, measured, held, information, noise)
+    assert np.linalg.norm(smoothed[100, :3, 3] - truth[100, :3, 3]) < 1e-4
+
+
+def test_too_short_trajectories_are_returned_unchanged():
+    t, truth = handheld_path()
+    out = smooth_poses(t[:2], truth[:2], np.array([True, False]), [None, np.eye(6)],
+                       MotionNoise(np.ones(2), np.ones(2)))
+    np.testing.assert_array_equal(out, truth[:2])
+    with pytest.raises(ValueError, match="increasing"):
+        smooth_poses(np.zeros(3), truth[:3], np.zeros(3, bool), [np.eye(6)] * 3, MotionNoise(np.ones(2), np.ones(2)))
