@@ -79,3 +79,41 @@ def test_too_short_trajectories_are_returned_unchanged():
     np.testing.assert_array_equal(out, truth[:2])
     with pytest.raises(ValueError, match="increasing"):
         smooth_poses(np.zeros(3), truth[:3], np.zeros(3, bool), [np.eye(6)] * 3, MotionNoise(np.ones(2), np.ones(2)))
+
+
+def test_own_footage_without_gt_gets_smooth_per_frame_poses(tmp_path):
+    """An image folder (no GT: the noise levels come from the poses themselves): the smoothed per-frame
+    poses jitter less than the one-by-one refinement, scored afterwards against the scene's GT."""
+    import dataclasses
+    import shutil
+
+    import yaml
+
+    from fgslam.config import CONFIG_DIR, load_config
+    from fgslam.data import dataset_from_config
+    from fgslam.data.trajectory import read_tum_trajectory
+    from fgslam.session import stream
+    from fgslam.synth import generate
+
+    scene = generate(tmp_path / "scene", frames=40, size=(160, 120), seed=0)
+    folder = tmp_path / "footage"
+    shutil.copytree(scene / "rgb", folder)
+    cam = yaml.safe_load((scene / "camera.yaml").read_text())
+    cfg = load_config(CONFIG_DIR / "folder.yaml", [
+        f"data.path={folder}", f"data.intrinsics=[{cam['fx']},{cam['fy']},{cam['cx']},{cam['cy']}]",
+        "data.pixels=null", "data.size=null", "viz.rerun=off", "mapping.enabled=false"])
+    dataset = dataset_from_config(cfg)
+    assert not dataset.has_gt_pose
+    tracker = stream(cfg, dataset).tracker
+    smoothed = tracker.result().poses
+    tracker.s = dataclasses.replace(tracker.s, nonkeyframes="refine")
+    refined = tracker.result().poses
+    _, gt = read_tum_trajectory(scene / "groundtruth.txt")
+    frames = np.arange(len(gt), dtype=float)
+
+    def jitter(poses):
+        return relative_errors(align_trajectories((frames, poses), (frames, gt)))[0]["jitter_ratio"]
+
+    print(f"jitter_ratio refine {jitter(refined):.2f}, smooth {jitter(smoothed):.2f}")
+    assert jitter(smoothed) <= 2.0
+    assert jitter(smoothed) < jitter(refined)
