@@ -1,10 +1,10 @@
-"""The per-frame pose solve: noise levels from the poses alone, and smoothing that keeps keyframes and the path."""
+"""The per-frame pose solve: noise levels from the poses alone, smoothing that keeps the path, own footage."""
 import gtsam
 import numpy as np
 import pytest
 
 from fgslam.eval.relative import relative_errors
-from fgslam.eval.trajectory import align_trajectories
+from fgslam.eval.trajectory import align_trajectories, orientation_error_deg
 from fgslam.tracking.smoothing import MotionNoise, moment_noise, smooth_poses
 
 N, DT = 240, 1 / 30
@@ -37,48 +37,41 @@ def test_moment_noise_recovers_white_measurement_noise():
     assert np.all(clean.measurement < 0.01 * noise.measurement)
 
 
-def test_smoothing_removes_jitter_and_holds_keyframes():
+def test_smoothing_removes_jitter_and_keeps_the_path():
     t, truth = handheld_path()
-    held = np.zeros(N, bool)
-    held[::3] = True                              # a keyframe every third frame, as on TUM
     measured = with_noise(truth, np.radians(0.2), 0.002)
-    measured[held] = with_noise(truth[held], np.radians(0.05), 0.0005, seed=2)   # keyframes: jointly optimised
-    information = [None if h else np.diag([1 / np.radians(0.2) ** 2] * 3 + [1 / 0.002 ** 2] * 3) for h in held]
-    smoothed = smooth_poses(t, measured, held, information, moment_noise(t, measured))
-    np.testing.assert_allclose(smoothed[held], measured[held], atol=1e-12)
+    smoothed = smooth_poses(t, measured, np.ones(N, bool), moment_noise(t, measured))
 
     def scores(poses):
         aligned = align_trajectories((t, poses), (t, truth))
         errors = np.linalg.norm(aligned.est_poses[:, :3, 3] - truth[:, :3, 3], axis=1)
-        return relative_errors(aligned)[0]["jitter_ratio"], np.sqrt(np.mean(errors ** 2))
+        return relative_errors(aligned)[0], np.sqrt(np.mean(errors ** 2)), orientation_error_deg(poses, truth)
 
-    jitter_before, ate_before = scores(measured)
-    jitter_after, ate_after = scores(smoothed)
-    assert jitter_before > 5
-    assert jitter_after < 0.4 * jitter_before
-    assert ate_after < ate_before
+    (before, ate_before, rot_before), (after, ate_after, rot_after) = scores(measured), scores(smoothed)
+    assert before["jitter_ratio"] > 20 and after["jitter_ratio"] < 0.1 * before["jitter_ratio"]
+    assert ate_after < 0.5 * ate_before and rot_after < 0.5 * rot_before
+    assert after["rpe_rot_deg_s"] < before["rpe_rot_deg_s"] and after["rpe_trans_m_s"] < before["rpe_trans_m_s"]
 
 
 def test_frames_without_measurement_follow_the_motion():
-    """An untrackable frame (no flow prior) lands on the constant-velocity path of its neighbours."""
+    """An untrackable frame (no prior) lands on the constant-velocity path of its neighbours."""
     t, truth = handheld_path()
-    held = np.zeros(N, bool)
-    held[::3] = True
     measured = truth.copy()
     measured[100] = np.eye(4)                     # its guess is far off; nothing measures it
-    information = [None if h or i == 100 else np.eye(6) * 1e8 for i, h in enumerate(held)]
-    noise = MotionNoise(np.array([1e-8, 1e-8]), np.array([1.0, 1.0]))
-    smoothed = smooth_poses(t, measured, held, information, noise)
+    has = np.ones(N, bool)
+    has[100] = False
+    noise = MotionNoise(np.array([1e-10, 1e-10]), np.array([1.0, 1.0]))
+    smoothed = smooth_poses(t, measured, has, noise)
     assert np.linalg.norm(smoothed[100, :3, 3] - truth[100, :3, 3]) < 1e-4
+    assert orientation_error_deg(smoothed[99:102], truth[99:102]) < 0.01
 
 
-def test_too_short_trajectories_are_returned_unchanged():
+def test_too_short_or_unordered_trajectories():
     t, truth = handheld_path()
-    out = smooth_poses(t[:2], truth[:2], np.array([True, False]), [None, np.eye(6)],
-                       MotionNoise(np.ones(2), np.ones(2)))
+    out = smooth_poses(t[:2], truth[:2], np.ones(2, bool), MotionNoise(np.ones(2), np.ones(2)))
     np.testing.assert_array_equal(out, truth[:2])
     with pytest.raises(ValueError, match="increasing"):
-        smooth_poses(np.zeros(3), truth[:3], np.zeros(3, bool), [np.eye(6)] * 3, MotionNoise(np.ones(2), np.ones(2)))
+        smooth_poses(np.zeros(3), truth[:3], np.ones(3, bool), MotionNoise(np.ones(2), np.ones(2)))
 
 
 def test_own_footage_without_gt_gets_smooth_per_frame_poses(tmp_path):

@@ -66,8 +66,8 @@ tracking:
   consistency_neighbours: [-1, -2, -3, 1, 2, 3]
   min_valid_fraction: 0.2   # an update leaving fewer constrained pixels in a keyframe is rejected
   max_cost_ratio: 10.0      # an update multiplying the cost by more than this is rejected
-  nonkeyframes: smooth # smooth (all frames in one graph: each refined pose a prior weighted by its flow information,
-                       # a constant-velocity prior between consecutive frames, keyframes held; noise levels from the
+  nonkeyframes: smooth # smooth (trajectory.txt from one graph over all frames: each frame's pose a prior, keyframes and
+                       # refined non-keyframes alike, a constant-velocity prior between consecutive frames; noise from the
                        # poses themselves, fgslam/tracking/smoothing.py) | refine (motion-only against the previous
                        # keyframe, one frame at a time) | interpolate (between the keyframes around it)
 

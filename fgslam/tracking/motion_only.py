@@ -23,7 +23,6 @@ class MotionOnlyResult:
     rms: float              # weighted RMS residual (grid pixels) at the solution
     inliers: int            # pixels with a residual under the robust scale
     converged: bool
-    information: np.ndarray | None = None  # (6, 6) IRLS-weighted J^T J at the pose, per grid pixel^2 of flow noise
 
 
 def _skew(p: np.ndarray) -> np.ndarray:
@@ -53,27 +52,27 @@ def refine_pose(pose_ref: np.ndarray, disparity_ref: np.ndarray, targets: np.nda
     pose = gtsam.Pose3(pose_init)
     kernel = RobustKernel("cauchy", robust)
 
-    def linearise(p: gtsam.Pose3):
-        """Weighted residuals (N,2), their Jacobian d r / d xi (N,2,6), Cauchy IRLS weights, points in front."""
+    def residuals(p: gtsam.Pose3):
         T = p.matrix()
         pc = (points_w - T[:3, 3]) @ T[:3, :3]           # R^T (X - t)
         z = pc[:, 2]
         front = z > 1e-6
         zs = np.where(front, z, 1.0)
         proj = np.stack([fx * pc[:, 0] / zs + cx, fy * pc[:, 1] / zs + cy], -1)
-        r = (target - proj) * w[:, None]
+        return pc, zs, front, (target - proj) * w[:, None]
+
+    converged = False
+    for _ in range(iterations):
+        pc, zs, front, r = residuals(pose)
+        norm = np.linalg.norm(r, axis=1)
+        irls = kernel.weight(norm) * front
         d_proj = np.zeros((len(pc), 2, 3))
         d_proj[:, 0, 0] = fx / zs
         d_proj[:, 0, 2] = -fx * pc[:, 0] / zs ** 2
         d_proj[:, 1, 1] = fy / zs
         d_proj[:, 1, 2] = -fy * pc[:, 1] / zs ** 2
         d_point = np.concatenate([_skew(pc), -np.broadcast_to(np.eye(3), (len(pc), 3, 3))], axis=2)
-        J = -(d_proj @ d_point) * w[:, None, None]
-        return r, J, kernel.weight(np.linalg.norm(r, axis=1)) * front, front
-
-    converged = False
-    for _ in range(iterations):
-        r, J, irls, _ = linearise(pose)
+        J = -(d_proj @ d_point) * w[:, None, None]                           # d r / d xi, (N,2,6)
         H = np.einsum("n,nai,naj->ij", irls, J, J) + 1e-9 * np.eye(6)
         g = np.einsum("n,nai,na->i", irls, J, r)
         step = -np.linalg.solve(H, g)
@@ -85,10 +84,9 @@ def refine_pose(pose_ref: np.ndarray, disparity_ref: np.ndarray, targets: np.nda
             break
     else:
         converged = True
-    r, J, irls, front = linearise(pose)
+    _, _, front, r = residuals(pose)
     norm = np.linalg.norm(r, axis=1)
     inliers = int(((norm <= robust) & front).sum())
     rms = float(np.sqrt(np.mean(norm[front] ** 2))) if front.any() else float("inf")
     ok = converged and inliers >= min_pixels and np.isfinite(rms)
-    information = np.einsum("n,nai,naj->ij", irls, J, J)
-    return MotionOnlyResult(pose.matrix(), rms, inliers, ok, information)
+    return MotionOnlyResult(pose.matrix(), rms, inliers, ok)

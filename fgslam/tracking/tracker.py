@@ -272,23 +272,23 @@ class Tracker:
             scale_shift=scale_shift, rejected=self.rejected, graph=self.graph)
 
     def _frame_poses(self) -> np.ndarray:
-        """Every frame's pose: keyframes as the graph has them; non-keyframes refined on their own flow
-        (`refine`), then, with `smooth`, solved together under a constant-velocity prior (smoothing.py)."""
+        """Every frame's pose: keyframes as the graph has them, non-keyframes refined on their own flow
+        (`refine`); with `smooth`, all of them then solved together under a constant-velocity prior
+        (smoothing.py)."""
         measured = [self._measured_pose(f) for f in self.frames]
         poses = np.stack([pose for pose, _ in measured])
         if self.s.nonkeyframes != "smooth":
             return poses
         timestamps = np.array([f.timestamp for f in self.frames])
-        held = np.array([f.keyframe is not None for f in self.frames])
-        return smooth_poses(timestamps, poses, held, [info for _, info in measured], moment_noise(timestamps, poses))
+        return smooth_poses(timestamps, poses, np.array([ok for _, ok in measured]), moment_noise(timestamps, poses))
 
-    def _measured_pose(self, f: _Frame) -> tuple[np.ndarray, np.ndarray | None]:
-        """(pose, flow information of its refinement or None): a keyframe's own pose; a non-keyframe's
-        refined on its flow from its reference keyframe, started between the keyframes around it (the
-        interpolation alone with `interpolate`, or when it has no usable flow)."""
+    def _measured_pose(self, f: _Frame) -> tuple[np.ndarray, bool]:
+        """(pose, whether it is measured): a keyframe's own pose; a non-keyframe's refined on its flow from its
+        reference keyframe, started between the keyframes around it (that guess alone, unmeasured, with
+        `interpolate` or when the frame has no usable flow)."""
         kfs = self.graph.keyframes
         if f.keyframe is not None:
-            return kfs[f.keyframe].pose.copy(), None
+            return kfs[f.keyframe].pose.copy(), True
         ref = kfs[f.reference]
         after = kfs[f.reference + 1] if f.reference + 1 < len(kfs) else None
         if after is None:
@@ -297,7 +297,7 @@ class Tracker:
             alpha = (f.timestamp - ref.timestamp) / max(after.timestamp - ref.timestamp, 1e-9)
             guess = interpolate_pose(ref.pose, after.pose, float(np.clip(alpha, 0.0, 1.0)))
         if self.s.nonkeyframes == "interpolate" or f.measurement is None:
-            return guess, None
+            return guess, False
         refined = refine_pose(ref.pose, ref.disparity, f.measurement.targets, f.measurement.weight,
                               self.graph.intrinsics, guess)
-        return (refined.pose, refined.information) if refined.converged else (guess, None)
+        return (refined.pose, True) if refined.converged else (guess, False)
