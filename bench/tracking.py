@@ -64,7 +64,7 @@ def main() -> None:
     if gt is not None:
         stats = ate((result.timestamps, result.poses), (np.asarray(dataset.timestamps), gt), align="sim3")
         kf = result.keyframe_indices
-        stats_kf = ate((result.timestamps[kf], result.poses[kf]), (np.asarray(dataset.timestamps)[kf], gt[kf]))
+        stats_kf = ate((result.timestamps[kf], result.keyframe_poses), (np.asarray(dataset.timestamps)[kf], gt[kf]))
         row.update(ate_rmse_m=stats["ate_rmse_m"], ate_rmse_kf_m=stats_kf["ate_rmse_m"],
                    are_rmse_deg=stats["are_rmse_deg"], ate_static_m=stats["ate_static_m"])
     print(" | ".join(f"{k}" for k in row))

@@ -105,10 +105,12 @@ def test_keyframes_and_graph_are_exposed_for_the_backend(clean_run):
     frames, result = clean_run
     kf = result.keyframe_indices
     assert kf[0] == 0 and np.all(np.diff(kf) > 0) and 6 <= len(kf) <= 15
-    np.testing.assert_array_equal(result.keyframe_poses, result.poses[kf])
+    # The smoothed trajectory moves keyframe rows by its noise level only; the graph's poses stay as they are.
+    assert np.abs(result.poses[kf] - result.keyframe_poses).max() < 0.05
     assert result.keyframe_disparities.shape == (len(kf), H // 8, W // 8)
     assert np.all(result.keyframe_disparities > 0)
     graph = result.graph
+    np.testing.assert_array_equal(result.keyframe_poses, graph.poses)
     assert [k.frame for k in graph.keyframes] == list(kf)
     for n in range(1, len(kf)):                       # temporal edges both ways to the previous keyframe
         assert (n - 1, n) in graph.edges and (n, n - 1) in graph.edges
