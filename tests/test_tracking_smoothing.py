@@ -70,6 +70,9 @@ def test_too_short_or_unordered_trajectories():
     t, truth = handheld_path()
     out = smooth_poses(t[:2], truth[:2], np.ones(2, bool), MotionNoise(np.ones(2), np.ones(2)))
     np.testing.assert_array_equal(out, truth[:2])
+    with pytest.raises(ValueError, match="at least 3"):
+        moment_noise(t[:2], truth[:2])
+    assert np.all(np.isfinite(moment_noise(t[:3], truth[:3]).measurement))
     with pytest.raises(ValueError, match="increasing"):
         smooth_poses(np.zeros(3), truth[:3], np.ones(3, bool), MotionNoise(np.ones(2), np.ones(2)))
 

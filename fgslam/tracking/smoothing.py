@@ -61,6 +61,8 @@ def moment_noise(timestamps: np.ndarray, poses: np.ndarray) -> MotionNoise:
     per axis; a weighted non-negative least-squares fit over k = 1..STRIDES gives s^2 and Qc. The
     acceleration variance returned is what the truth gives the one-frame `velocity_change`: (2/3) Qc dt.
     """
+    if len(poses) < 3:
+        raise ValueError(f"moment_noise: needs at least 3 poses, got {len(poses)}")
     dt = float(np.mean(np.diff(timestamps)))
     strides = np.arange(1, min(STRIDES, (len(poses) - 1) // 2) + 1)
     changes = [velocity_changes(timestamps, poses, int(k)) * (k * dt) for k in strides]

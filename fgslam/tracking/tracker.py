@@ -277,7 +277,7 @@ class Tracker:
         (smoothing.py)."""
         measured = [self._measured_pose(f) for f in self.frames]
         poses = np.stack([pose for pose, _ in measured])
-        if self.s.nonkeyframes != "smooth":
+        if self.s.nonkeyframes != "smooth" or len(poses) < 3:     # two poses have no second difference
             return poses
         timestamps = np.array([f.timestamp for f in self.frames])
         return smooth_poses(timestamps, poses, np.array([ok for _, ok in measured]), moment_noise(timestamps, poses))
