@@ -33,7 +33,7 @@ CHOICES = {
     "tracking.flow_model": ("small", "large"),
     "tracking.warmup_init": ("flow", "essential"),
     "tracking.mode": ("dba", "dspo", "joint"),
-    "tracking.nonkeyframes": ("refine", "interpolate"),
+    "tracking.nonkeyframes": ("smooth", "refine", "interpolate"),
     "mono.kind": ("none", "pydnet", "dpt", "depth_anything", "files", "simulated"),
     "mono.output": (None, "depth", "disparity"),
     "fusion.mode": ("confidence", "splatslam", "mv", "mono"),
