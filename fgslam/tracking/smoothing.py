@@ -17,6 +17,7 @@ measured with a one-stride noise estimate) at the same ATE.
 """
 from __future__ import annotations
 
+import logging
 from dataclasses import dataclass
 
 import gtsam
@@ -25,6 +26,8 @@ from scipy.optimize import nnls
 
 from factors.motion import constant_velocity_factor, velocity_change
 
+LOG = logging.getLogger("fgslam")
+
 # Second differences over strides 1..STRIDES frames separate the two noise levels: the measurement noise
 # adds the same variance at every stride, the motion's accelerations a variance growing as stride^3. A few
 # frames is the scale the smoother acts on (about 0.2 s at 30 Hz).
@@ -32,6 +35,7 @@ STRIDES = 6
 # Variance floor, as a fraction of the one-frame second differences' mean square: keeps the graph well posed
 # when a fit finds no measurement noise or no motion.
 _VARIANCE_FLOOR = 1e-6
+_ABSOLUTE_FLOOR = 1e-18     # ... and a floor of its own when those are zero (a camera that does not move)
 
 
 @dataclass(frozen=True)
@@ -72,7 +76,7 @@ def moment_noise(timestamps: np.ndarray, poses: np.ndarray) -> MotionNoise:
         design = np.stack([np.full(len(strides), 6.0), (2.0 / 3.0) * (strides * dt) ** 3], axis=1)
         weight = 1.0 / np.maximum(variances, 1e-300)          # the spread of a variance estimate grows with it
         (white, density), _ = nnls(design * weight[:, None], variances * weight)
-        floor = _VARIANCE_FLOOR * variances[0]
+        floor = max(_VARIANCE_FLOOR * variances[0], _ABSOLUTE_FLOOR)   # poses that move exactly linearly
         measurement[group] = max(white, floor)
         acceleration[group] = max((2.0 / 3.0) * density * dt, floor / dt**2)
     return MotionNoise(measurement, acceleration)
@@ -101,5 +105,10 @@ def smooth_poses(timestamps: np.ndarray, poses: np.ndarray, measured: np.ndarray
         stretch = 0.5 * (dt[i] + dt[i + 1]) / mean_dt        # velocity random walk: variance grows with time
         model = gtsam.noiseModel.Diagonal.Variances(np.repeat(noise.acceleration, 3) * stretch)
         graph.add(constant_velocity_factor((i, i + 1, i + 2), dt[i], dt[i + 1], model))
-    result = gtsam.GaussNewtonOptimizer(graph, values).optimize()
+    try:
+        result = gtsam.GaussNewtonOptimizer(graph, values).optimize()
+    except RuntimeError as error:         # an ill-conditioned system: keep the measured poses as they are
+        LOG.warning("per-frame smoothing skipped (%s): trajectory.txt holds the measured poses",
+                    str(error).split(".")[0])
+        return poses.copy()
     return np.stack([result.atPose3(i).matrix() for i in range(n)])
