@@ -130,12 +130,8 @@ class Mapper:
         unknown = [k for k in ids if k not in self.keyframes]
         if unknown:
             raise KeyError(f"Mapper.refit: unknown keyframe ids {unknown}")
-        losses = []
-        for view in self._schedule(ids, steps_per_keyframe * len(ids)) if ids else []:
-            losses.append(self._step(view, use_depth=True, track_gradients=False))
-            if on_step is not None:
-                on_step()
-        return float(np.mean(losses)) if losses else float("nan")
+        order = self._schedule(ids, steps_per_keyframe * len(ids)) if ids else []
+        return self._plain_steps(order, on_step, use_depth=True)
 
     # ----------------------------------------------------------------------------- optimisation
     def optimize(self, iters: int | None = None, on_step=None) -> float:
@@ -171,12 +167,8 @@ class Mapper:
         proxy depth has done its job of placing the geometry); returns the mean loss. `on_step()`,
         if given, is called after every step (progress display)."""
         iters = self.config.final_iters if iters is None else iters
-        losses = []
-        for view in self._schedule(list(self.keyframes), iters):
-            losses.append(self._step(view, use_depth=False, track_gradients=False, full_resolution=True))
-            if on_step is not None:
-                on_step()
-        return float(np.mean(losses)) if losses else float("nan")
+        return self._plain_steps(self._schedule(list(self.keyframes), iters), on_step, use_depth=False,
+                                 full_resolution=True)
 
     # ---------------------------------------------------------------------------------- outputs
     def render(self, T_wc, intrinsics, width: int, height: int, kf_id: int | None = None) -> MapRender:
@@ -266,10 +258,19 @@ class Mapper:
             order += [ids[i] for i in self._rng.permutation(len(ids))]
         return order[:iters]
 
+    def _plain_steps(self, order: list[int], on_step, **step_options) -> float:
+        """One step per keyframe id of `order` (no densification), `on_step()` after each; the mean loss."""
+        losses = []
+        for kf_id in order:
+            losses.append(self._step(kf_id, track_gradients=False, **step_options))
+            if on_step is not None:
+                on_step()
+        return float(np.mean(losses)) if losses else float("nan")
+
     def _step(self, kf_id: int, use_depth: bool, track_gradients: bool, full_resolution: bool = False) -> float:
         cfg = self.config
         kf = self.keyframes[kf_id]
-        view = View(kf.image, kf.depth, kf.intrinsics) if full_resolution else kf.view
+        view = downsampled_view(kf, 1) if full_resolution else kf.view
         width, height = view.size
         out = self._rasterize(kf.T_wc, view.intrinsics, width, height)
         color = self.exposures.apply(kf_id, out.color)
