@@ -99,6 +99,9 @@ def write_mesh(session, run_dir: Path) -> None:
     poses = [kf.T_wc for kf in mapper.keyframes.values()]
     with stage("mesh", session.progress, len(poses), "view") as s:
         mesh = mapper_mesh(mapper, s.each(poses), session.intrinsics, c.width, c.height)
+        if not len(mesh.triangles):      # PLY cannot hold an empty mesh; eval says "no mesh.ply was written"
+            LOG.warning("no mesh.ply: the map covers too few pixels of its keyframes to fuse a surface")
+            return
         save_mesh(run_dir / "mesh.ply", mesh)
         s.note(f"{len(mesh.vertices)} vertices, {len(mesh.triangles)} triangles")
 

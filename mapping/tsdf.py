@@ -20,7 +20,8 @@ def tsdf_mesh(views: Iterable[tuple[np.ndarray, np.ndarray, np.ndarray]], intrin
               width: int, height: int, voxel_size: float, truncation_voxels: float = 4.0,
               max_depth: float | None = None) -> o3d.geometry.TriangleMesh:
     """Fuse `views`, each `(color HxWx3 float in [0,1], depth HxW (0 = skip), T_wc 4x4)`, into a
-    mesh; depths beyond `max_depth` (default: 100x the median of the first view) are skipped.
+    mesh; depths beyond `max_depth` (default: 100x the median of the first view) are skipped, and so
+    are views that touch no voxel; the mesh is empty when no view does.
 
     Uses open3d's tensor `VoxelBlockGrid`: the legacy `ScalableTSDFVolume` of the open3d 0.20
     wheel returns empty meshes for valid input (even one flat view of a plane).
@@ -33,6 +34,7 @@ def tsdf_mesh(views: Iterable[tuple[np.ndarray, np.ndarray, np.ndarray]], intrin
         attr_names=("tsdf", "weight", "color"), attr_dtypes=(o3c.float32, o3c.float32, o3c.float32),
         attr_channels=((1), (1), (3)), voxel_size=float(voxel_size), block_resolution=8,
         block_count=1000, device=o3c.Device("CPU:0"))      # the block hash map grows as needed
+    fused = 0
     for color, depth, T_wc in views:
         depth = np.ascontiguousarray(depth, dtype=np.float32)
         if depth.shape != (height, width):
@@ -45,10 +47,18 @@ def tsdf_mesh(views: Iterable[tuple[np.ndarray, np.ndarray, np.ndarray]], intrin
         color_image = o3d.t.geometry.Image(o3c.Tensor(
             np.ascontiguousarray(np.clip(color, 0.0, 1.0), dtype=np.float32)))
         extrinsic = o3c.Tensor(np.linalg.inv(np.asarray(T_wc, dtype=np.float64)), o3c.float64)
-        blocks = grid.compute_unique_block_coordinates(depth_image, K, extrinsic, 1.0, float(max_depth),
-                                                       float(truncation_voxels))
+        try:
+            blocks = grid.compute_unique_block_coordinates(depth_image, K, extrinsic, 1.0, float(max_depth),
+                                                           float(truncation_voxels))
+        except RuntimeError as error:      # a view of a few scattered pixels may touch no voxel block
+            if "No block is touched" not in str(error):
+                raise
+            continue
+        fused += 1
         grid.integrate(blocks, depth_image, color_image, K, K, extrinsic, 1.0, float(max_depth),
                        float(truncation_voxels))
+    if not fused:
+        return o3d.geometry.TriangleMesh()
     mesh = grid.extract_triangle_mesh(weight_threshold=0.5).to_legacy()
     mesh.compute_vertex_normals()
     return mesh

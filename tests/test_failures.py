@@ -109,6 +109,18 @@ def test_a_failure_after_the_frame_loop_keeps_everything_before_it(scene, tmp_pa
     assert "no mesh.ply" in json.loads((tmp_path / "run" / "metrics.json").read_text())["null_reasons"]["mesh_acc_m"]
 
 
+def test_a_map_too_sparse_to_mesh_completes_without_a_mesh(scene, tmp_path, capsys, monkeypatch):
+    import open3d as o3d
+
+    import mapping.tsdf
+    monkeypatch.setattr(mapping.tsdf, "mapper_mesh", lambda *args: o3d.geometry.TriangleMesh())
+    out = tmp_path / "run"
+    assert main([*RUN, "--data", str(scene), "--out", str(out)]) == 0
+    assert "no mesh.ply" in (out / "run.log").read_text() and not (out / "mesh.ply").exists()
+    assert json.loads((out / "run_info.json").read_text())["status"] == "complete"
+    assert "no mesh.ply" in json.loads((out / "metrics.json").read_text())["null_reasons"]["mesh_acc_m"]
+
+
 def test_a_killed_run_leaves_a_folder_that_says_it_is_incomplete(scene, tmp_path, capsys):
     out = tmp_path / "run"
     env = {**os.environ, "PYTHONPATH": str(REPO), "TQDM_DISABLE": "1"}

@@ -94,3 +94,15 @@ def test_tsdf_mesh_of_a_plane_lies_on_the_plane(tmp_path):
     assert np.abs(vertices[:, 2] - 2.0).max() < 0.02
     path = save_mesh(tmp_path / "mesh.ply", mesh)
     assert len(o3d.io.read_triangle_mesh(str(path)).triangles) == len(mesh.triangles)
+
+
+def test_tsdf_mesh_skips_views_that_touch_no_voxel(tmp_path):
+    width, height, intrinsics = 32, 24, (30.0, 30.0, 15.5, 11.5)
+    color = np.zeros((height, width, 3), np.float32)
+    flat = np.full((height, width), 1.0, np.float32)
+    speck = np.zeros((height, width), np.float32)
+    speck[3, 3] = 1000.0                       # one pixel beyond max_depth: open3d touches no block
+    assert len(tsdf_mesh([(color, speck, np.eye(4))], intrinsics, width, height, 0.05).triangles) == 0
+    both = tsdf_mesh([(color, flat, np.eye(4)), (color, speck, np.eye(4))], intrinsics, width, height, 0.05)
+    alone = tsdf_mesh([(color, flat, np.eye(4))], intrinsics, width, height, 0.05)
+    assert len(both.triangles) == len(alone.triangles) > 0

@@ -14,7 +14,8 @@ from fgslam.runio import write_text
 from fgslam.synth import generate
 
 RUN = ["run", "--config", "synthetic", "-q", "tracking.warmup=3", "tracking.motion_threshold=0.7", "viz.rerun=off",
-       "mapping.iters_per_keyframe=3", "mapping.final_iters=10", "eval.mesh_samples=5000"]
+       "mapping.iters_per_keyframe=3", "mapping.final_iters=10", "eval.mesh_samples=5000",
+       "pipeline.mode=sequential"]      # deterministic: the async map of 10 tiny frames may be too sparse to mesh
 
 
 @pytest.fixture(scope="module")
