@@ -172,6 +172,7 @@ class Session:
         self.fusion_cfg = cfg["fusion"]
         self.lag = max([0] + [o for o in self.fusion_cfg["neighbours"] if o > 0])
         self.mapper = self._make_mapper(cfg) if cfg["mapping"]["enabled"] else None
+        self.lock = threading.RLock()   # the tracker's geometry, shared with the mapping thread
         self.backend = self._make_backend(cfg)
         self.mapped: dict[int, MappedKeyframe] = {}
         self.fused: dict[int, FusedDepth] = {}
@@ -184,7 +185,6 @@ class Session:
         self.uninformative: list[int] = []                 # frames whose image is a single value
         self.frame_log = FrameLog()
         self.start = time.perf_counter()
-        self.lock = threading.RLock()   # the tracker's geometry, shared with the mapping thread
         self.submitted: set[int] = set()
         mode = cfg["pipeline"]["mode"]
         if mode not in ("sequential", "async"):
@@ -209,7 +209,7 @@ class Session:
         if self.given_poses is not None or not (b["loop"] or b["global_ba"]):
             return None
         from fgslam.backend import Backend, BackendSettings
-        return Backend(self.tracker.graph, self.flow, BackendSettings.from_config(b))
+        return Backend(self.tracker.graph, self.flow, BackendSettings.from_config(b), self.lock)
 
     def _timed(self, stage: str, fn, *args):
         since = time.perf_counter()
@@ -265,8 +265,7 @@ class Session:
         if observe:
             self._timed("deformation", self._follow_geometry)
             self.on_backend(BackendEvent("before"))
-        with self.lock:   # the backend writes poses and depths back into the tracker's graph
-            update = self._timed("backend", call, *args)
+        update = self._timed("backend", call, *args)     # its writes to the graph take self.lock
         if update is not None:
             self.last_update = update
             LOG.debug("backend update: %d keyframes moved", len(update.poses), extra={"console": False})
@@ -414,20 +413,24 @@ class Session:
         `self.result`)."""
         if self.frames_done == 0:
             raise RuntimeError("no frame was processed; nothing to write")
-        if self.worker is not None:
-            with stage("mapping queue", self.progress, self.worker.pending, "job") as s:
-                self.worker.close(on_done=s.step)
+        remaining = [] if self.mapper is None else \
+            [k for k in range(len(self.tracker.graph.keyframes)) if k not in self.submitted]
+        if self.worker is not None:         # mapped while the final BA runs, deformed after it
+            for k in remaining:
+                self._submit([k])
         if self.backend is not None:
             with stage("final BA", self.progress) as s:
                 update = self._run_backend(self.backend.finish)
                 s.note(f"{len(update.poses) if update is not None else 0} keyframes moved")
+        if self.worker is not None:
+            with stage("mapping the last keyframes", self.progress, self.worker.pending, "job") as s:
+                self.worker.close(on_done=s.step)
+        elif remaining:
+            self.submitted.update(remaining)
+            with stage("mapping the last keyframes", self.progress, len(remaining), "kf") as s:
+                for k in s.each(remaining):
+                    self._map([k])
         if self.mapper is not None:
-            remaining = [k for k in range(len(self.tracker.graph.keyframes)) if k not in self.submitted]
-            if remaining:
-                self.submitted.update(remaining)
-                with stage("mapping the last keyframes", self.progress, len(remaining), "kf") as s:
-                    for k in s.each(remaining):
-                        self._map([k])
             with stage("deformation", self.progress) as s:
                 refitted = self._timed("deformation", self._follow_geometry)
                 s.note(f"{len(refitted)} keyframes re-fitted")

@@ -39,6 +39,9 @@ class GaussianModel:
     def __len__(self) -> int:
         return self.params["means"].shape[0]
 
+    def _rows(self, rows: torch.Tensor | None) -> dict[str, torch.Tensor]:
+        return self.params if rows is None else {name: value[rows] for name, value in self.params.items()}
+
     def new_tensors(self, means, log_scales, quats, opacity_logits, sh_dc, sh_rest=None) -> dict:
         """Check shapes of candidate Gaussians and return them as a detached float32 dict."""
         n = means.shape[0]
@@ -60,18 +63,21 @@ class GaussianModel:
         self.params = {name: params[name].detach().clone().requires_grad_() for name in PARAM_NAMES}
         self.anchor = anchor.to(torch.int64).clone()
 
-    def activated(self) -> Activated:
-        quats = self.params["quats"]
-        return Activated(means=self.params["means"],
+    def activated(self, rows: torch.Tensor | None = None) -> Activated:
+        """What the rasterizer takes, of every Gaussian or only of `rows` (differentiable either way)."""
+        p = self._rows(rows)
+        quats = p["quats"]
+        return Activated(means=p["means"],
                          quats=quats / quats.norm(dim=-1, keepdim=True).clamp_min(1e-12),
-                         scales=torch.exp(self.params["log_scales"]),
-                         opacities=torch.sigmoid(self.params["opacity_logits"]))
+                         scales=torch.exp(p["log_scales"]),
+                         opacities=torch.sigmoid(p["opacity_logits"]))
 
-    def colors(self, camera_centre: torch.Tensor) -> torch.Tensor:
-        """RGB (N, 3) seen from `camera_centre` (3,) in world coordinates."""
-        coefficients = torch.cat([self.params["sh_dc"].unsqueeze(1), self.params["sh_rest"]], dim=1)
+    def colors(self, camera_centre: torch.Tensor, rows: torch.Tensor | None = None) -> torch.Tensor:
+        """RGB (N, 3) (or of `rows`) seen from `camera_centre` (3,) in world coordinates."""
+        p = self._rows(rows)
+        coefficients = torch.cat([p["sh_dc"].unsqueeze(1), p["sh_rest"]], dim=1)
         if self.sh_degree == 0:
-            return sh_to_rgb(coefficients, torch.zeros_like(self.params["means"]))
-        directions = self.params["means"] - camera_centre
+            return sh_to_rgb(coefficients, torch.zeros_like(p["means"]))
+        directions = p["means"] - camera_centre
         directions = directions / directions.norm(dim=-1, keepdim=True).clamp_min(1e-12)
         return sh_to_rgb(coefficients, directions)

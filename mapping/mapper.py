@@ -25,7 +25,7 @@ from mapping.gaussians import GaussianModel
 from mapping.initialize import seed_from_depth, unexplained_mask
 from mapping.losses import colour_loss, depth_loss, isotropic_loss
 from mapping.optim import MapOptimizer
-from mapping.rasterize import rasterize
+from mapping.rasterize import DEFAULT_FAR, RenderOutput, rasterize, visible_rows
 
 
 @dataclass
@@ -196,14 +196,23 @@ class Mapper:
             "quats": cfg.lr_quats, "opacity_logits": cfg.lr_opacity, "sh_dc": cfg.lr_sh_dc,
             "sh_rest": cfg.lr_sh_rest})
 
-    def _rasterize(self, T_wc: np.ndarray, intrinsics, width: int, height: int):
+    def _rasterize(self, T_wc: np.ndarray, intrinsics, width: int, height: int) -> RenderOutput:
+        """Render the active set: only the Gaussians that may touch this view are gathered, activated and
+        projected (same image and gradients as the whole map, at a cost that follows the view)."""
         fx, fy, cx, cy = intrinsics
-        act = self.model.activated()
-        centre = torch.from_numpy(T_wc[:3, 3]).to(torch.float32)
+        intrinsics = (fx, fy, cx + 0.5, cy + 0.5)
+        near = self.config.near * self.scene_scale
         viewmat = torch.from_numpy(np.linalg.inv(T_wc)).to(torch.float32)
-        return rasterize(act.means, act.quats, act.scales, act.opacities, self.model.colors(centre),
-                         viewmat, (fx, fy, cx + 0.5, cy + 0.5), width, height, backend=self.config.backend,
-                         near=self.config.near * self.scene_scale)
+        params = self.model.params
+        rows = visible_rows(params["means"].detach(), params["log_scales"].detach().exp(), viewmat, intrinsics,
+                            width, height, near, DEFAULT_FAR)
+        act = self.model.activated(rows)
+        centre = torch.from_numpy(T_wc[:3, 3]).to(torch.float32)
+        out = rasterize(act.means, act.quats, act.scales, act.opacities, self.model.colors(centre, rows),
+                        viewmat, intrinsics, width, height, backend=self.config.backend, near=near, far=DEFAULT_FAR)
+        radii = torch.zeros(len(self.model), dtype=out.radii.dtype)
+        radii[rows] = out.radii
+        return RenderOutput(color=out.color, depth=out.depth, alpha=out.alpha, radii=radii)
 
     def _seed(self, kf: Keyframe) -> int:
         cfg = self.config

@@ -8,7 +8,7 @@ import types
 import pytest
 import torch
 
-from mapping.rasterize import available_backends, rasterize
+from mapping.rasterize import available_backends, rasterize, visible_rows
 
 WIDTH, HEIGHT = 70, 45                       # not multiples of the tile size: partial tiles
 INTRINSICS = (60.0, 62.0, 33.0, 24.0)
@@ -91,6 +91,20 @@ def test_culled_gaussians_get_no_gradient_and_zero_radius():
     culled = out.radii == 0
     for g in grads:
         assert torch.all(g[culled] == 0)
+
+
+def test_rendering_only_the_visible_rows_gives_the_same_image_and_gradients():
+    params, viewmat = make_scene(1)
+    rows = visible_rows(params[0], params[2], viewmat, INTRINSICS, WIDTH, HEIGHT, 0.05, 1e10)
+    assert 150 <= len(rows) < len(params[0]) - 30          # the behind-camera and near-plane groups are out
+    full, full_grads = render_and_grads("cpu", params, viewmat)
+    part, part_grads = render_and_grads("cpu", [p[rows] for p in params], viewmat)
+    for name in ("color", "depth", "alpha"):
+        torch.testing.assert_close(getattr(part, name), getattr(full, name), atol=1e-6, rtol=0)
+    assert torch.equal(part.radii, full.radii[rows]) and not full.radii[torch.ones(len(full.radii), dtype=bool)
+                                                                            .index_fill_(0, rows, False)].any()
+    for g_part, g_full in zip(part_grads, full_grads):
+        torch.testing.assert_close(g_part, g_full[rows], atol=1e-6, rtol=1e-5)
 
 
 def test_torch_gradients_match_finite_differences():

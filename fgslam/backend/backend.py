@@ -1,6 +1,6 @@
 """The backend the pipeline calls: loop closure + global BA on a schedule, emitting map updates.
 
-    backend = Backend(graph, flow, settings)          # the tracker's KeyframeGraph, its flow method
+    backend = Backend(graph, flow, settings, lock)    # the tracker's KeyframeGraph, its flow method, the graph's lock
     update = backend.maybe_run(num_keyframes)         # after each new keyframe; None when nothing ran
     final = backend.finish()                          # final global BA over every keyframe, loop edges re-measured
     backend.metrics()                                 # counters + settings for metrics.json
@@ -14,7 +14,10 @@ the same at keyframe 50 and at keyframe 5,000 (with `window: 0` it is a normalis
 and a loop goes to iSAM2, or LM with `incremental: false`: the cost per keyframe then grows with the
 graph). After the optimisation each new loop edge must pass the residual test: failing edges are removed, the previous
 estimate is restored and the optimisation re-runs once with the survivors. The result is written into
-the tracker's graph (tracking continues from it) and returned as a `BackendUpdate`.
+the tracker's graph (tracking continues from it) and returned as a `BackendUpdate`. Every write of poses
+and depths (a result, a rescaling, an undo) happens whole under `lock`, so that another thread reading
+the graph under it (the mapping thread) never sees half of one, while the optimisation itself runs
+unlocked (the pipeline overlaps the final BA with the mapping queue).
 
 A loop edge is measured when the loop is found, with its flow initialised from the drifted geometry;
 the final global BA is therefore re-run `final_loop_rounds` times, each after re-measuring every loop
@@ -23,6 +26,7 @@ edge from the corrected geometry (the frontend's refine rounds, for the loop edg
 from __future__ import annotations
 
 import time
+from contextlib import AbstractContextManager, nullcontext
 from dataclasses import asdict, dataclass
 
 from fgslam.backend.incremental import IncrementalSolver
@@ -47,8 +51,10 @@ class BackendCounters:
 
 
 class Backend:
-    def __init__(self, graph: KeyframeGraph, flow, settings: BackendSettings):
+    def __init__(self, graph: KeyframeGraph, flow, settings: BackendSettings,
+                 lock: AbstractContextManager | None = None):
         self.graph, self.flow, self.s = graph, flow, settings
+        self.lock = nullcontext() if lock is None else lock
         self.counters = BackendCounters()
         self.loop_pairs: list[tuple[int, int]] = []       # accepted (recent, old) pairs
         self._rejected_pairs: set[tuple[int, int]] = set()
@@ -154,7 +160,7 @@ class Backend:
             if self._global_ba(iterations) and not self._failing_loops(pairs):
                 self.counters.loop_rounds += 1
                 continue
-            state.restore(self.graph)
+            self._restore(state)
             for edge in edges.values():
                 self.graph.set_edge(edge)
             return
@@ -168,14 +174,14 @@ class Backend:
         state = GraphState.of(self.graph)
         while True:
             if not solve(iterations):
-                state.restore(self.graph)
+                self._restore(state)
                 for i, j in loops:
                     self._reject(i, j)
                 return []
             failing = self._failing_loops(loops)
             if not failing:
                 return self._accept(loops)
-            state.restore(self.graph)
+            self._restore(state)
             self._isam.reset()
             for i, j in failing:
                 self._reject(i, j)
@@ -221,7 +227,8 @@ class Backend:
         scale its held keyframes have); False (graph untouched) if the result is not sound."""
         state = GraphState.of(self.graph)
         if active is None:
-            self.graph.normalise_scale()
+            with self.lock:
+                self.graph.normalise_scale()
             problem = build_problem(self.graph, choose_gauge(self.graph), self.s.robust)
         else:
             active = set(active)
@@ -233,15 +240,17 @@ class Backend:
         if check_solution(problem.factors, cost_before, cost_after, self.s.max_cost_ratio,
                           self.s.min_valid_fraction):
             self.counters.rejected_updates += 1
-            state.restore(self.graph)
+            self._restore(state)
             return False
-        write_back(self.graph, problem.factors, result, active)
+        with self.lock:
+            write_back(self.graph, problem.factors, result, active)
         return True
 
     def _incremental(self, _iterations: int) -> bool:
         """iSAM2 update with the graph's current factors; False (graph untouched) if it fails."""
         if not self._isam.started:
-            self.graph.normalise_scale()
+            with self.lock:
+                self.graph.normalise_scale()
             self._gauge = choose_gauge(self.graph)
         problem = build_problem(self.graph, self._gauge, self.s.robust, reuse=self._isam.active())
         cost_before = problem.graph().error(problem.values)
@@ -258,8 +267,13 @@ class Backend:
             self._isam.reset()
             self.counters.rejected_updates += 1
             return False
-        write_back(self.graph, problem.factors, result)
+        with self.lock:
+            write_back(self.graph, problem.factors, result)
         return True
+
+    def _restore(self, state: GraphState) -> None:
+        with self.lock:
+            state.restore(self.graph)
 
     def _finish_update(self, kind: str, before: GraphState, loops, start: float) -> BackendUpdate:
         seconds = time.perf_counter() - start

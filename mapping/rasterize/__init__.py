@@ -39,13 +39,14 @@ import torch
 
 from .cpu_backend import composite_cpu
 from .gsplat_backend import gsplat_unavailable_reason, rasterize_gsplat
-from .projection import project_gaussians
+from .projection import project_gaussians, visible_rows
 from .tiling import bin_gaussians
 from .torch_backend import composite_torch
 
-__all__ = ["rasterize", "RenderOutput", "available_backends", "BACKENDS"]
+__all__ = ["rasterize", "visible_rows", "RenderOutput", "available_backends", "BACKENDS", "DEFAULT_FAR"]
 
 BACKENDS = ("torch", "cpu", "gsplat")
+DEFAULT_FAR = 1e10
 
 
 @dataclass
@@ -94,7 +95,7 @@ def _check_inputs(means, quats, scales, opacities, colors, viewmat, intrinsics, 
 
 def rasterize(means: torch.Tensor, quats: torch.Tensor, scales: torch.Tensor, opacities: torch.Tensor,
               colors: torch.Tensor, viewmat: torch.Tensor, intrinsics: Sequence[float], width: int,
-              height: int, backend: str = "torch", near: float = 1e-3, far: float = 1e10,
+              height: int, backend: str = "torch", near: float = 1e-3, far: float = DEFAULT_FAR,
               background: torch.Tensor | None = None, tile_size: int = 16) -> RenderOutput:
     """Render N Gaussians into one pinhole view; see the module docstring for the full contract."""
     _check_inputs(means, quats, scales, opacities, colors, viewmat, intrinsics, width, height,

@@ -52,10 +52,7 @@ def project_gaussians(means, quats, scales, viewmat, intrinsics, width, height, 
     lim_x_neg, lim_x_pos = JACOBIAN_CLAMP * cx / fx, JACOBIAN_CLAMP * (width - cx) / fx
     lim_y_neg, lim_y_pos = JACOBIAN_CLAMP * cy / fy, JACOBIAN_CLAMP * (height - cy) / fy
     with torch.no_grad():
-        bound = _radius_bound(points_cam[:, 2], scales.max(dim=1).values, fx, fy,
-                              max(lim_x_neg, lim_x_pos), max(lim_y_neg, lim_y_pos))
-        indices = torch.nonzero(_may_touch_image(points_cam, bound, fx, fy, cx, cy, width, height, near, far)
-                                ).squeeze(1)
+        indices = _touching_rows(points_cam, scales, intrinsics, width, height, near, far)
     x, y, z = points_cam[indices].unbind(-1)
 
     rs = quat_to_rotmat(quats[indices]) * scales[indices][:, None, :]          # R S
@@ -80,6 +77,24 @@ def project_gaussians(means, quats, scales, viewmat, intrinsics, width, height, 
 
     means2d = torch.stack([fx * x / z + cx, fy * y / z + cy], dim=-1)
     return Projection(indices=indices, means2d=means2d, conics=conics, depths=z, radii=radii)
+
+
+def visible_rows(means, scales, viewmat, intrinsics, width, height, near, far) -> torch.Tensor:
+    """Rows of the Gaussians that may touch the image: the cull `project_gaussians` applies, without
+    gradients. A caller that gathers only these rows before activating and projecting them (the
+    mapper's active set) renders the same image and the same gradients at a cost that follows the
+    view instead of the size of the whole map."""
+    with torch.no_grad():
+        points_cam = means @ viewmat[:3, :3].to(means.dtype).T + viewmat[:3, 3].to(means.dtype)
+        return _touching_rows(points_cam, scales, intrinsics, width, height, near, far)
+
+
+def _touching_rows(points_cam, scales, intrinsics, width, height, near, far) -> torch.Tensor:
+    fx, fy, cx, cy = (float(v) for v in intrinsics)
+    lim_x = JACOBIAN_CLAMP * max(cx, width - cx) / fx
+    lim_y = JACOBIAN_CLAMP * max(cy, height - cy) / fy
+    bound = _radius_bound(points_cam[:, 2], scales.max(dim=1).values, fx, fy, lim_x, lim_y)
+    return torch.nonzero(_may_touch_image(points_cam, bound, fx, fy, cx, cy, width, height, near, far)).squeeze(1)
 
 
 def _radius_bound(z, max_scale, fx, fy, lim_x, lim_y):
