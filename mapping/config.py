@@ -17,13 +17,15 @@ class MapperConfig:
     backend: str = "cpu"              # rasterizer backend: torch | cpu | gsplat
     sh_degree: int = 0                # 0 = view-independent colour (the CPU default)
     exposure: bool = True             # per-keyframe affine colour correction (3x3 + 3)
-    iters_per_keyframe: int = 40      # Mapper.optimize() budget for a keyframe the map does not explain at all
+    iters_per_keyframe: int = 30      # Mapper.optimize() budget for a keyframe the map does not explain at all
     explained_iters_fraction: float = 0.25  # its fraction for one the map explains fully (Mapper.optimize)
-    downsample: int = 2               # optimisation views at 1/downsample resolution (seeding, refinement,
-                                      # renders: full)
+    downsample: int = 2               # optimisation views at 1/downsample resolution (seeding and renders:
+                                      # full; the refinement: see final_full_resolution)
     window: int = 5                   # most recent keyframes in every optimisation window
     random_older: int = 2             # plus this many random older keyframes
     final_iters: int = 200            # Mapper.finalize() default (colour refinement)
+    final_full_resolution: float = 0.25  # its last steps at full resolution, this fraction of them; the rest
+                                         # at 1/downsample (coarse to fine: the same PSNR in less time)
     lr_means: float = 1.6e-4          # times the scene scale
     lr_log_scales: float = 2.0e-2
     lr_quats: float = 1.0e-3
@@ -78,6 +80,8 @@ class MapperConfig:
         if not 0.0 <= self.explained_iters_fraction <= 1.0:
             raise ValueError(f"{origin}.explained_iters_fraction: expected in [0, 1], got "
                              f"{self.explained_iters_fraction}")
+        if not 0.0 <= self.final_full_resolution <= 1.0:
+            raise ValueError(f"{origin}.final_full_resolution: expected in [0, 1], got {self.final_full_resolution}")
         if self.downsample < 1:
             raise ValueError(f"{origin}.downsample: expected an integer >= 1, got {self.downsample}")
         if self.init_stride < 1 or self.window < 1 or self.random_older < 0:

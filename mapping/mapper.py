@@ -164,11 +164,17 @@ class Mapper:
 
     def finalize(self, iters: int | None = None, on_step=None) -> float:
         """Colour refinement over all keyframes (colour + isotropic loss, no depth term: the
-        proxy depth has done its job of placing the geometry); returns the mean loss. `on_step()`,
+        proxy depth has done its job of placing the geometry); returns the mean loss of its
+        full-resolution steps (of all, when none is). Coarse to fine: the last `final_full_resolution` of the steps fit the full
+        images, the ones before them the optimisation resolution, at a quarter of the cost each. `on_step()`,
         if given, is called after every step (progress display)."""
-        iters = self.config.final_iters if iters is None else iters
-        return self._plain_steps(self._schedule(list(self.keyframes), iters), on_step, use_depth=False,
-                                 full_resolution=True)
+        cfg = self.config
+        iters = cfg.final_iters if iters is None else iters
+        order = self._schedule(list(self.keyframes), iters)
+        fine = iters if cfg.downsample == 1 else round(iters * cfg.final_full_resolution)
+        coarse = self._plain_steps(order[:iters - fine], on_step, use_depth=False)
+        return self._plain_steps(order[iters - fine:], on_step, use_depth=False, full_resolution=True) if fine \
+            else coarse
 
     # ---------------------------------------------------------------------------------- outputs
     def render(self, T_wc, intrinsics, width: int, height: int, kf_id: int | None = None) -> MapRender:

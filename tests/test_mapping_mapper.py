@@ -222,3 +222,20 @@ def test_a_keyframe_the_map_explains_gets_the_reduced_budget():
     before = mapper.steps
     mapper.optimize()
     assert 5 <= mapper.steps - before <= 6
+
+
+@pytest.mark.parametrize("fraction, full_steps", [(0.25, 5), (1.0, 20), (0.0, 0)])
+def test_the_refinement_goes_coarse_to_fine(fraction, full_steps):
+    """`final_full_resolution`: the last steps of the refinement fit the full images, the ones before them the
+    optimisation resolution; both improve the full-resolution render."""
+    mapper = Mapper(dict(FAST, backend="cpu", exposure=False, downsample=2, final_full_resolution=fraction), seed=1)
+    image, depth = view(pose())
+    mapper.add_keyframe(0, image, depth, pose(), K)
+    before = render_psnr(mapper, pose())
+    sizes = []
+    rasterize = mapper._rasterize
+    mapper._rasterize = lambda T, k, width, height: sizes.append((width, height)) or rasterize(T, k, width, height)
+    mapper.finalize(iters=20)
+    assert sizes == [(W // 2, H // 2)] * (20 - full_steps) + [(W, H)] * full_steps
+    mapper._rasterize = rasterize
+    assert render_psnr(mapper, pose()) > before + 2.0

@@ -112,15 +112,20 @@ mapping:
   # (median depth of the first keyframe), never metres.
   sh_degree: 0         # 0..3; 0 = view-independent colour
   exposure: true       # per-keyframe affine colour correction (3x3 + 3)
-  iters_per_keyframe: 40     # steps for a keyframe whose view the map does not explain at all ...
+  iters_per_keyframe: 30     # steps for a keyframe whose view the map does not explain at all ...
   explained_iters_fraction: 0.25 # ... times this for one it explains fully; in between in proportion to the
-                                 # unexplained fraction of its pixels (Mapper.optimize). TUM fr1/rpy 200 frames:
-                                 # PSNR 24.67 / 22.94 dB (keyframes / held-out), 91 keyframes (docs/RESULTS.md)
-  downsample: 2        # optimisation steps fit the keyframes at 1/downsample resolution; seeding, the closing
-                       # refinement and renders at full (TUM frames 0-39: 2.1x faster mapping, PSNR -0.03 dB)
+                                 # unexplained fraction of its pixels (Mapper.optimize). The closing refinement
+                                 # fits the colour; these steps place the geometry. TUM 200 frames replayed
+                                 # (bench/refinement.py, 91 keyframes): 30 against 40 maps in 28% less time at
+                                 # PSNR -0.12 / -0.16 dB (keyframes / held-out)
+  downsample: 2        # optimisation steps fit the keyframes at 1/downsample resolution; seeding and renders at
+                       # full (TUM frames 0-39: 2.1x faster mapping, PSNR -0.03 dB)
   window: 5            # most recent keyframes in each window ...
   random_older: 2      # ... plus this many random older ones
-  final_iters: 200     # closing colour refinement over all keyframes
+  final_iters: 200     # closing colour refinement over all keyframes, coarse to fine: ...
+  final_full_resolution: 0.25  # ... this fraction of its steps (the last) at full resolution, the rest at 1/downsample
+                               # (TUM 200 frames, 91 keyframes replayed by bench/refinement.py: 40.5 s against 51.2 s
+                               # all at full resolution, PSNR -0.04 / -0.04 dB keyframes / held-out)
   lr_means: 1.6e-4     # times the scene scale
   lr_log_scales: 2.0e-2
   lr_quats: 1.0e-3
