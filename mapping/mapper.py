@@ -165,9 +165,9 @@ class Mapper:
     def finalize(self, iters: int | None = None, on_step=None) -> float:
         """Colour refinement over all keyframes (colour + isotropic loss, no depth term: the
         proxy depth has done its job of placing the geometry); returns the mean loss of its
-        full-resolution steps (of all, when none is). Coarse to fine: the last `final_full_resolution` of the steps fit the full
-        images, the ones before them the optimisation resolution, at a quarter of the cost each. `on_step()`,
-        if given, is called after every step (progress display)."""
+        full-resolution steps (of all, when none is). Coarse to fine: the last `final_full_resolution`
+        of the steps fit the full images, the ones before them the optimisation resolution, at a
+        quarter of the cost each. `on_step()`, if given, is called after every step (progress display)."""
         cfg = self.config
         iters = cfg.final_iters if iters is None else iters
         order = self._schedule(list(self.keyframes), iters)
