@@ -8,9 +8,10 @@ Public API (stable):
     FlowEdge(j_key, target (H,W,2) pixel coords in keyframe j, weight (H,W) or (H,W,2) >= 0)
     MonoPrior(scale_key | None, mono_depth (H,W) > 0, low_error (H,W) bool, alpha1=0.01, alpha2=1.0,
               theta_gamma=(1.0, 0.0))        # prior inverse depth theta / mono_depth + gamma
+    DepthTerms(inverse_depth (H,W), weight (H,W) >= 0)   # measured inverse depths, constant targets
     RobustKernel(kind 'huber' | 'cauchy', threshold)
     f = DenseFlowFactor(pose_key_i, edges, intrinsics (fx,fy,cx,cy) of the grid, disparity (H,W),
-                        prior=None, robust=None, fixed_poses=None, *, depth_iterations=30,
+                        prior=None, robust=None, fixed_poses=None, *, depth_terms=None, depth_iterations=30,
                         depth_tolerance=1e-10, near_ratio=1e-2, eigen_tolerance=1e-11)
         f.factor                     gtsam.CustomFactor, keys f.keys = [i, j..., scale] minus fixed poses
         f.disparity, f.information   (H,W) depths and H_dd of the last solve
@@ -22,7 +23,8 @@ Public API (stable):
     build_reference_graph(...same inputs..., first_depth_key=K) -> ReferenceGraph   (test oracle)
 
 Residuals: flow `w * (target - Proj(T_wj^-1 T_wi K^-1 [p;1] / d))` per edge and pixel (robust kernel on
-its 2-vector norm), prior `alpha * (d - (theta / D_mono + gamma))` with alpha2 on low-error pixels.
+its 2-vector norm), prior `alpha * (d - (theta / D_mono + gamma))` with alpha2 on low-error pixels, depth
+terms `weight * (d - inverse_depth)`.
 Invalid observations (zero weight, non-finite target or target outside the image, point less than
 near_ratio * median depth in front of camera j) contribute nothing.
 
@@ -35,10 +37,11 @@ stage 2 passes every pose in `fixed_poses` and optimises the scale key (depths a
 joint mode has free poses and a scale key.
 """
 from .dense_flow import DenseFlowFactor
+from .depth_terms import DepthTerms
 from .prior import MonoPrior, init_scale_shift
 from .reference import ReferenceGraph, build_reference_graph
 from .reprojection import FlowEdge
 from .robust import RobustKernel
 
-__all__ = ["DenseFlowFactor", "FlowEdge", "MonoPrior", "RobustKernel", "ReferenceGraph",
+__all__ = ["DenseFlowFactor", "DepthTerms", "FlowEdge", "MonoPrior", "RobustKernel", "ReferenceGraph",
            "build_reference_graph", "init_scale_shift"]

@@ -2,7 +2,7 @@
 
 Variable projection (DESIGN "The factor design"): for the poses and scale/shift that GTSAM hands in, the
 factor (1) solves every pixel's inverse depth by an independent, vectorised 1-D Gauss-Newton (IRLS when
-robust, prior terms included, d kept > 0), (2) linearises all residuals in one pass, (3) eliminates the
+robust, mono-prior and depth terms included, d kept > 0), (2) linearises all residuals in one pass, (3) eliminates the
 depths with the Schur complement of the diagonal depth block, and (4) returns a pseudo-residual `[e; c]`
 with Jacobian `[R; 0]` where `R^T R` is the reduced Gauss-Newton matrix, `R^T e` the reduced gradient and
 `c` makes `||[e; c]||^2 / 2` the true depth-minimised cost. GTSAM's LM and iSAM2 then see exact costs and
@@ -16,6 +16,7 @@ import gtsam
 import numpy as np
 from threadpoolctl import ThreadpoolController
 
+from .depth_terms import DepthTerms
 from .kernels import linear_blocks, robust_arguments, solve_depths
 from .prior import MonoPrior
 from .reprojection import MAX_DISPARITY_RATIO, MIN_DISPARITY_RATIO, FlowBundle, FlowEdge
@@ -90,8 +91,9 @@ class _DenseFlowSolver:
 
     def __init__(self, pose_key_i: int, edges: list[FlowEdge], intrinsics, disparity: np.ndarray,
                  prior: MonoPrior | None = None, robust: RobustKernel | None = None,
-                 fixed_poses: dict[int, gtsam.Pose3] | None = None, *, depth_iterations: int = 30,
-                 depth_tolerance: float = 1e-10, near_ratio: float = 1e-2, eigen_tolerance: float = 1e-11):
+                 fixed_poses: dict[int, gtsam.Pose3] | None = None, *, depth_terms: DepthTerms | None = None,
+                 depth_iterations: int = 30, depth_tolerance: float = 1e-10, near_ratio: float = 1e-2,
+                 eigen_tolerance: float = 1e-11):
         disparity = np.asarray(disparity, dtype=np.float64)
         if disparity.ndim != 2 or not np.all(np.isfinite(disparity)) or np.any(disparity <= 0):
             raise ValueError(f"DenseFlowFactor(pose_key_i={pose_key_i}): disparity must be (H, W), finite "
@@ -102,13 +104,14 @@ class _DenseFlowSolver:
         if len(set(j_keys)) != len(j_keys) or pose_key_i in j_keys:
             raise ValueError(f"DenseFlowFactor(pose_key_i={pose_key_i}): edge keys must be distinct and differ "
                              f"from pose_key_i, got {j_keys}")
-        for item in list(edges) + ([prior] if prior is not None else []):
+        for item in list(edges) + [t for t in (prior, depth_terms) if t is not None]:
             if item.shape != disparity.shape:
                 raise ValueError(f"DenseFlowFactor(pose_key_i={pose_key_i}): {type(item).__name__} has grid "
                                  f"{item.shape}, disparity has {disparity.shape}")
         self.pose_key_i = pose_key_i
         self.shape = disparity.shape
         self.prior = prior
+        self.depth_terms = depth_terms
         self.robust = robust
         self._iterations = depth_iterations
         self._tolerance = depth_tolerance
@@ -122,6 +125,9 @@ class _DenseFlowSolver:
         if prior is not None:
             self._alpha = prior.alpha().ravel()
             self._inverse_mono = prior.inverse_mono().ravel()
+        if depth_terms is not None:
+            self._term_w2 = depth_terms.weight.ravel() ** 2
+            self._term_d = depth_terms.inverse_depth.ravel()
 
         self._pose_keys = [pose_key_i] + j_keys
         fixed_poses = fixed_poses or {}
@@ -235,11 +241,26 @@ class _DenseFlowSolver:
         if self.prior is not None:
             prior_d = scale[0] * self._inverse_mono + scale[1]
             alpha2 = self._alpha ** 2
+        target, weight2, offset = self._quadratic_terms(prior_d, alpha2)
         d, information, cost = solve_depths(
-            rot, self._flow.rays, t, self._anchor, *self._kernel_flow(), prior_d, alpha2,
+            rot, self._flow.rays, t, self._anchor, *self._kernel_flow(), target, weight2,
             self._min_disparity, self._max_disparity, self._iterations, self._tolerance)
-        return _Solution(fingerprint, d, information, cost, rot, t, adjoint,
+        return _Solution(fingerprint, d, information, cost + offset, rot, t, adjoint,
                          None if self.prior is None else prior_d)
+
+    def _quadratic_terms(self, prior_d: np.ndarray, alpha2: np.ndarray) -> tuple[np.ndarray, np.ndarray, float]:
+        """The per-pixel quadratic terms (mono prior, depth terms) as the one the kernel takes:
+        `a (d - p)^2 + b (d - q)^2 = (a + b) (d - (a p + b q) / (a + b))^2 + a b (p - q)^2 / (a + b)`;
+        returns (target, weight^2, half the constant summed over pixels)."""
+        if self.depth_terms is None:
+            return prior_d, alpha2, 0.0
+        if self.prior is None:
+            return self._term_d, self._term_w2, 0.0
+        total = alpha2 + self._term_w2
+        safe = np.where(total > 0, total, 1.0)
+        target = np.where(total > 0, (alpha2 * prior_d + self._term_w2 * self._term_d) / safe, 0.0)
+        offset = 0.5 * float(np.sum(alpha2 * self._term_w2 * (prior_d - self._term_d) ** 2 / safe))
+        return target, total, offset
 
     def _kernel_flow(self):
         """The observation arguments the kernels share."""
@@ -277,6 +298,9 @@ class _DenseFlowSolver:
                 h[-2:, -2:] = j_scale @ j_scale.T
                 g[-2:] = j_scale @ rp
                 m[-2:] = j_scale * self._alpha
+        if self.depth_terms is not None:        # constant targets: they enter the depth block only
+            hdd = hdd + self._term_w2
+            gd = gd + self._term_w2 * (d - self._term_d)
 
         cols = self._columns
         h, g, m = h[np.ix_(cols, cols)], g[cols], m[cols]

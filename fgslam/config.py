@@ -20,7 +20,8 @@ import yaml
 CONFIG_DIR = Path(str(files("fgslam") / "configs"))
 # keys holding file or folder paths: the saved config.yaml has them absolute (weights only when they exist
 # locally: otherwise they may be a hub id)
-PATH_KEYS = ("out", "data.path", "tracking.trajectory_file", "mono.path")
+PATH_KEYS = ("out", "data.path", "tracking.trajectory_file", "mono.path", "graph.sparse_depth.folder",
+             "graph.position_prior.file")
 WEIGHT_KEYS = ("tracking.weights", "mono.weights")
 # keys with a closed set of values (base.yaml's comments say what each means), checked when a config is loaded
 # so that a typo fails before a run starts, naming the key
@@ -51,6 +52,9 @@ MINIMA = {
     "tracking.motion_threshold": (0.0, False), "tracking.trajectory_max_diff": (0.0, False),
     "mapping.iters_per_keyframe": (0, True), "mapping.final_iters": (0, True), "mapping.downsample": (1, True),
     "eval.max_diff": (0.0, False), "eval.mesh_samples": (1, True), "eval.mesh_threshold": (0.0, False),
+    "graph.sparse_depth.samples": (1, True), "graph.sparse_depth.sigma": (0.0, False),
+    "graph.sparse_depth.png_scale": (0.0, False), "graph.position_prior.sigma": (0.0, False),
+    "graph.position_prior.max_gap": (0.0, False), "graph.position_prior.min_spread": (0.0, True),
 }
 
 
@@ -188,6 +192,10 @@ def check_values(cfg: dict) -> None:
         value = get(cfg, dotted)
         if value is not None and (value < bound or (value == bound and not inclusive)):
             raise ConfigError(f"{dotted}: expected {'>=' if inclusive else '>'} {bound}, got {value!r}")
+    plugins = get(cfg, "graph.plugins")
+    if not all(isinstance(entry, str) and entry for entry in plugins):
+        raise ConfigError(f"graph.plugins: expected a list of names (sparse_depth, position_prior, "
+                          f"package.module:factory), got {plugins!r}")
     rerun = get(cfg, "viz.rerun")
     if rerun not in ("off", "save", "spawn") and not str(rerun).startswith("connect"):
         raise ConfigError(f"viz.rerun: expected off | save | spawn | connect ADDR, got {rerun!r}")

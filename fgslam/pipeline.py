@@ -46,8 +46,14 @@ def resolve_config(cfg: dict, tracking_only: bool = False) -> dict:
     return cfg
 
 
-def run(cfg: dict, tracking_only: bool = False, progress: bool = True, overwrite: bool = False) -> Path:
+def run(cfg: dict, tracking_only: bool = False, progress: bool = True, overwrite: bool = False,
+        plugins=()) -> Path:
     """Run the configured pipeline; returns the run directory (see DESIGN "CLI and outputs").
+
+    `plugins`: graph plug-ins besides the config's `graph.plugins`, as names (`sparse_depth`,
+    `package.module:factory`) or factories (callables taking a `fgslam.plugins.RunView` and returning a
+    `fgslam.plugins.GraphPlugin`): their factors join every problem the run solves (README "Extending
+    the graph").
 
     `cfg["out"]` must be new or empty, or hold an earlier run that `overwrite` replaces (fgslam/rundir.py).
     SIGINT or SIGTERM (fgslam/stop.py) stops the run between two steps; what is finished is written, marked
@@ -71,7 +77,7 @@ def run(cfg: dict, tracking_only: bool = False, progress: bool = True, overwrite
             session = None
             try:
                 STOP.at("set-up")
-                session = Session(cfg, dataset, run_dir, progress=progress)
+                session = Session(cfg, dataset, run_dir, progress=progress, plugins=plugins)
                 session.process_frames()
                 LOG.info("frame loop: %d frames, %d keyframes, %d Gaussians, %.1f s", session.frames_done,
                          len(session.tracker.graph.keyframes), session._num_gaussians(),

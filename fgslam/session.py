@@ -134,11 +134,11 @@ def frontend_only(cfg: dict) -> dict:
     return cfg
 
 
-def stream(cfg: dict, dataset, progress: bool = False, flow=None, prior=None) -> Session:
+def stream(cfg: dict, dataset, progress: bool = False, flow=None, prior=None, plugins=()) -> Session:
     """`dataset` through the whole streaming loop as `cfg` configures it (tracking, backend and, with
     `mapping.enabled`, the map), closed with the final stages but without writing a run directory:
     the library form of `fgslam run`, for benchmarks and tests. `session.result` is the trajectory."""
-    session = Session(cfg, dataset, None, progress=progress, flow=flow, prior=prior)
+    session = Session(cfg, dataset, None, progress=progress, flow=flow, prior=prior, plugins=plugins)
     session.process_frames()
     session.complete()
     return session
@@ -146,13 +146,15 @@ def stream(cfg: dict, dataset, progress: bool = False, flow=None, prior=None) ->
 
 class Session:
     def __init__(self, cfg: dict, dataset, run_dir: Path | None, progress: bool = True, on_backend=None,
-                 flow=None, prior=None):
+                 flow=None, prior=None, plugins=()):
         """`on_backend(event: BackendEvent)`, if given, observes every backend update (sequential mode only:
         in async mode the map belongs to the mapping thread). To show it a map in step with the geometry,
         the map follows the frontend's changes before each backend run instead of at the next mapping step.
         `flow` and `prior` replace the ones the config names; without a `run_dir` nothing is logged or
-        cached (`finish` needs one, `complete` does not)."""
+        cached (`finish` needs one, `complete` does not). `plugins` (`graph.plugins` names or factories,
+        fgslam/plugins) come after the config's `graph.plugins`."""
         from fgslam.flow import make_flow_from_config
+        from fgslam.plugins import RunView, load_plugins
         from fgslam.priors import prior_from_config
 
         self.cfg, self.dataset, self.progress = cfg, dataset, progress
@@ -164,10 +166,14 @@ class Session:
         self.prior = prior if prior is not None else prior_from_config(cfg, run_dir)
         self.flow = flow if flow is not None else make_flow_from_config(t, device=cfg["device"])
         settings = TrackerSettings.from_config(t)
+        self.plugins = load_plugins([*cfg["graph"]["plugins"], *plugins], RunView(cfg, dataset, t["stride"]))
+        if self.plugins:
+            LOG.info("graph plug-ins: %s", ", ".join(self.plugins.labels))
         if self.given_poses is None:
-            self.tracker = Tracker(self.intrinsics, settings, self.flow, prior=self.prior)
+            self.tracker = Tracker(self.intrinsics, settings, self.flow, prior=self.prior, plugins=self.plugins)
         else:
-            self.tracker = PosedTracker(self.intrinsics, settings, self.flow, self.given_poses, prior=self.prior)
+            self.tracker = PosedTracker(self.intrinsics, settings, self.flow, self.given_poses, prior=self.prior,
+                                        plugins=self.plugins)
         self.stride = t["stride"]
         self.fusion_cfg = cfg["fusion"]
         self.lag = max([0] + [o for o in self.fusion_cfg["neighbours"] if o > 0])
@@ -209,7 +215,7 @@ class Session:
         if self.given_poses is not None or not (b["loop"] or b["global_ba"]):
             return None
         from fgslam.backend import Backend, BackendSettings
-        return Backend(self.tracker.graph, self.flow, BackendSettings.from_config(b))
+        return Backend(self.tracker.graph, self.flow, BackendSettings.from_config(b), self.plugins)
 
     def _timed(self, stage: str, fn, *args):
         since = time.perf_counter()

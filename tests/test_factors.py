@@ -3,7 +3,15 @@ import gtsam
 import numpy as np
 import pytest
 
-from factors import DenseFlowFactor, FlowEdge, MonoPrior, RobustKernel, build_reference_graph, init_scale_shift
+from factors import (
+    DenseFlowFactor,
+    DepthTerms,
+    FlowEdge,
+    MonoPrior,
+    RobustKernel,
+    build_reference_graph,
+    init_scale_shift,
+)
 from factors.dense_flow import _relative_poses
 from factors.kernels import linear_blocks, robust_arguments, solve_depths
 from factors.reprojection import MAX_DISPARITY_RATIO, FlowBundle, pixel_rays
@@ -156,7 +164,16 @@ CASES = {
     "cauchy_prior": dict(prior=True, robust=RobustKernel("cauchy", 0.3), fixed=()),
     "dspo_stage2": dict(prior=True, robust=None, fixed=(0, 1, 2, 3)),
     "one_pose_fixed": dict(prior=False, robust=None, fixed=(1,)),
+    "depth_terms": dict(prior=False, robust=None, fixed=(), terms=True),
+    "prior_depth_terms_huber": dict(prior=True, robust=RobustKernel("huber", 0.3), fixed=(), terms=True),
 }
+
+
+def depth_terms(window, i, seed=0):
+    """Measured inverse depths (2% noise) at a fifth of keyframe i's pixels."""
+    rng = np.random.default_rng(seed)
+    measured = window.disparities[i] * rng.normal(1.0, 0.02, SHAPE)
+    return DepthTerms(measured, np.where(rng.uniform(size=SHAPE) < 0.2, 3.0, 0.0))
 
 
 def smart_factor(window, case, i=1):
@@ -164,7 +181,8 @@ def smart_factor(window, case, i=1):
     fixed = {k: values.atPose3(k) for k in case["fixed"]}
     factor = DenseFlowFactor(i, window.edges[i], window.intrinsics, window.disparities[i] * 1.1,
                              prior=mono_prior(window, i) if case["prior"] else None, robust=case["robust"],
-                             fixed_poses=fixed, depth_iterations=200)     # IRLS converges linearly
+                             fixed_poses=fixed, depth_iterations=200,     # IRLS converges linearly
+                             depth_terms=depth_terms(window, i) if case.get("terms") else None)
     return factor, values
 
 
@@ -353,3 +371,27 @@ def test_constant_velocity_factor_is_zero_at_constant_velocity_of_any_speed():
                          poses[1].translation() + 0.5 * velocity * 0.03)
     np.testing.assert_allclose(velocity_change((poses[0], poses[1], second), 0.04, 0.03),
                                -0.5 * np.concatenate([omega, velocity]), atol=1e-9)
+
+
+def test_depth_terms_pull_the_depths_to_their_targets_and_add_their_cost(window):
+    i, values = 1, noisy_values(window, seed=4)
+    plain = DenseFlowFactor(i, window.edges[i], window.intrinsics, window.disparities[i])
+    target = np.full(SHAPE, 2.0 * np.median(window.disparities[i]))
+    terms = DepthTerms(target, np.full(SHAPE, 50.0))
+    held = DenseFlowFactor(i, window.edges[i], window.intrinsics, window.disparities[i], depth_terms=terms)
+    free, _ = plain.depths_at(values)
+    pulled, information = held.depths_at(values)
+    assert np.abs(pulled - target).mean() < 0.1 * np.abs(free - target).mean()
+    assert held.cost(values) > plain.cost(values)
+    assert np.all(information >= 50.0 ** 2)
+    # with a mono prior too: the combined quadratic keeps the exact cost (its constant included)
+    prior = mono_prior(window, i, scale_key=None)
+    both = DenseFlowFactor(i, window.edges[i], window.intrinsics, window.disparities[i], prior=prior,
+                           depth_terms=terms)
+    d, _ = both.depths_at(values)
+    alpha, inverse_mono = prior.alpha(), prior.inverse_mono()
+    prior_cost = 0.5 * np.sum((alpha * (d - inverse_mono)) ** 2) + 0.5 * np.sum((50.0 * (d - target)) ** 2)
+    flow_only = DenseFlowFactor(i, window.edges[i], window.intrinsics, window.disparities[i], depth_iterations=1,
+                                depth_tolerance=np.inf)
+    flow_only.set_disparity(d)
+    assert both.cost(values) == pytest.approx(prior_cost + flow_only.cost(values), rel=1e-9)

@@ -1,6 +1,6 @@
 """The backend the pipeline calls: loop closure + global BA on a schedule, emitting map updates.
 
-    backend = Backend(graph, flow, settings)          # the tracker's KeyframeGraph, its flow method
+    backend = Backend(graph, flow, settings, plugins) # the tracker's KeyframeGraph, its flow method, graph plug-ins
     update = backend.maybe_run(num_keyframes)         # after each new keyframe; None when nothing ran
     final = backend.finish()                          # final global BA over every keyframe, loop edges re-measured
     backend.metrics()                                 # counters + settings for metrics.json
@@ -30,6 +30,7 @@ from fgslam.backend.loops import loop_candidates, measure_edge, reprojection_inl
 from fgslam.backend.problem import build_problem, check_solution, choose_gauge, solve_lm, write_back
 from fgslam.backend.settings import BackendSettings
 from fgslam.backend.update import BackendUpdate, GraphState, diff_update
+from fgslam.plugins import PluginSet
 from fgslam.tracking.graph import KeyframeGraph
 
 
@@ -47,8 +48,9 @@ class BackendCounters:
 
 
 class Backend:
-    def __init__(self, graph: KeyframeGraph, flow, settings: BackendSettings):
+    def __init__(self, graph: KeyframeGraph, flow, settings: BackendSettings, plugins: PluginSet | None = None):
         self.graph, self.flow, self.s = graph, flow, settings
+        self.plugins = plugins if plugins is not None else PluginSet()
         self.counters = BackendCounters()
         self.loop_pairs: list[tuple[int, int]] = []       # accepted (recent, old) pairs
         self._rejected_pairs: set[tuple[int, int]] = set()
@@ -217,15 +219,16 @@ class Backend:
         return self._lm_ba(iterations)
 
     def _lm_ba(self, iterations: int, active=None) -> bool:
-        """LM over the `active` keyframes (default: all, after scale normalisation; a local BA keeps the
-        scale its held keyframes have); False (graph untouched) if the result is not sound."""
+        """LM over the `active` keyframes (default: all, after scale normalisation or the plug-ins' gauge,
+        PluginSet.fix_gauge; a local BA keeps the scale its held keyframes have); False (graph untouched)
+        if the result is not sound."""
         state = GraphState.of(self.graph)
         if active is None:
-            self.graph.normalise_scale()
-            problem = build_problem(self.graph, choose_gauge(self.graph), self.s.robust)
+            self.plugins.fix_gauge(self.graph)
+            problem = build_problem(self.graph, choose_gauge(self.graph), self.s.robust, plugins=self.plugins)
         else:
             active = set(active)
-            problem = build_problem(self.graph, None, self.s.robust, active=active)
+            problem = build_problem(self.graph, None, self.s.robust, active=active, plugins=self.plugins)
         result, cost_before, cost_after, done = solve_lm(problem, iterations)
         self.counters.ba_runs += 1
         self.counters.lm_iterations += done
@@ -241,9 +244,10 @@ class Backend:
     def _incremental(self, _iterations: int) -> bool:
         """iSAM2 update with the graph's current factors; False (graph untouched) if it fails."""
         if not self._isam.started:
-            self.graph.normalise_scale()
+            self.plugins.fix_gauge(self.graph)
             self._gauge = choose_gauge(self.graph)
-        problem = build_problem(self.graph, self._gauge, self.s.robust, reuse=self._isam.active())
+        problem = build_problem(self.graph, self._gauge, self.s.robust, reuse=self._isam.active(),
+                                plugins=self.plugins)
         cost_before = problem.graph().error(problem.values)
         try:
             result = self._isam.update(problem, self.s.isam_iterations)

@@ -5,6 +5,7 @@ The solver keeps one factor per source keyframe. On each update, factors whose o
 inserted, and iSAM2 relinearises only what moved (the dense factors are GTSAM factors like any other,
 so its fluid relinearisation applies). Its linearisation points are its own: after a scheduled LM
 global BA (which renormalises the scale) the solver is reset and the next update starts from a batch.
+The graph plug-ins' pose factors are few and cheap: each update replaces all of them with the problem's.
 """
 from __future__ import annotations
 
@@ -24,6 +25,7 @@ class IncrementalSolver:
         params.relinearizeSkip = 1
         self._isam = gtsam.ISAM2(params)
         self._slots: dict[int, tuple[int, bytes]] = {}    # source keyframe -> (factor index, signature)
+        self._plugin_slots: list[int] = []               # factor indices of the plug-ins' pose factors
         self.factors: dict = {}                          # source keyframe -> active DenseFlowFactor
         self.started = False
 
@@ -34,10 +36,12 @@ class IncrementalSolver:
     def update(self, problem: GlobalProblem, extra_iterations: int) -> gtsam.Values:
         """Bring the solver's factors in line with `problem` and return the new estimate.
         The first call after a reset adds everything (with the problem's gauge) as one batch."""
-        new_factors, removed, sources = gtsam.NonlinearFactorGraph(), [], []
+        new_factors, removed, sources = gtsam.NonlinearFactorGraph(), list(self._plugin_slots), []
         if not self.started:
             new_factors.push_back(problem.gauge_graph)
         gauge_count = new_factors.size()
+        new_factors.push_back(problem.plugin_graph)
+        plugin_count = problem.plugin_graph.size()
         for kf, factor in problem.factors.items():
             slot = self._slots.get(kf)
             if slot is not None and slot[1] == problem.signatures[kf]:
@@ -53,7 +57,8 @@ class IncrementalSolver:
                 new_values.insert(key, problem.values.atPose3(key))
         result = self._isam.update(new_factors, new_values, removed)
         indices = list(result.getNewFactorsIndices())[gauge_count:]
-        for kf, index in zip(sources, indices):
+        self._plugin_slots = indices[:plugin_count]
+        for kf, index in zip(sources, indices[plugin_count:]):
             self._slots[kf] = (index, problem.signatures[kf])
             self.factors[kf] = problem.factors[kf]
         self.started = True

@@ -10,21 +10,28 @@ keyframe 0's pose is held by a tight prior and the scale by a tight range factor
 of keyframe 0 to an anchor keyframe (the first one at least half a median keyframe step away, so the
 distance is well measured) at its value after normalisation. Both are ordinary factors, so the same
 problem runs in LM and iSAM2 (whose linear systems must be fully determined).
+
+Graph plug-ins (fgslam/plugins) add their depth terms inside the flow factors and their pose factors on
+the problem's poses. A plug-in that fixes the scale replaces the range factor; one that fixes positions
+replaces the translation of the pose-0 prior, whose rotation stays the gauge's (the world was mapped into
+the plug-in's frame when the scale was fixed: PluginSet.fix_gauge).
 """
 from __future__ import annotations
 
 import hashlib
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import gtsam
 import numpy as np
 
-from factors import DenseFlowFactor, FlowEdge, RobustKernel
+from factors import DenseFlowFactor, DepthTerms, FlowEdge, RobustKernel
 from fgslam.geometry import matrix_to_pose3, pose3_to_matrix
+from fgslam.keys import pose_key
+from fgslam.plugins import PluginSet
 from fgslam.tracking.graph import Edge, KeyframeGraph
-from fgslam.tracking.window import pose_key
 
 GAUGE_SIGMA = 1e-4          # of the pose-0 prior (rad, translation units) and of the scale range
+FREE_SIGMA = 1e4            # of a gauge direction a plug-in holds instead
 
 
 @dataclass(frozen=True)
@@ -37,13 +44,16 @@ class Gauge:
 @dataclass
 class GlobalProblem:
     factors: dict[int, DenseFlowFactor]     # source keyframe -> its factor
-    signatures: dict[int, bytes]            # source keyframe -> digest of its out-edges (iSAM2 replaces changed ones)
+    signatures: dict[int, bytes]            # source keyframe -> digest of its out-edges and depth terms
+                                            # (iSAM2 replaces changed ones)
     gauge_graph: gtsam.NonlinearFactorGraph
     values: gtsam.Values                    # current poses of all keyframes
+    plugin_graph: gtsam.NonlinearFactorGraph = field(default_factory=gtsam.NonlinearFactorGraph)
 
     def graph(self) -> gtsam.NonlinearFactorGraph:
         nonlinear = gtsam.NonlinearFactorGraph()
         nonlinear.push_back(self.gauge_graph)
+        nonlinear.push_back(self.plugin_graph)
         for factor in self.factors.values():
             nonlinear.add(factor.factor)
         return nonlinear
@@ -63,22 +73,29 @@ def choose_gauge(graph: KeyframeGraph) -> Gauge:
     return Gauge(anchor, float(distances[anchor]), graph.keyframes[0].pose.copy())
 
 
-def gauge_factors(gauge: Gauge) -> gtsam.NonlinearFactorGraph:
+def gauge_factors(gauge: Gauge, held: frozenset[str] = frozenset()) -> gtsam.NonlinearFactorGraph:
+    """The pose-0 prior and the scale range, less the directions plug-ins hold (`held`: "scale", "position")."""
     factors = gtsam.NonlinearFactorGraph()
-    factors.add(gtsam.PriorFactorPose3(pose_key(0), matrix_to_pose3(gauge.pose0),
-                                       gtsam.noiseModel.Isotropic.Sigma(6, GAUGE_SIGMA)))
-    factors.add(gtsam.RangeFactorPose3(pose_key(0), pose_key(gauge.anchor), gauge.distance,
-                                       gtsam.noiseModel.Isotropic.Sigma(1, GAUGE_SIGMA)))
+    translation_sigma = FREE_SIGMA if "position" in held else GAUGE_SIGMA
+    factors.add(gtsam.PriorFactorPose3(pose_key(0), matrix_to_pose3(gauge.pose0), gtsam.noiseModel.Diagonal.Sigmas(
+        np.array([GAUGE_SIGMA] * 3 + [translation_sigma] * 3))))
+    if not held & {"scale", "position"}:
+        factors.add(gtsam.RangeFactorPose3(pose_key(0), pose_key(gauge.anchor), gauge.distance,
+                                           gtsam.noiseModel.Isotropic.Sigma(1, GAUGE_SIGMA)))
     return factors
 
 
-def edge_signature(edges: list[Edge]) -> bytes:
-    """Digest of a keyframe's out-edges (targets and weights): equal digests mean the same factor."""
+def edge_signature(edges: list[Edge], terms: DepthTerms | None = None) -> bytes:
+    """Digest of a keyframe's out-edges (targets and weights) and depth terms: equal digests mean the same
+    factor."""
     digest = hashlib.blake2b(digest_size=16)
     for e in edges:
         digest.update(np.int64(e.j).tobytes())
         digest.update(np.ascontiguousarray(e.target).tobytes())
         digest.update(np.ascontiguousarray(e.weight).tobytes())
+    if terms is not None:
+        digest.update(terms.inverse_depth.tobytes())
+        digest.update(terms.weight.tobytes())
     return digest.digest()
 
 
@@ -101,7 +118,7 @@ def local_gauge(held: list[int], graph: KeyframeGraph) -> gtsam.NonlinearFactorG
 
 def build_problem(graph: KeyframeGraph, gauge: Gauge | None, robust: float,
                   reuse: dict[int, tuple[bytes, DenseFlowFactor]] | None = None,
-                  active=None) -> GlobalProblem:
+                  active=None, plugins: PluginSet | None = None) -> GlobalProblem:
     """Factors and initial values for the keyframes of `graph` at their current poses and depths.
 
     `active` (default: every keyframe) bounds the problem: only those keyframes move, and the keyframes
@@ -112,10 +129,13 @@ def build_problem(graph: KeyframeGraph, gauge: Gauge | None, robust: float,
     `reuse` (source keyframe -> (signature, factor), built with the same `robust`): a factor whose
     out-edges are unchanged is taken as it is, keeping its solved depths (iSAM2 holds it already, and
     its cost at the current poses is then known without a new solve); where the tracker has since
-    re-optimised that keyframe's depths, they become its warm start."""
+    re-optimised that keyframe's depths, they become its warm start.
+
+    `plugins` add their depth terms to the flow factors and their factors on the involved poses."""
+    plugins = plugins if plugins is not None else PluginSet()
     if active is None:
         involved, held = [kf.id for kf in graph.keyframes], []
-        gauge_graph = gauge_factors(gauge)
+        gauge_graph = gauge_factors(gauge, plugins.fixes())
     else:
         active = set(active)
         held = held_neighbours(graph, active)
@@ -134,7 +154,8 @@ def build_problem(graph: KeyframeGraph, gauge: Gauge | None, robust: float,
             edges = [e for e in edges if e.j in inside and (k in active or e.j in active)]
         if not edges:
             continue
-        signature = edge_signature(edges)
+        terms = plugins.depth_terms(graph, k)
+        signature = edge_signature(edges, terms)
         known = (reuse or {}).get(kf.id)
         if known is not None and known[0] == signature:
             factor = known[1]
@@ -142,9 +163,13 @@ def build_problem(graph: KeyframeGraph, gauge: Gauge | None, robust: float,
                 factor.set_disparity(kf.disparity)
         else:
             flow_edges = [FlowEdge(pose_key(e.j), e.target, e.weight) for e in edges]
-            factor = DenseFlowFactor(pose_key(kf.id), flow_edges, graph.intrinsics, kf.disparity, robust=kernel)
+            factor = DenseFlowFactor(pose_key(kf.id), flow_edges, graph.intrinsics, kf.disparity, robust=kernel,
+                                     depth_terms=terms)
         factors[kf.id], signatures[kf.id] = factor, signature
-    return GlobalProblem(factors, signatures, gauge_graph, values)
+    plugin_graph = gtsam.NonlinearFactorGraph()
+    for factor in plugins.pose_factors(graph, involved):
+        plugin_graph.add(factor)
+    return GlobalProblem(factors, signatures, gauge_graph, values, plugin_graph)
 
 
 def check_solution(factors: dict[int, DenseFlowFactor], cost_before: float, cost_after: float,

@@ -177,6 +177,23 @@ backend:
   refit_shift: 0.0025    # ... or if its centre or its depth moved beyond the common rescaling by more than this x its
                          # median depth (synth --loop's final BA changes some keyframes' depth by 2.5%)
 
+graph:
+  plugins: []            # graph plug-ins: their factors join the frontend window, the global BAs and the loop updates
+                         # (README "Extending the graph"): built-in names (sparse_depth, position_prior) or
+                         # package.module:factory
+  sparse_depth:          # metric depth at a few pixels per keyframe, as terms on its inverse depths: metric scale
+    samples: 100         # grid pixels per keyframe with a depth sample, at most (random among those with depth)
+    sigma: 0.02          # relative standard deviation of a sample's depth (a Kinect at 1-2 m: ~1-2%)
+    folder: null         # depth images in metres, one per frame, named like mono.path's files; null: the dataset's depth
+    png_scale: 5000.0    # folder: 16-bit PNG values are divided by this
+    seed: 0
+  position_prior:        # position fixes (GPS, motion capture) as factors on the keyframes' positions
+    file: null           # TUM trajectory 'timestamp tx ty tz qx qy qz qw' in metres (the orientation is not used)
+    sigma: 0.05          # metres: standard deviation of one fix
+    max_gap: 1.5         # seconds: a keyframe gets a fix interpolated between the two around it when they are this close
+    min_spread: 3.0      # the world is mapped onto the fixes (and they take the gauge) once the fixes of the keyframes
+                         # spread (RMS about their mean) over this many sigma
+
 pipeline:
   mode: async          # async: mapping on its own thread while tracking goes on (the trajectory is the sequential
                        # one; the map depends on thread timing). sequential: every run identical, and what

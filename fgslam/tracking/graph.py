@@ -10,6 +10,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from fgslam.geometry import Sim3
 from fgslam.tracking.geometry import mean_flow_magnitude, predict_rotation_targets, predict_targets
 
 NEAREST_VIEWS = 64     # keyframes a candidate search tests per source keyframe (KeyframeGraph.nearest_views)
@@ -77,13 +78,17 @@ class KeyframeGraph:
         scale = float(np.median([np.median(kf.disparity) for kf in self.keyframes]))
         if not (np.isfinite(scale) and scale > 0):
             raise ValueError(f"normalise_scale: median inverse depth must be finite and > 0, got {scale}")
-        for kf in self.keyframes:
-            kf.disparity = kf.disparity / scale
-            kf.pose = kf.pose.copy()
-            kf.pose[:3, 3] *= scale
-            if kf.scale_shift is not None:
-                kf.scale_shift = kf.scale_shift / scale
+        self.transform_world(Sim3(np.eye(3), np.zeros(3), scale))
         return scale
+
+    def transform_world(self, similarity: Sim3) -> None:
+        """Map the world by `similarity` (x -> s R x + t): every pose moves with it, inverse depths and the
+        mono prior's scale/shift are divided by s, so the flow cost is unchanged."""
+        for kf in self.keyframes:
+            kf.pose = similarity.apply_poses(kf.pose)
+            kf.disparity = kf.disparity / similarity.scale
+            if kf.scale_shift is not None:
+                kf.scale_shift = kf.scale_shift / similarity.scale
 
     def out_edges(self, i: int) -> list[Edge]:
         """Keyframe i's edges, by target id (an index: the graph's whole edge list is never scanned)."""

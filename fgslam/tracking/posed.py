@@ -16,11 +16,11 @@ from fgslam.tracking.tracker import Tracker
 class PosedTracker(Tracker):
     """`Tracker` whose poses are `poses[frame.index]` (`(N, 4, 4)` T_wc, one per dataset frame)."""
 
-    def __init__(self, intrinsics, settings, flow, poses: np.ndarray, prior=None):
+    def __init__(self, intrinsics, settings, flow, poses: np.ndarray, prior=None, plugins=None):
         poses = np.asarray(poses, dtype=np.float64)
         if poses.ndim != 3 or poses.shape[1:] != (4, 4) or not np.isfinite(poses).all():
             raise ValueError(f"PosedTracker: poses must be finite (N, 4, 4) T_wc, got shape {poses.shape}")
-        super().__init__(intrinsics, settings, flow, prior=prior)
+        super().__init__(intrinsics, settings, flow, prior=prior, plugins=plugins)
         self.poses = poses
 
     def _given(self, index: int) -> np.ndarray:

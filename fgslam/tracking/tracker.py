@@ -21,6 +21,7 @@ import torch
 from factors import init_scale_shift
 from fgslam.consistency import consistency_count, neighbour_indices
 from fgslam.geometry import interpolate_pose
+from fgslam.plugins import PluginSet
 from fgslam.tracking.geometry import grid_intrinsics, pool_flow, predict_targets, targets_to_image_flow
 from fgslam.tracking.graph import Edge, KeyframeGraph
 from fgslam.tracking.motion_filter import FlowMeasurement, MotionFilter
@@ -57,20 +58,22 @@ class Tracker:
 
     `intrinsics` (fx, fy, cx, cy) belong to the frames' images; `flow` is a flow estimator
     (`fgslam.flow.make_flow`); `prior` an optional mono-depth prior (`fgslam.priors.make_prior`):
-    with it, keyframe depths start from it and DSPO's second stage fits its scale/shift.
+    with it, keyframe depths start from it and DSPO's second stage fits its scale/shift. `plugins`
+    (`fgslam.plugins.PluginSet`) add their terms to every window problem and may fix the scale.
     Where the poses come from is in `_initial_pose`, `_place`, `_stages`, `_normalise_scale`,
     `_depth_anchor` and `_frame_poses`: `PosedTracker` (fgslam/tracking/posed.py) overrides them to hold
     given poses.
     """
 
-    def __init__(self, intrinsics, settings: TrackerSettings, flow, prior=None):
+    def __init__(self, intrinsics, settings: TrackerSettings, flow, prior=None, plugins: PluginSet | None = None):
         self.s, self.flow, self.prior = settings, flow, prior
+        self.plugins = plugins if plugins is not None else PluginSet()
         self.graph = KeyframeGraph(grid_intrinsics(intrinsics, settings.stride))
         self.motion = MotionFilter(flow, settings.stride, settings.motion_threshold, settings.min_confidence,
                                    settings.flow_border)
         self.window_optimizer = WindowOptimizer(WindowSettings(
             settings.alpha1, settings.alpha2, settings.robust,
-            settings.min_valid_fraction, settings.max_cost_ratio))
+            settings.min_valid_fraction, settings.max_cost_ratio), self.plugins)
         self.frames: list[_Frame] = []
         self.rejected = 0
         self.initialised = False
@@ -177,8 +180,9 @@ class Tracker:
         self.initialised = True
 
     def _normalise_scale(self) -> None:
-        """Fix the monocular scale: median inverse depth 1 (KeyframeGraph.normalise_scale)."""
-        self.graph.normalise_scale()
+        """Fix the monocular scale: median inverse depth 1 (KeyframeGraph.normalise_scale), or the frame and
+        units of a plug-in that can tell them (PluginSet.fix_gauge)."""
+        self.plugins.fix_gauge(self.graph)
 
     # --------------------------------------------------------------------------- flow + optimisation
 

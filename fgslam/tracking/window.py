@@ -1,7 +1,8 @@
 """DSPO on a window of the keyframe graph with GTSAM Levenberg-Marquardt.
 
 One DenseFlowFactor per source keyframe in the window (variable projection: the factor owns and
-solves that keyframe's inverse depths, GTSAM sees poses and scale/shift only). Stages:
+solves that keyframe's inverse depths, GTSAM sees poses and scale/shift only), with the graph plug-ins'
+depth terms inside it and their pose factors on the window's free poses (fgslam/plugins). Stages:
   "poses"  - stage 1 (DBA): poses + depths from flow alone;
   "scales" - stage 2: depths + mono scale/shift, every pose held;
   "joint"  - poses + depths + scale/shift with the mono prior in one problem;
@@ -18,17 +19,11 @@ import numpy as np
 
 from factors import DenseFlowFactor, FlowEdge, MonoPrior, RobustKernel
 from fgslam.geometry import matrix_to_pose3, pose3_to_matrix
+from fgslam.keys import pose_key, scale_key
+from fgslam.plugins import PluginSet
 from fgslam.tracking.graph import KeyframeGraph
 
 STAGES = ("poses", "scales", "joint", "depths")
-
-
-def pose_key(i: int) -> int:
-    return gtsam.symbol("x", i)
-
-
-def scale_key(i: int) -> int:
-    return gtsam.symbol("s", i)
 
 
 @dataclass
@@ -48,9 +43,18 @@ class StageReport:
     cost_after: float
 
 
+@dataclass
+class WindowProblem:
+    factors: dict[int, DenseFlowFactor]     # source keyframe -> its flow factor
+    values: gtsam.Values                    # the free poses (and scale/shift variables)
+    graph: gtsam.NonlinearFactorGraph       # every factor of the problem, plug-ins' included
+    anchored: set[int]                      # keyframes whose pose and depths the stage holds
+
+
 class WindowOptimizer:
-    def __init__(self, settings: WindowSettings):
+    def __init__(self, settings: WindowSettings, plugins: PluginSet | None = None):
         self.settings = settings
+        self.plugins = plugins if plugins is not None else PluginSet()
 
     def optimize(self, graph: KeyframeGraph, window: list[int], fixed: set[int], stage: str, iterations: int,
                  low_error: dict[int, np.ndarray] | None = None, depth_anchor: float = 0.0) -> StageReport:
@@ -65,16 +69,10 @@ class WindowOptimizer:
             raise ValueError(f"window stage must be one of {STAGES}, got {stage!r}")
         if stage == "depths":
             return self._solve_depths(graph, window, depth_anchor)
-        use_prior = stage in ("scales", "joint")
-        free_poses = [] if stage == "scales" else [i for i in window if i not in fixed]
-        anchored = self._anchored(graph, set(free_poses)) if free_poses and depth_anchor > 0 else set()
-        factors, values = self._build(graph, sorted(set(window) | anchored), set(free_poses), use_prior,
-                                      low_error or {}, anchored, depth_anchor)
-        if not factors:
+        problem = self.problem(graph, window, fixed, stage, low_error, depth_anchor)
+        if not problem.factors:
             return StageReport(False, "no edges", 0.0, 0.0)
-        nonlinear = gtsam.NonlinearFactorGraph()
-        for f in factors.values():
-            nonlinear.add(f.factor)
+        factors, values, nonlinear = problem.factors, problem.values, problem.graph
         cost_before = nonlinear.error(values)
         params = gtsam.LevenbergMarquardtParams()
         params.setMaxIterations(iterations)
@@ -85,7 +83,7 @@ class WindowOptimizer:
             return StageReport(False, reason, cost_before, cost_after)
         for i, f in factors.items():
             kf = graph.keyframes[i]
-            if i in anchored:
+            if i in problem.anchored:
                 continue                      # held: pose and depths stay as they were
             kf.disparity = np.asarray(f.disparity, dtype=np.float64).copy()
             if result.exists(pose_key(i)):
@@ -93,6 +91,23 @@ class WindowOptimizer:
             if result.exists(scale_key(i)):
                 kf.scale_shift = np.asarray(result.atVector(scale_key(i)), dtype=np.float64).copy()
         return StageReport(True, "", cost_before, cost_after)
+
+    def problem(self, graph: KeyframeGraph, window: list[int], fixed: set[int], stage: str,
+                low_error: dict[int, np.ndarray] | None = None, depth_anchor: float = 0.0) -> WindowProblem:
+        """The LM problem of one stage ("poses", "scales" or "joint"; arguments as `optimize`): the flow
+        factors, with the plug-ins' depth terms inside, and the plug-ins' factors on the free poses."""
+        use_prior = stage in ("scales", "joint")
+        free_poses = [] if stage == "scales" else [i for i in window if i not in fixed]
+        anchored = self._anchored(graph, set(free_poses)) if free_poses and depth_anchor > 0 else set()
+        factors, values = self._build(graph, sorted(set(window) | anchored), set(free_poses), use_prior,
+                                      low_error or {}, anchored, depth_anchor)
+        nonlinear = gtsam.NonlinearFactorGraph()
+        for f in factors.values():
+            nonlinear.add(f.factor)
+        if factors:
+            for factor in self.plugins.pose_factors(graph, free_poses):
+                nonlinear.add(factor)
+        return WindowProblem(factors, values, nonlinear, anchored)
 
     def _solve_depths(self, graph: KeyframeGraph, window: list[int], depth_anchor: float = 0.0) -> StageReport:
         """Inverse depths of `window` for the poses as they are, without LM.
@@ -158,7 +173,8 @@ class WindowOptimizer:
                 values.insert(scale_key(i), np.asarray(kf.scale_shift, dtype=np.float64))
             flow_edges = [FlowEdge(pose_key(e.j), e.target, e.weight) for e in edges]
             factors[i] = DenseFlowFactor(pose_key(i), flow_edges, graph.intrinsics, kf.disparity, prior=prior,
-                                         robust=RobustKernel("huber", s.robust), fixed_poses=fixed_poses or None)
+                                         robust=RobustKernel("huber", s.robust), fixed_poses=fixed_poses or None,
+                                         depth_terms=self.plugins.depth_terms(graph, i))
         return factors, values
 
     def _check(self, factors, cost_before: float, cost_after: float) -> str:

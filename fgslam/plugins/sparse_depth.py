@@ -1,0 +1,84 @@
+"""Built-in plug-in `sparse_depth`: metric depth at a few pixels of each keyframe (a depth camera, a
+LiDAR scan projected into the image) as terms on its inverse depths, which gives the monocular
+trajectory metric scale.
+
+Samples: at most `samples` grid pixels per keyframe, drawn at random (seeded by `seed` and the frame)
+among those whose grid centre has a valid depth, read from the dataset's GT depth (TUM, Replica,
+ScanNet) or from `folder` (one image per frame in metres: `.npy`, or 16-bit `.png` / `png_scale`, named
+by frame index or timestamp like mono.path's files). Term `(d - 1/z) / sigma_d` with `sigma_d = sigma / z`,
+the inverse-depth standard deviation of a depth with relative standard deviation `sigma`.
+
+Gauge: the samples fix the scale (`fixes`), so where the run would normalise it, the world is scaled to
+the samples instead: by the median ratio of the keyframes' inverse depths to the sampled ones.
+"""
+from __future__ import annotations
+
+import cv2
+import numpy as np
+
+from factors import DepthTerms
+from fgslam.config import ConfigError
+from fgslam.geometry import Sim3
+from fgslam.plugins.base import GraphPlugin, RunView
+
+
+class SparseDepth(GraphPlugin):
+    def __init__(self, run: RunView):
+        s = run.config["graph"]["sparse_depth"]
+        self.samples, self.sigma, self.seed = int(s["samples"]), float(s["sigma"]), int(s["seed"])
+        self.stride = run.stride
+        self._files = None
+        if s["folder"]:
+            from fgslam.priors.files import FilesPrior
+            self._files = FilesPrior(s["folder"], "depth", metric=True, png_scale=float(s["png_scale"]))
+        elif not run.dataset.has_gt_depth:
+            raise ConfigError(f"graph.sparse_depth: dataset {run.dataset.name} has no depth: set "
+                              "graph.sparse_depth.folder to a folder of depth images")
+        self._terms: dict[int, DepthTerms | None] = {}     # frame index -> its samples (None: no depth there)
+
+    def fixes(self) -> frozenset[str]:
+        return frozenset({"scale"})
+
+    def depth_terms(self, run: RunView, keyframe: int) -> DepthTerms | None:
+        kf = run.keyframe(keyframe)
+        if kf.frame not in self._terms:
+            self._terms[kf.frame] = self._sample(run, kf.frame, kf.disparity.shape)
+        return self._terms[kf.frame]
+
+    def world(self, run: RunView) -> Sim3 | None:
+        ratios = []
+        for kf in run.keyframes():
+            terms = self.depth_terms(run, kf.id)
+            if terms is not None:
+                used = terms.weight > 0
+                ratios.append(kf.disparity[used] / terms.inverse_depth[used])
+        if not ratios:
+            return None
+        return Sim3(np.eye(3), np.zeros(3), float(np.median(np.concatenate(ratios))))
+
+    def _depth(self, run: RunView, index: int) -> np.ndarray | None:
+        """Frame `index`'s depth in metres at the image size (0 or non-finite: none)."""
+        frame = run.dataset[index]
+        if self._files is None:
+            return frame.depth
+        depth = np.asarray(self._files.predict(None, frame), dtype=np.float32)
+        size = (run.camera.width, run.camera.height)
+        return depth if depth.shape[::-1] == size else cv2.resize(depth, size, interpolation=cv2.INTER_NEAREST)
+
+    def _sample(self, run: RunView, index: int, shape: tuple[int, int]) -> DepthTerms | None:
+        depth = self._depth(run, index)
+        if depth is None:
+            return None
+        rows = np.minimum(np.arange(shape[0]) * self.stride + self.stride // 2, depth.shape[0] - 1)
+        cols = np.minimum(np.arange(shape[1]) * self.stride + self.stride // 2, depth.shape[1] - 1)
+        z = depth[np.ix_(rows, cols)].astype(np.float64)       # at each grid pixel's centre
+        valid = np.flatnonzero(np.isfinite(z) & (z > 0))
+        if valid.size == 0:
+            return None
+        rng = np.random.default_rng([self.seed, index])
+        chosen = rng.choice(valid, size=min(self.samples, valid.size), replace=False)
+        inverse = np.zeros(shape)
+        weight = np.zeros(shape)
+        inverse.flat[chosen] = 1.0 / z.flat[chosen]
+        weight.flat[chosen] = z.flat[chosen] / self.sigma          # 1 / sigma_d, sigma_d = sigma / z
+        return DepthTerms(inverse, weight)
