@@ -1,6 +1,6 @@
 """The `position_prior` plug-in on the synthetic room: SE(3) ATE of the tracking-only trajectory without the
-plug-in, with it, and the error of the fixes themselves (as they are, and after their own SE(3) alignment) (GT positions at `--rate` Hz plus Gaussian noise of `--sigma` m
-per axis, held at the GT orientations).
+plug-in, with it, and the error of the fixes themselves (as they are, and after their own SE(3) alignment).
+The fixes are GT positions at `--rate` Hz plus Gaussian noise of `--sigma` m per axis.
 
     .venv/bin/python -m bench.position_prior --out DIR [--frames 120] [--sigma 0.05] [--rate 1] [--seed 0]
 """

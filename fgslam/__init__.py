@@ -18,10 +18,3 @@ def package_version() -> str:
         return version("fgslam")
     except PackageNotFoundError:
         return "unknown (not installed: run `make install` or `pip install .`)"
-
-
-def run(cfg: dict, **options):
-    """`fgslam.pipeline.run`: the whole pipeline on `cfg` (`fgslam.config.load_config`), e.g. with
-    `plugins=[...]` (README "Extending the graph"); returns the run directory."""
-    from fgslam.pipeline import run as run_pipeline
-    return run_pipeline(cfg, **options)

@@ -86,6 +86,18 @@ def test_a_backend_error_keeps_the_trajectory(scene, tmp_path, capsys, monkeypat
     assert main(["eval", str(tmp_path / "run"), "-q"]) == 0
 
 
+@pytest.mark.parametrize("plugin, message", [
+    ("raising", "plug-in 'plugin_fixtures:raising' failed in pose_factors: ValueError: the wheel odometry log ended"),
+    ("not_a_factor", "plug-in 'plugin_fixtures:not_a_factor': pose_factors returned a ndarray, not a gtsam factor"),
+])
+def test_a_failing_graph_plugin_is_named_and_the_trajectory_kept(scene, tmp_path, capsys, plugin, message):
+    status, err, info = failed_run(capsys, tmp_path / "run", "--data", str(scene), "--tracking-only",
+                                   f"graph.plugins=[plugin_fixtures:{plugin}]")
+    assert status == 1 and message in err and message in info["error"]
+    assert _frames(tmp_path / "run") == info["frames_processed"] > 0
+    assert main(["eval", str(tmp_path / "run"), "-q"]) == 0
+
+
 @pytest.mark.parametrize("mode", [pytest.param("sequential", marks=pytest.mark.slow), "async"])
 def test_out_of_memory_in_mapping_keeps_the_map_so_far(scene, tmp_path, capsys, monkeypatch, mode):
     from mapping.mapper import Mapper

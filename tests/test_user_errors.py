@@ -53,7 +53,10 @@ def files(tmp_path_factory):
                        "est_empty.txt": "# x\n",
                        "est_unsorted.txt": "".join(sorted(GT_LINE.splitlines(keepends=True), reverse=True)),
                        "est_nan.txt": GT_LINE.replace("3.000000 1 1 0", "3.000000 1 inf 0"),
-                       "binary.txt": None, "bad.yaml": "tracking: [unclosed\n"}.items():
+                       "binary.txt": None, "bad.yaml": "tracking: [unclosed\n",
+                       "fixes_bad.txt": GT_LINE.replace("3.000000 1 1 0", "3.000000 1 1 z"),
+                       "fixes_late.txt": GT_LINE.replace("1.000000", "91.000000").replace("2.000000", "92.000000")
+                       .replace("3.000000", "93.000000").replace("4.000000", "94.000000")}.items():
         path = root / name
         path.write_bytes(b"\x89PNG\r\n\x1a\n\xff\xfe") if text is None else path.write_text(text)
         paths[name.replace(".", "_")] = path
@@ -105,6 +108,15 @@ CASES = [
     ([*RUN, "--data", "{gt_nan}", "--out", "{out}"], "groundtruth.txt:{gt_line}"),
     ([*RUN, "--data", "{scene}", "--out", "{scene}"], "inside the dataset folder"),
     ([*RUN, "--data", "{scene}", "--out", "{root}"], "did not write"),
+    ([*RUN, "graph.plugins=sparse_depth"], "graph.plugins"),
+    ([*RUN, "graph.sparse_depth.samples=0"], "graph.sparse_depth.samples"),
+    ([*RUN, "--data", "{scene}", "--out", "{out}", "graph.plugins=[no_such_module:factory]"], "no_such_module:factory"),
+    ([*RUN, "--data", "{scene}", "--out", "{out}", "graph.plugins=[gps]"], "'gps' is neither a built-in"),
+    ([*RUN, "--data", "{scene}", "--out", "{out}", "graph.plugins=[position_prior]"], "graph.position_prior.file"),
+    ([*RUN, "--data", "{scene}", "--out", "{out}", "graph.plugins=[position_prior]",
+      "graph.position_prior.file={fixes_bad_txt}"], "fixes_bad.txt:3"),
+    ([*RUN, "--data", "{scene}", "--out", "{out}", "graph.plugins=[position_prior]",
+      "graph.position_prior.file={fixes_late_txt}"], "fixes_late.txt: no fix within the run's time span"),
     (["synth", "--out", "{scene}", "--frames", "2"], "not empty"),
     (["synth", "--out", "{out}", "--size", "big"], "--size"),
     (["synth", "--out", "{out}", "--size", "0x48"], "--size"),

@@ -16,10 +16,10 @@ the gauge priors the plug-in replaces (problem.gauge_factors).
 """
 from __future__ import annotations
 
+import copy
 from collections.abc import Iterable
 from dataclasses import dataclass
 from types import MappingProxyType
-from typing import TYPE_CHECKING
 
 import gtsam
 import numpy as np
@@ -27,9 +27,6 @@ import numpy as np
 from factors import DepthTerms
 from fgslam.geometry import Sim3
 from fgslam.keys import pose_key
-
-if TYPE_CHECKING:
-    from fgslam.tracking.graph import KeyframeGraph
 
 GAUGE_DIRECTIONS = frozenset({"scale", "position"})
 
@@ -61,15 +58,15 @@ class RunView:
     depth where the dataset has it), `timestamps` of every frame, the `camera` of the frames' images, the
     tracker grid (`stride`, `grid_intrinsics`), the resolved `config`, and the keyframes as they are now."""
 
-    def __init__(self, config: dict, dataset, stride: int, graph: KeyframeGraph | None = None):
-        self.config = MappingProxyType(config)
+    def __init__(self, config: dict, dataset, stride: int, graph=None):
+        self.config = MappingProxyType(copy.deepcopy(config))
         self.dataset = dataset
         self.timestamps = _read_only(np.asarray(dataset.timestamps, dtype=np.float64))
         self.camera = dataset.camera
         self.stride = int(stride)
         self._graph = graph
 
-    def at(self, graph: KeyframeGraph) -> RunView:
+    def at(self, graph) -> RunView:
         """The same view over `graph`'s keyframes."""
         view = RunView.__new__(RunView)
         view.__dict__.update(self.__dict__)

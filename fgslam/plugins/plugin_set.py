@@ -1,8 +1,6 @@
 """The plug-ins of one run, as the solvers call them: each answer checked, each failure named."""
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
-
 import gtsam
 import numpy as np
 
@@ -10,9 +8,6 @@ from factors import DepthTerms
 from fgslam.geometry import Sim3
 from fgslam.plugins.base import GAUGE_DIRECTIONS, GraphPlugin, RunView
 from fgslam.rundir import one_line
-
-if TYPE_CHECKING:
-    from fgslam.tracking.graph import KeyframeGraph
 
 
 class PluginError(RuntimeError):
@@ -43,7 +38,7 @@ class PluginSet:
         except Exception as error:
             raise PluginError(f"graph plug-in '{label}' failed in {method}: {one_line(error)}") from error
 
-    def pose_factors(self, graph: KeyframeGraph, keyframes) -> list[gtsam.NonlinearFactor]:
+    def pose_factors(self, graph, keyframes) -> list[gtsam.NonlinearFactor]:
         """Every plug-in's factors for the problem whose pose variables are those of `keyframes`."""
         if not self.plugins:
             return []
@@ -68,7 +63,7 @@ class PluginSet:
             found += factors
         return found
 
-    def depth_terms(self, graph: KeyframeGraph, keyframe: int) -> DepthTerms | None:
+    def depth_terms(self, graph, keyframe: int) -> DepthTerms | None:
         """Every plug-in's depth terms on `keyframe`, combined (None when there are none)."""
         if not self.plugins:
             return None
@@ -96,7 +91,7 @@ class PluginSet:
             held |= directions
         return held
 
-    def fix_gauge(self, graph: KeyframeGraph) -> None:
+    def fix_gauge(self, graph) -> None:
         """Where the run fixes its scale: map the world into each plug-in's frame and units that can tell
         (in order, each seeing the world the one before left), else normalise the median inverse depth."""
         moved = False

@@ -3,10 +3,15 @@ LiDAR scan projected into the image) as terms on its inverse depths, which gives
 trajectory metric scale.
 
 Samples: at most `samples` grid pixels per keyframe, drawn at random (seeded by `seed` and the frame)
-among those whose grid centre has a valid depth, read from the dataset's GT depth (TUM, Replica,
-ScanNet) or from `folder` (one image per frame in metres: `.npy`, or 16-bit `.png` / `png_scale`, named
-by frame index or timestamp like mono.path's files). Term `(d - 1/z) / sigma_d` with `sigma_d = sigma / z`,
-the inverse-depth standard deviation of a depth with relative standard deviation `sigma`.
+among the grid pixels whose stride x stride cell of the depth image is one surface: every pixel of it
+valid, and their spread (max - min) at most CELL_SPREAD of the cell's median, which is the sample (a
+plane slanted up to ~70 degrees spreads less across an 8-pixel cell at a 260-pixel focal length). A grid pixel's inverse
+depth is that of its cell's pooled flow, so a cell across a depth edge (or a depth image a few pixels off
+the colour image, as a Kinect's is at speed) would pin it to a depth the flow does not see. Depth comes
+from the dataset's GT depth (TUM, Replica, ScanNet) or from `folder` (one image per frame in metres:
+`.npy`, or 16-bit `.png` / `png_scale`, named by frame index or timestamp like mono.path's files). Term
+`(d - 1/z) / sigma_d` with `sigma_d = sigma / z`, the inverse-depth standard deviation of a depth with
+relative standard deviation `sigma`.
 
 Gauge: the samples fix the scale (`fixes`), so where the run would normalise it, the world is scaled to
 the samples instead: by the median ratio of the keyframes' inverse depths to the sampled ones.
@@ -20,6 +25,8 @@ from factors import DepthTerms
 from fgslam.config import ConfigError
 from fgslam.geometry import Sim3
 from fgslam.plugins.base import GraphPlugin, RunView
+
+CELL_SPREAD = 0.1
 
 
 class SparseDepth(GraphPlugin):
@@ -69,10 +76,14 @@ class SparseDepth(GraphPlugin):
         depth = self._depth(run, index)
         if depth is None:
             return None
-        rows = np.minimum(np.arange(shape[0]) * self.stride + self.stride // 2, depth.shape[0] - 1)
-        cols = np.minimum(np.arange(shape[1]) * self.stride + self.stride // 2, depth.shape[1] - 1)
-        z = depth[np.ix_(rows, cols)].astype(np.float64)       # at each grid pixel's centre
-        valid = np.flatnonzero(np.isfinite(z) & (z > 0))
+        s = self.stride
+        cells = depth[:shape[0] * s, :shape[1] * s].astype(np.float64).reshape(shape[0], s, shape[1], s)
+        cells = cells.transpose(0, 2, 1, 3).reshape(shape[0], shape[1], s * s)
+        cells = np.where(np.isfinite(cells) & (cells > 0), cells, np.nan)
+        with np.errstate(invalid="ignore"):
+            z = np.median(cells, axis=2)           # NaN where any pixel is invalid
+            one_surface = np.ptp(cells, axis=2) <= CELL_SPREAD * z
+        valid = np.flatnonzero(one_surface)
         if valid.size == 0:
             return None
         rng = np.random.default_rng([self.seed, index])
