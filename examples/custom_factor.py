@@ -65,8 +65,7 @@ def main(argv=None) -> dict[str, tuple[float, float]]:
     with tempfile.TemporaryDirectory() as folder:
         scene = generate_forward(Path(folder) / "corridor", "corridor", frames=args.frames, speed=0.1, size=size,
                                  progress=False)
-        cfg = load_config(CONFIG_DIR / "forward.yaml", [f"data.path={scene}", "mapping.enabled=false",
-                                                         "viz.rerun=off", "pipeline.mode=sequential"])
+        cfg = load_config(CONFIG_DIR / "forward.yaml", [f"data.path={scene}", "mapping.enabled=false"])
         found = {}
         for name, plugins in (("without", []), ("with", [lambda run: ConstantHeight(run, args.sigma)])):
             session = stream(cfg, dataset_from_config(cfg), plugins=plugins)

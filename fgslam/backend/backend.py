@@ -169,8 +169,7 @@ class Backend:
         when the run is `scheduled`: the global BA is due anyway)."""
         state = GraphState.of(self.graph)
         while True:
-            if not solve(iterations):
-                state.restore(self.graph)
+            if not solve(iterations):           # the solver left the graph as it was (in its gauge, see _lm_ba)
                 for i, j in loops:
                     self._reject(i, j)
                 return []
@@ -220,15 +219,15 @@ class Backend:
 
     def _lm_ba(self, iterations: int, active=None) -> bool:
         """LM over the `active` keyframes (default: all, after scale normalisation or the plug-ins' gauge,
-        PluginSet.fix_gauge; a local BA keeps the scale its held keyframes have); False (graph untouched)
-        if the result is not sound."""
-        state = GraphState.of(self.graph)
+        PluginSet.fix_gauge; a local BA keeps the scale its held keyframes have); False (the graph as it was,
+        in its new gauge) if the result is not sound."""
         if active is None:
-            self.plugins.fix_gauge(self.graph)
+            self.plugins.fix_gauge(self.graph)      # kept when the BA is not: a plug-in's frame stays the world's
             problem = build_problem(self.graph, choose_gauge(self.graph), self.s.robust, plugins=self.plugins)
         else:
             active = set(active)
             problem = build_problem(self.graph, None, self.s.robust, active=active, plugins=self.plugins)
+        state = GraphState.of(self.graph)
         result, cost_before, cost_after, done = solve_lm(problem, iterations)
         self.counters.ba_runs += 1
         self.counters.lm_iterations += done
