@@ -2,11 +2,12 @@
 
     python examples/custom_factor.py [--frames 60] [--size 320x240] [--sigma 0.001]
 
-A walking camera (the synthetic corridor, `fgslam synth --path corridor`) stays at eye height. That is
-one `gtsam.CustomFactor` per keyframe, `r = n . t_i / sigma`: no height change along the ground normal
-n since keyframe 0, the world's origin (a monocular run has no metric scale, so no absolute height). A
-graph plug-in puts it in every problem the run solves; the script runs the corridor without and with
-it and prints how far the keyframes stray from keyframe 0's height and the trajectory error.
+A camera on a robot stays at one height. Here it drives the synthetic corridor (`fgslam synth --path
+corridor`, without the walker's bob). That is one `gtsam.CustomFactor` per keyframe, `r = n . t_i / sigma`:
+no height change along the ground normal n since keyframe 0, the world's origin (a monocular run has no
+metric scale, so no absolute height). A graph plug-in puts it in every problem the run solves; the
+script runs the corridor without and with it and prints how far the keyframes stray from keyframe 0's
+height and the trajectory error.
 """
 from __future__ import annotations
 
@@ -22,7 +23,8 @@ from fgslam.data import dataset_from_config
 from fgslam.eval.trajectory import align_trajectories
 from fgslam.plugins import GraphPlugin
 from fgslam.session import stream
-from fgslam.synth_forward import generate_forward
+from fgslam.synth import write_sequence
+from fgslam.synth_forward import build_forward_scene, forward_path
 
 
 def height_factor(key: int, normal: np.ndarray, sigma: float) -> gtsam.CustomFactor:
@@ -63,8 +65,10 @@ def main(argv=None) -> dict[str, tuple[float, float]]:
     args = parser.parse_args(argv)
     size = tuple(int(v) for v in args.size.split("x"))
     with tempfile.TemporaryDirectory() as folder:
-        scene = generate_forward(Path(folder) / "corridor", "corridor", frames=args.frames, speed=0.1, size=size,
-                                 progress=False)
+        poses = forward_path("corridor", args.frames, speed=0.1)
+        poses[:, 2, 3] = poses[0, 2, 3]                                   # world z is up: one height
+        scene = write_sequence(Path(folder) / "corridor", build_forward_scene("corridor", 0, 0.1 * args.frames),
+                               poses, size)
         cfg = load_config(CONFIG_DIR / "forward.yaml", [f"data.path={scene}", "mapping.enabled=false"])
         found = {}
         for name, plugins in (("without", []), ("with", [lambda run: ConstantHeight(run, args.sigma)])):

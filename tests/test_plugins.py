@@ -319,6 +319,6 @@ def test_the_example_height_factor_jacobian_matches_finite_differences():
 
 @pytest.mark.slow
 def test_the_example_keeps_the_camera_at_its_height(capsys):
-    found = example().main(["--frames", "40", "--size", "160x120"])
+    found = example().main([])          # 60 frames at 320x240: shorter or smaller corridors show no drift to hold
     assert found["with"][0] < 0.5 * found["without"][0]
     assert "keyframe height change" in capsys.readouterr().out

@@ -42,11 +42,11 @@ class PluginSet:
         """Every plug-in's factors for the problem whose pose variables are those of `keyframes`."""
         if not self.plugins:
             return []
-        keyframes = sorted(keyframes)
-        allowed = {self.run.at(graph).keyframe(i).pose_key for i in keyframes}
+        keyframes, run = sorted(keyframes), self.run.at(graph)
+        allowed = {run.keyframe(i).pose_key for i in keyframes}
         found = []
         for label, plugin in self.plugins:
-            answer = self._call(label, plugin, "pose_factors", self.run.at(graph), list(keyframes))
+            answer = self._call(label, plugin, "pose_factors", run, list(keyframes))
             try:
                 factors = list(answer)
             except TypeError:
@@ -67,10 +67,10 @@ class PluginSet:
         """Every plug-in's depth terms on `keyframe`, combined (None when there are none)."""
         if not self.plugins:
             return None
-        shape = graph.keyframes[keyframe].disparity.shape
+        shape, run = graph.keyframes[keyframe].disparity.shape, self.run.at(graph)
         found = []
         for label, plugin in self.plugins:
-            terms = self._call(label, plugin, "depth_terms", self.run.at(graph), keyframe)
+            terms = self._call(label, plugin, "depth_terms", run, keyframe)
             if terms is None:
                 continue
             if not isinstance(terms, DepthTerms) or terms.shape != shape:
