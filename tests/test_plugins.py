@@ -237,6 +237,18 @@ def test_sparse_depth_samples_metric_inverse_depths_and_scales_the_world_to_them
     assert plugin.fixes() == {"scale"}
 
 
+def test_sparse_depth_reads_a_folder_of_depth_images_like_the_dataset_depth(scene, tmp_path):
+    run, dataset = scene_view(scene)
+    for frame in (0, 5):
+        np.save(tmp_path / f"depth_{frame:05d}.npy", dataset[frame].depth)
+    from_folder = SparseDepth(scene_view(scene, f"graph.sparse_depth.folder={tmp_path}")[0])
+    graph = KeyframeGraph((1.0, 1.0, 0.0, 0.0))
+    graph.add_keyframe(frame=5, timestamp=0.0, image=None, pose=np.eye(4), disparity=np.ones((15, 20)))
+    expected, found = SparseDepth(run).depth_terms(run.at(graph), 0), from_folder.depth_terms(run.at(graph), 0)
+    np.testing.assert_allclose(found.inverse_depth, expected.inverse_depth, rtol=1e-6)
+    np.testing.assert_array_equal(found.weight > 0, expected.weight > 0)
+
+
 def test_sparse_depth_needs_depth():
     dataset = Dataset(3)
     dataset.name, dataset.has_gt_depth = "video", False
@@ -287,6 +299,13 @@ def test_a_bad_fix_file_names_the_file_and_line(scene, tmp_path, lines, message)
     with pytest.raises(DatasetError, match="graph plug-in 'position_prior'") as error:
         load_plugins(["position_prior"], run)
     assert message in str(error.value)
+
+
+@pytest.mark.slow
+def test_position_fixes_make_the_trajectory_better_than_without_and_than_the_fixes(tmp_path):
+    from bench.position_prior import main
+    rows = main(["--out", str(tmp_path), "--frames", "120"])     # 5 cm fixes at 1 Hz
+    assert rows["with position_prior"] < min(rows["without"], rows["fixes (none)"], rows["fixes (se3)"])
 
 
 def test_the_position_factor_jacobian_matches_finite_differences():
