@@ -1,6 +1,7 @@
 """The backend the pipeline calls: loop closure + global BA on a schedule, emitting map updates.
 
-    backend = Backend(graph, flow, settings, lock)    # the tracker's KeyframeGraph, its flow method, the graph's lock
+    backend = Backend(graph, flow, settings, plugins, lock)  # the tracker's graph, its flow method, graph plug-ins,
+                                                             # the lock the graph's readers take
     update = backend.maybe_run(num_keyframes)         # after each new keyframe; None when nothing ran
     final = backend.finish()                          # final global BA over every keyframe, loop edges re-measured
     backend.metrics()                                 # counters + settings for metrics.json
@@ -34,6 +35,7 @@ from fgslam.backend.loops import loop_candidates, measure_edge, reprojection_inl
 from fgslam.backend.problem import build_problem, check_solution, choose_gauge, solve_lm, write_back
 from fgslam.backend.settings import BackendSettings
 from fgslam.backend.update import BackendUpdate, GraphState, diff_update
+from fgslam.plugins import PluginSet
 from fgslam.tracking.graph import KeyframeGraph
 
 
@@ -51,9 +53,10 @@ class BackendCounters:
 
 
 class Backend:
-    def __init__(self, graph: KeyframeGraph, flow, settings: BackendSettings,
+    def __init__(self, graph: KeyframeGraph, flow, settings: BackendSettings, plugins: PluginSet | None = None,
                  lock: AbstractContextManager | None = None):
         self.graph, self.flow, self.s = graph, flow, settings
+        self.plugins = plugins if plugins is not None else PluginSet()
         self.lock = nullcontext() if lock is None else lock
         self.counters = BackendCounters()
         self.loop_pairs: list[tuple[int, int]] = []       # accepted (recent, old) pairs
@@ -173,8 +176,7 @@ class Backend:
         when the run is `scheduled`: the global BA is due anyway)."""
         state = GraphState.of(self.graph)
         while True:
-            if not solve(iterations):
-                self._restore(state)
+            if not solve(iterations):           # the solver left the graph as it was (in its gauge, see _lm_ba)
                 for i, j in loops:
                     self._reject(i, j)
                 return []
@@ -223,16 +225,17 @@ class Backend:
         return self._lm_ba(iterations)
 
     def _lm_ba(self, iterations: int, active=None) -> bool:
-        """LM over the `active` keyframes (default: all, after scale normalisation; a local BA keeps the
-        scale its held keyframes have); False (graph untouched) if the result is not sound."""
-        state = GraphState.of(self.graph)
+        """LM over the `active` keyframes (default: all, after scale normalisation or the plug-ins' gauge,
+        PluginSet.fix_gauge; a local BA keeps the scale its held keyframes have); False (the graph as it was,
+        in its new gauge) if the result is not sound."""
         if active is None:
             with self.lock:
-                self.graph.normalise_scale()
-            problem = build_problem(self.graph, choose_gauge(self.graph), self.s.robust)
+                self.plugins.fix_gauge(self.graph)  # kept when the BA is not: a plug-in's frame stays the world's
+            problem = build_problem(self.graph, choose_gauge(self.graph), self.s.robust, plugins=self.plugins)
         else:
             active = set(active)
-            problem = build_problem(self.graph, None, self.s.robust, active=active)
+            problem = build_problem(self.graph, None, self.s.robust, active=active, plugins=self.plugins)
+        state = GraphState.of(self.graph)
         result, cost_before, cost_after, done = solve_lm(problem, iterations)
         self.counters.ba_runs += 1
         self.counters.lm_iterations += done
@@ -250,9 +253,10 @@ class Backend:
         """iSAM2 update with the graph's current factors; False (graph untouched) if it fails."""
         if not self._isam.started:
             with self.lock:
-                self.graph.normalise_scale()
+                self.plugins.fix_gauge(self.graph)
             self._gauge = choose_gauge(self.graph)
-        problem = build_problem(self.graph, self._gauge, self.s.robust, reuse=self._isam.active())
+        problem = build_problem(self.graph, self._gauge, self.s.robust, reuse=self._isam.active(),
+                                plugins=self.plugins)
         cost_before = problem.graph().error(problem.values)
         try:
             result = self._isam.update(problem, self.s.isam_iterations)
