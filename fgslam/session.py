@@ -60,6 +60,15 @@ class BackendEvent:
 
 
 @dataclass
+class KeptProxy:
+    """What the outputs read of a keyframe's fusion, kept for every keyframe until the run is written: the
+    proxy depth (float32) and the multi-view weight (float16). The rest of a `FusedDepth` (the count and both
+    input depths, full resolution) is not kept: it was the largest per-keyframe memory of a run."""
+    depth: np.ndarray
+    w_mv: np.ndarray
+
+
+@dataclass
 class MappedKeyframe:
     """What the map was built from for one keyframe: compared with the graph to detect updates."""
 
@@ -181,7 +190,7 @@ class Session:
         self.lock = threading.RLock()   # the tracker's geometry, shared with the mapping thread
         self.backend = self._make_backend(cfg)
         self.mapped: dict[int, MappedKeyframe] = {}
-        self.fused: dict[int, FusedDepth] = {}
+        self.fused: dict[int, KeptProxy] = {}
         self.timings: dict[str, float] = {}
         self.viz = make_logger(cfg, self.run_dir, self.camera) if self.run_dir is not None else None
         self.last_update: BackendUpdate | None = None      # the newest backend update
@@ -356,7 +365,7 @@ class Session:
         frame = self.dataset[kf.frame] if self.prior is not None else None
         fused = proxy_depths(self.tracker.graph, k, self.fusion_cfg, self.stride, self.camera, self.prior,
                              frame)[self.fusion_cfg["mode"]]
-        self.fused[k] = fused
+        self.fused[k] = KeptProxy(fused.depth.astype(np.float32), fused.w_mv.astype(np.float16))
         return fused
 
     def _log_keyframe_state(self, index: int, frame) -> None:
