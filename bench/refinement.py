@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import argparse
 import copy
+import dataclasses
 import json
 import time
 from pathlib import Path
@@ -23,9 +24,9 @@ from mapping.mapper import Mapper
 
 
 def refine(mapper: Mapper, coarse: int, full: int) -> None:
-    order = mapper._schedule(list(mapper.keyframes), coarse + full)
-    mapper._plain_steps(order[:coarse], None, use_depth=False)
-    mapper._plain_steps(order[coarse:], None, use_depth=False, full_resolution=True)
+    """`Mapper.finalize` with `coarse + full` steps, `full` of them at full resolution."""
+    mapper.config = dataclasses.replace(mapper.config, final_full_resolution=full / (coarse + full))
+    mapper.finalize(coarse + full)
 
 
 def main() -> None:
