@@ -41,7 +41,7 @@ def export_run(run_dir: str | Path, to: str, out: str | Path | None = None, prog
             raise FileNotFoundError(f"{run_dir / name}: missing, not an fgslam run directory")
     out = Path(out) if out is not None else run_dir / f"export-{to}"
     _, poses = read_tum_trajectory(run_dir / "trajectory.txt")
-    dataset = dataset_from_config(yaml.safe_load((run_dir / "config.yaml").read_text()), progress)
+    dataset = dataset_from_config(yaml.safe_load((run_dir / "config.yaml").read_text()))
     names = _write_frames(dataset, len(poses), out / "images", progress)
     points, colors = map_points(run_dir / "gaussians.ply")
     camera = dataset.camera

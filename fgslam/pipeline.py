@@ -66,7 +66,7 @@ def run(cfg: dict, tracking_only: bool = False, progress: bool = True, overwrite
     resolve_config(cfg, tracking_only)
     with STOP.catching():
         STOP.at("opening the dataset")
-        dataset = dataset_from_config(cfg, progress)
+        dataset = dataset_from_config(cfg)
         STOP.check()
         run_dir = claim_run_dir(cfg["out"] or default_run_dir(dataset.name), cfg["data"]["path"], overwrite)
         cfg["out"] = str(run_dir)

@@ -304,7 +304,7 @@ class Session:
             with self.lock:
                 fused = self._timed("fusion", self._fuse, k)
                 kf = self.tracker.graph.keyframes[k]
-                image = torch.from_numpy(np.ascontiguousarray(kf.image.transpose(2, 0, 1)))
+                image = torch.from_numpy(kf.image).permute(2, 0, 1)    # shares the tracker's keyframe image
                 pose, median = kf.pose.copy(), float(np.median(kf.disparity))
             self._timed("mapping", self.mapper.add_keyframe, k, image, torch.from_numpy(fused.depth),
                         pose, self.intrinsics)
@@ -437,7 +437,10 @@ class Session:
             with stage("final BA", self.progress) as s:
                 update = self._run_backend(self.backend.finish)
                 s.note(f"{len(update.poses) if update is not None else 0} keyframes moved")
+        fused = []
         if self.worker is not None:
+            # The final geometry's proxy depths read the graph only: they are fused while the queue drains.
+            fused = self._fuse_final(sorted(self.submitted))
             with stage("mapping the last keyframes", self.progress, self.worker.pending, "job") as s:
                 self.worker.close(on_done=s.step)
         elif remaining:
@@ -449,15 +452,22 @@ class Session:
             with stage("deformation", self.progress) as s:
                 refitted = self._timed("deformation", self._follow_geometry)
                 s.note(f"{len(refitted)} keyframes re-fitted")
-            with stage("fusion", self.progress, len(self.mapped), "kf") as s:
-                for k in s.each(list(self.mapped)):
-                    self._timed("fusion", self._fuse, k)
+            self._fuse_final([k for k in self.mapped if k not in set(fused)])
             with stage("refinement", self.progress, self.mapper.config.final_iters) as s:
                 loss = self._timed("refinement", self.mapper.finalize, None, s.step)
                 s.note(f"loss {loss:.4f}, {self.mapper.num_gaussians} Gaussians")
         with stage("non-keyframe poses", self.progress):
             self.result = self._timed("tracking", self.tracker.result)
         return self.result
+
+    def _fuse_final(self, kf_ids: list[int]) -> list[int]:
+        """Proxy depths of `kf_ids` from the final geometry (the ones the outputs keep); returns `kf_ids`."""
+        if kf_ids:
+            with stage("fusion", self.progress, len(kf_ids), "kf") as s:
+                for k in s.each(kf_ids):
+                    with self.lock:
+                        self._timed("fusion", self._fuse, k)
+        return kf_ids
 
     def _log_final(self, result) -> None:
         """The whole trajectory (and GT, Sim(3)-aligned onto the estimate) at the last frame."""

@@ -32,7 +32,7 @@ from mapping.rasterize import DEFAULT_FAR, RenderOutput, rasterize, visible_rows
 class View:
     """What one optimisation step fits: a keyframe's image and proxy depth at the mapping resolution."""
     image: torch.Tensor        # (3, h, w) float32 in [0, 1]
-    depth: torch.Tensor        # (h, w) proxy depth, 0 = invalid
+    depth: torch.Tensor | None # (h, w) proxy depth, 0 = invalid; None: not kept (full-resolution colour steps)
     intrinsics: tuple          # (fx, fy, cx, cy) of this resolution, data convention
 
     @property
@@ -43,8 +43,8 @@ class View:
 @dataclass
 class Keyframe:
     kf_id: int
-    image: torch.Tensor        # (3, H, W) float32 in [0, 1]
-    depth: torch.Tensor        # (H, W) proxy depth, 0 = invalid
+    image: torch.Tensor        # (3, H, W) float32 in [0, 1]; may be a view of the caller's (H, W, 3) array
+    depth: torch.Tensor | None # (H, W) proxy depth, 0 = invalid; None once seeded, unless the view is the keyframe
     T_wc: np.ndarray           # (4, 4) float64 camera-to-world
     intrinsics: tuple          # (fx, fy, cx, cy)
     view: View | None = None   # the optimisation view (`Mapper` sets it; the keyframe itself at downsample 1)
@@ -96,7 +96,10 @@ class Mapper:
         exposure = self.exposures.add(kf_id, trainable)
         if trainable:
             self._optimizer.add_exposure(exposure, self.config.lr_exposure)
-        return self._seed(kf)
+        count = self._seed(kf)
+        if self.config.downsample > 1:
+            kf.depth = None     # the steps fit `view.depth`; the full-resolution depth only seeds (memory per keyframe)
+        return count
 
     def update_keyframes(self, poses: dict | None = None, depth_ratios: dict | None = None) -> int:
         """Apply back-end updates: new `T_wc` per keyframe id and/or a depth scale ratio
@@ -113,8 +116,9 @@ class Mapper:
             ratio = float(depth_ratios.get(kf_id, 1.0))
             moved += deform_keyframe(self.model, kf_id, kf.T_wc, new_pose, ratio)
             kf.T_wc = new_pose
-            kf.depth = kf.depth * ratio
-            kf.view.depth = kf.depth if self.config.downsample == 1 else kf.view.depth * ratio
+            kf.view.depth = kf.view.depth * ratio
+            if kf.depth is not None:
+                kf.depth = kf.view.depth
         return moved
 
     def refit(self, kf_ids, steps_per_keyframe: int, on_step=None) -> float:
@@ -356,5 +360,5 @@ def _make_keyframe(kf_id, image, depth, T_wc, intrinsics) -> Keyframe:
     if len(intrinsics) != 4:
         raise ValueError(f"Mapper: keyframe {kf_id} intrinsics must be (fx, fy, cx, cy)")
     depth = torch.where(torch.isfinite(depth) & (depth > 0), depth, torch.zeros_like(depth))
-    return Keyframe(int(kf_id), image.contiguous(), depth, _check_pose(T_wc, f"keyframe {kf_id} T_wc"),
+    return Keyframe(int(kf_id), image, depth, _check_pose(T_wc, f"keyframe {kf_id} T_wc"),
                     tuple(float(v) for v in intrinsics))

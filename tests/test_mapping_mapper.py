@@ -96,7 +96,7 @@ def clone(mapper):
     """A new mapper holding keyframe 0 and a copy of `mapper`'s map."""
     copy = Mapper(mapper.config)
     first = mapper.keyframes[0]
-    copy.add_keyframe(0, first.image, first.depth, first.T_wc, first.intrinsics)
+    copy.add_keyframe(0, first.image, view(first.T_wc)[1], first.T_wc, first.intrinsics)   # its depth is not kept
     params = {k: v.detach() for k, v in mapper.model.params.items()}
     copy._install(params, mapper.model.anchor, torch.full((len(mapper.model),), -1))
     return copy
@@ -122,7 +122,7 @@ def test_pose_update_moves_gaussians_with_their_keyframe(mapped, ratio):
     assert torch.allclose(after.color, before.color, atol=2e-4)
     assert torch.allclose(after.alpha, before.alpha, atol=2e-4)
     assert torch.allclose(after.depth, ratio * before.depth, rtol=1e-4, atol=1e-4)
-    assert torch.allclose(copy.keyframes[0].depth, ratio * mapped[0].keyframes[0].depth)
+    assert torch.allclose(copy.keyframes[0].view.depth, ratio * mapped[0].keyframes[0].view.depth)
     assert np.array_equal(copy.keyframes[0].T_wc, T_new)
 
 
@@ -239,3 +239,19 @@ def test_the_refinement_goes_coarse_to_fine(fraction, full_steps):
     assert sizes == [(W // 2, H // 2)] * (20 - full_steps) + [(W, H)] * full_steps
     mapper._rasterize = rasterize
     assert render_psnr(mapper, pose()) > before + 2.0
+
+
+def test_keyframe_keeps_only_what_its_steps_read():
+    """The mapper keeps a view of the caller's image (no copy) and, at downsample > 1, releases the
+    full-resolution depth once it has seeded: memory per keyframe is what the later steps read."""
+    image, depth = view(pose())
+    hwc = image.permute(1, 2, 0).contiguous()
+    for downsample in (1, 2):
+        mapper = Mapper(dict(FAST, backend="cpu", exposure=False, downsample=downsample))
+        mapper.add_keyframe(0, hwc.permute(2, 0, 1), depth, pose(), K)
+        kf = mapper.keyframes[0]
+        assert kf.image.data_ptr() == hwc.data_ptr()
+        assert (kf.depth is None) == (downsample > 1)
+        assert kf.view.depth.shape == (H // downsample, W // downsample)
+        mapper.optimize(4)
+        assert np.isfinite(mapper.finalize(4))

@@ -1,11 +1,14 @@
 """Rolling-shutter rectification: angular velocities from poses, and a rendered rolling-shutter image
 rectified back onto the global-shutter image of the same instant."""
+from concurrent.futures import ThreadPoolExecutor
+
 import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
 from fgslam.data.base import Camera, Frame
 from fgslam.data.rolling_shutter import (
+    FlowAngularVelocities,
     RectifiedDataset,
     RollingShutterRectifier,
     angular_velocities,
@@ -114,7 +117,7 @@ def test_rectified_dataset_uses_given_poses_and_readout_zero_changes_nothing():
     cfg = {"data": {"rolling_shutter": 0.0}, "tracking": {"source": "gt"}}
     assert rectified_dataset(frames, cfg) is frames
     cfg["data"]["rolling_shutter"] = READOUT
-    rectified = rectified_dataset(frames, cfg, progress=False)
+    rectified = rectified_dataset(frames, cfg)
     assert isinstance(rectified, RectifiedDataset) and len(rectified) == len(frames)
     np.testing.assert_allclose(rectified.omegas, np.tile(OMEGA, (len(frames), 1)), atol=1e-9)
     inner = (slice(12, -12), slice(12, -12))
@@ -132,6 +135,21 @@ def test_rotation_rates_from_flow_match_the_true_rate():
     """The SLAM path: no poses, the rates come from DIS flow between consecutive frames."""
     omegas = flow_angular_velocities(_Frames(n=6, readout=0.0), progress=False)
     np.testing.assert_allclose(omegas, np.tile(OMEGA, (6, 1)), atol=0.01 * np.linalg.norm(OMEGA))
+
+
+def test_rotation_rates_computed_as_frames_are_read_equal_the_whole_pass():
+    """A streaming run reads frame i's rate when it opens frame i (`FlowAngularVelocities`): in any order of
+    reads, from two threads at once, the values are those of the pass over the whole video."""
+    frames = _Frames(n=6, readout=0.0)
+    whole = flow_angular_velocities(frames, progress=False)
+    lazy = FlowAngularVelocities(frames)
+    reads = [4, 0, 5, 2]
+    with ThreadPoolExecutor(2) as pool:
+        got = list(pool.map(lambda i: lazy[i], reads))
+    for i, omega in zip(reads, got):
+        np.testing.assert_array_equal(omega, whole[i])
+    rectified = RectifiedDataset(frames, FlowAngularVelocities(frames), READOUT)
+    np.testing.assert_array_equal(rectified.omegas, whole)
 
 
 def test_a_run_with_a_readout_rectifies_what_it_tracks_and_evaluates(tmp_path):

@@ -67,7 +67,7 @@ def open_dataset(path, kind=None, size=None, frames=None, intrinsics=None, disto
     return readers[kind](path, **options)
 
 
-def dataset_from_config(cfg: dict, progress: bool = False, rectify: bool = True) -> Dataset:
+def dataset_from_config(cfg: dict, rectify: bool = True) -> Dataset:
     """The dataset of `cfg["data"]` (path, kind, size or pixels, frames, intrinsics, distortion, depth_scale), rectified
     for `data.rolling_shutter` > 0 with rates from the poses `cfg["tracking"]` gives or from flow
     (`rectified_dataset`). A run and its evaluation both open it here, so the map is scored against the
@@ -77,7 +77,7 @@ def dataset_from_config(cfg: dict, progress: bool = False, rectify: bool = True)
     size = d.get("pixels") or d["size"]   # run folders written before data.pixels existed lack both keys
     dataset = open_dataset(d["path"], kind=d["kind"], size=size, frames=d["frames"], intrinsics=d["intrinsics"],
                            distortion=d["distortion"], depth_scale=d["depth_scale"], groundtruth=d.get("groundtruth"))
-    return rectified_dataset(dataset, cfg, progress) if rectify else dataset
+    return rectified_dataset(dataset, cfg) if rectify else dataset
 
 
 def dataset_info(ds: Dataset) -> dict:

@@ -17,6 +17,8 @@ and it costs a few seconds per 200 frames instead of a second tracking pass.
 """
 from __future__ import annotations
 
+import threading
+
 import cv2
 import numpy as np
 from scipy.optimize import least_squares
@@ -92,20 +94,57 @@ def estimate_readout(dataset, candidates=READOUT_CANDIDATES, progress: bool = Tr
 
 
 def flow_angular_velocities(dataset, progress: bool = True) -> np.ndarray:
-    """(N, 3) body angular velocities of `dataset`'s frames from DIS flow between consecutive frames.
+    """(N, 3) body angular velocities of `dataset`'s frames from DIS flow between consecutive frames, all
+    at once (`FlowAngularVelocities` gives the same values frame by frame)."""
+    rates = FlowAngularVelocities(dataset)
+    steps = tqdm(range(len(dataset)), desc="rolling shutter: rotation rates", unit="frame", disable=not progress)
+    return np.stack([rates[i] for i in steps])
 
-    Chaining the pairwise rotations gives camera-to-world orientations, which `angular_velocities`
-    differentiates (so frame i's rate averages its two neighbouring intervals)."""
-    flow = DISFlow("medium", fb_check=False)
-    K = dataset.camera.K
-    poses = np.tile(np.eye(4), (len(dataset), 1, 1))
-    previous = dataset[0].image
-    for i in tqdm(range(1, len(dataset)), desc="rolling shutter: rotation rates", unit="frame", disable=not progress):
-        image = dataset[i].image
-        result = flow(previous, image)
-        poses[i, :3, :3] = poses[i - 1, :3, :3] @ flow_rotation(result.flow, result.confidence, K)[0].T
-        previous = image
-    return angular_velocities(np.asarray(dataset.timestamps, dtype=np.float64), poses)
+
+class FlowAngularVelocities:
+    """Frame i's body angular velocity (rad/s) from DIS flow between consecutive frames, computed when a
+    frame first asks for it: the first frames of a run open at once, and a streaming run spreads the flow
+    over its frame loop (where the mapping thread already works) instead of a pass over the whole video
+    before the first frame.
+
+    Chaining the pairwise rotations gives camera-to-world orientations, differentiated as in
+    `angular_velocities` (frame i's rate averages its two neighbouring intervals), so frame i needs the
+    chain up to frame i + 1. The chain is built in order under a lock (the mapping thread reads frames
+    too), so every caller gets the values of the all-at-once pass."""
+
+    def __init__(self, dataset):
+        self._dataset, self._flow, self._K = dataset, DISFlow("medium", fb_check=False), dataset.camera.K
+        self._timestamps = np.asarray(dataset.timestamps, dtype=np.float64)
+        if len(self._timestamps) < 2:
+            raise ValueError(f"rolling shutter: rotation rates from flow need at least 2 frames, got "
+                             f"{len(self._timestamps)}")
+        self._orientations = [np.eye(3)]
+        self._last_image = None
+        self._lock = threading.Lock()
+
+    def __len__(self) -> int:
+        return len(self._timestamps)
+
+    def __getitem__(self, index: int) -> np.ndarray:
+        n = len(self._timestamps)
+        before, after = max(index - 1, 0), min(index + 1, n - 1)
+        with self._lock:
+            while len(self._orientations) <= after:
+                self._extend()
+            R_before, R_after = self._orientations[before], self._orientations[after]
+        dt = self._timestamps[after] - self._timestamps[before]
+        if dt <= 0:
+            raise ValueError("angular_velocities: timestamps must increase strictly")
+        rotations = Rotation.from_matrix(np.stack([R_before, R_after]))
+        return (rotations[0].inv() * rotations[1]).as_rotvec() / dt
+
+    def _extend(self) -> None:
+        i = len(self._orientations)
+        previous = self._last_image if self._last_image is not None else self._dataset[i - 1].image
+        image = self._dataset[i].image
+        result = self._flow(previous, image)
+        self._orientations.append(self._orientations[-1] @ flow_rotation(result.flow, result.confidence, self._K)[0].T)
+        self._last_image = image
 
 
 class RollingShutterRectifier:
@@ -174,14 +213,25 @@ class RollingShutterRectifier:
 
 class RectifiedDataset:
     """`dataset` whose frames come rectified (`RollingShutterRectifier.image` / `.depth`) with the per-frame
-    angular velocities `omegas` (N, 3); everything else is the wrapped dataset's."""
+    angular velocities `omegas`: an (N, 3) array, or a `FlowAngularVelocities` that computes them as frames
+    are read; everything else is the wrapped dataset's."""
 
-    def __init__(self, dataset, omegas: np.ndarray, readout: float):
-        if np.shape(omegas) != (len(dataset), 3):
-            raise ValueError(f"RectifiedDataset: expected ({len(dataset)}, 3) angular velocities, "
-                             f"got {np.shape(omegas)}")
-        self._dataset, self.omegas = dataset, np.asarray(omegas, dtype=np.float64)
+    def __init__(self, dataset, omegas, readout: float):
+        if isinstance(omegas, FlowAngularVelocities):
+            if len(omegas) != len(dataset):
+                raise ValueError(f"RectifiedDataset: expected rates for {len(dataset)} frames, got {len(omegas)}")
+        else:
+            omegas = np.asarray(omegas, dtype=np.float64)
+            if omegas.shape != (len(dataset), 3):
+                raise ValueError(f"RectifiedDataset: expected ({len(dataset)}, 3) angular velocities, "
+                                 f"got {omegas.shape}")
+        self._dataset, self._omegas = dataset, omegas
         self.rectifier = RollingShutterRectifier(dataset.camera, dataset.native_camera, readout)
+
+    @property
+    def omegas(self) -> np.ndarray:
+        """(N, 3) angular velocities of every frame (computes the ones not read yet)."""
+        return np.stack([self._omegas[i] for i in range(len(self))])
 
     def __getattr__(self, name):
         if name.startswith("_"):    # private names (and copy/pickle probes before __init__) are not delegated
@@ -193,7 +243,7 @@ class RectifiedDataset:
 
     def __getitem__(self, index: int) -> Frame:
         frame = self._dataset[index]
-        omega = self.omegas[frame.index]
+        omega = self._omegas[frame.index]
         depth = None if frame.depth is None else self.rectifier.depth(frame.depth, omega)
         return Frame(frame.index, frame.timestamp, self.rectifier.image(frame.image, omega), depth, frame.pose)
 
@@ -201,12 +251,13 @@ class RectifiedDataset:
         return (self[i] for i in range(len(self)))
 
 
-def rectified_dataset(dataset, cfg: dict, progress: bool = True):
+def rectified_dataset(dataset, cfg: dict):
     """`dataset` rectified for `data.rolling_shutter` (seconds; 0 returns it unchanged).
 
     The angular velocities come from the given poses when `tracking.source` is gt | file, otherwise
-    from the flow between consecutive frames (`flow_angular_velocities`; deterministic, so a run's
-    evaluation re-derives the same ones). A config written before the key existed means a global shutter."""
+    from the flow between consecutive frames, as the frames are read (`FlowAngularVelocities`;
+    deterministic, so a run's evaluation re-derives the same ones). A config written before the key
+    existed means a global shutter."""
     value = cfg["data"].get("rolling_shutter") or 0.0
     try:
         readout = float(value)
@@ -217,7 +268,7 @@ def rectified_dataset(dataset, cfg: dict, progress: bool = True):
     RollingShutterRectifier(dataset.camera, dataset.native_camera, readout)   # validates the readout
     poses = given_poses(cfg["tracking"], dataset)
     if poses is None:
-        omegas = flow_angular_velocities(dataset, progress)
+        omegas = FlowAngularVelocities(dataset)
     else:
         omegas = angular_velocities(np.asarray(dataset.timestamps, dtype=np.float64), poses)
     return RectifiedDataset(dataset, omegas, readout)
