@@ -176,8 +176,9 @@ class RollingShutterRectifier:
         rectified one (the shift is a few pixels; three steps converge to well under 0.01 px).
         """
         omega = np.asarray(omega, dtype=np.float64).reshape(3)
-        if self._last is not None and np.array_equal(self._last[0], omega):
-            return self._last[1]            # a frame's image and depth share one map (~20 ms at 320x240)
+        last = self._last                   # read once: the mapping thread opens frames too
+        if last is not None and np.array_equal(last[0], omega):
+            return last[1]                  # a frame's image and depth share one map (~20 ms at 320x240)
         rate = float(np.linalg.norm(omega))
         if rate == 0.0 or self.readout == 0.0:
             source = self._pixels[..., :2].copy()
