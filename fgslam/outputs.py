@@ -68,7 +68,7 @@ def write_trajectory(session, result) -> None:
 
 def write_proxy_depths(session) -> None:
     for k, fused in list(session.fused.items()):
-        save_npy(session.run_dir / "proxy_depth" / f"{k:05d}.npy", fused.depth.astype(np.float16))
+        save_npy(session.run_dir / "proxy_depth" / f"{k:05d}.npy", fused.depth)
 
 
 def write_run_info(session, status: dict) -> dict:

@@ -62,8 +62,9 @@ class BackendEvent:
 @dataclass
 class KeptProxy:
     """What the outputs read of a keyframe's fusion, kept for every keyframe until the run is written: the
-    proxy depth (float32) and the multi-view weight (float16). The rest of a `FusedDepth` (the count and both
-    input depths, full resolution) is not kept: it was the largest per-keyframe memory of a run."""
+    proxy depth and the multi-view weight, both float16 (the precision `proxy_depth/*.npy` is written in).
+    The rest of a `FusedDepth` (the count and both input depths, full resolution) is not kept: it was the
+    largest per-keyframe memory of a run."""
     depth: np.ndarray
     w_mv: np.ndarray
 
@@ -369,7 +370,7 @@ class Session:
         frame = self.dataset[kf.frame] if self.prior is not None else None
         fused = proxy_depths(self.tracker.graph, k, self.fusion_cfg, self.stride, self.camera, self.prior,
                              frame)[self.fusion_cfg["mode"]]
-        self.fused[k] = KeptProxy(fused.depth.astype(np.float32), fused.w_mv.astype(np.float16))
+        self.fused[k] = KeptProxy(fused.depth.astype(np.float16), fused.w_mv.astype(np.float16))
         return fused
 
     def _log_keyframe_state(self, index: int, frame) -> None:

@@ -47,11 +47,18 @@ class Keyframe:
     depth: torch.Tensor | None # (H, W) proxy depth, 0 = invalid; None once seeded, unless the view is the keyframe
     T_wc: np.ndarray           # (4, 4) float64 camera-to-world
     intrinsics: tuple          # (fx, fy, cx, cy)
-    view: View | None = None   # the optimisation view (`Mapper` sets it; the keyframe itself at downsample 1)
+    factor: int = 1            # the optimisation view's downsampling (`Mapper` sets it) ...
+    view_depth: torch.Tensor | None = None   # ... and its proxy depth, (H / factor, W / factor)
 
     @property
     def size(self) -> tuple[int, int]:
         return self.image.shape[2], self.image.shape[1]
+
+    @property
+    def view(self) -> View:
+        """What an optimisation step fits: the image is block-averaged when a step asks for it (a fraction of
+        a millisecond) rather than stored, so a keyframe keeps one image."""
+        return downsampled_view(self, self.factor, self.view_depth)
 
 
 @dataclass
@@ -90,7 +97,8 @@ class Mapper:
                 raise ValueError(f"Mapper.add_keyframe: keyframe {kf_id} (the first) has no valid depth")
             self.scene_scale = float(valid.median())
             self._optimizer = self._make_optimizer()
-        kf.view = downsampled_view(kf, self.config.downsample)
+        kf.factor = self.config.downsample
+        kf.view_depth = downsampled_view(kf, kf.factor).depth
         self.keyframes[kf_id] = kf
         trainable = self.config.exposure and len(self.keyframes) > 1
         exposure = self.exposures.add(kf_id, trainable)
@@ -116,9 +124,9 @@ class Mapper:
             ratio = float(depth_ratios.get(kf_id, 1.0))
             moved += deform_keyframe(self.model, kf_id, kf.T_wc, new_pose, ratio)
             kf.T_wc = new_pose
-            kf.view.depth = kf.view.depth * ratio
+            kf.view_depth = kf.view_depth * ratio
             if kf.depth is not None:
-                kf.depth = kf.view.depth
+                kf.depth = kf.view_depth
         return moved
 
     def refit(self, kf_ids, steps_per_keyframe: int, on_step=None) -> float:
@@ -323,23 +331,24 @@ class Mapper:
         self._grad_count.zero_()
 
 
-def downsampled_view(kf: Keyframe, factor: int) -> View:
+def downsampled_view(kf: Keyframe, factor: int, depth: torch.Tensor | None = None) -> View:
     """The keyframe at 1/factor resolution: factor x factor blocks averaged (depth over its valid pixels
-    only), the intrinsics of the block centres (pixel (u, v) centred at (u, v): a block's centre is at
-    factor * u' + (factor - 1) / 2 in the full image). Factor 1 shares the keyframe's own tensors."""
+    only, unless `depth` gives the view's depth already), the intrinsics of the block centres (pixel (u, v)
+    centred at (u, v): a block's centre is at factor * u' + (factor - 1) / 2 in the full image). Factor 1
+    shares the keyframe's own tensors."""
     if factor == 1:
-        return View(kf.image, kf.depth, kf.intrinsics)
+        return View(kf.image, kf.depth if depth is None else depth, kf.intrinsics)
     width, height = kf.size[0] // factor, kf.size[1] // factor
     def blocks(x):
         return x[..., :height * factor, :width * factor].unflatten(-1, (width, factor)).unflatten(-3, (height, factor))
     image = blocks(kf.image).mean(dim=(-3, -1))
-    depth = blocks(kf.depth[None])[0]
-    valid = (depth > 0).to(depth.dtype)
-    depth = (depth * valid).sum(dim=(-3, -1)) / valid.sum(dim=(-3, -1)).clamp_min(1.0)
+    if depth is None:
+        depth = blocks(kf.depth[None])[0]
+        valid = (depth > 0).to(depth.dtype)
+        depth = ((depth * valid).sum(dim=(-3, -1)) / valid.sum(dim=(-3, -1)).clamp_min(1.0)).contiguous()
     fx, fy, cx, cy = kf.intrinsics
     half = (factor - 1) / 2
-    return View(image.contiguous(), depth.contiguous(),
-                (fx / factor, fy / factor, (cx - half) / factor, (cy - half) / factor))
+    return View(image.contiguous(), depth, (fx / factor, fy / factor, (cx - half) / factor, (cy - half) / factor))
 
 
 def _check_pose(T_wc, name: str) -> np.ndarray:
