@@ -15,7 +15,7 @@ import torch
 import yaml
 
 from fgslam.console import progress_enabled, stage
-from fgslam.data import DatasetError, dataset_from_config
+from fgslam.data import DatasetError, dataset_from_config, read_ahead
 from fgslam.data.trajectory import read_tum_trajectory
 from fgslam.eval import depth as depth_metrics
 from fgslam.eval.image import lpips_or_none, psnr, ssim
@@ -141,8 +141,7 @@ class Evaluation:
             self.null(["proxy_depth_l1_m"], "needs GT depth and a Sim(3) scale from GT poses")
             return
         errors = []
-        for path in files:
-            frame = self.dataset[self.kf_frames[int(path.stem)]]
+        for path, frame in zip(files, read_ahead(self.dataset, [self.kf_frames[int(p.stem)] for p in files])):
             if frame.depth is not None:
                 errors.append(_masked_l1(np.load(path).astype(np.float32), frame.depth, self.scale))
         self.metrics["proxy_depth_l1_m"] = float(np.mean(errors)) if errors else None
@@ -182,8 +181,7 @@ class Evaluation:
         c = self.dataset.camera
         scores = {"psnr": [], "ssim": [], "lpips": [], "depth": [], "lpips_reason": None}
         with stage(f"eval {label}", self.progress, len(views), "view") as s:
-            for frame_index, pose, kf_id in s.each(views):
-                frame = self.dataset[frame_index]
+            for (_, pose, kf_id), frame in zip(s.each(views), read_ahead(self.dataset, [v[0] for v in views])):
                 out = self.mapper.render(pose, c.intrinsics, c.width, c.height, kf_id=kf_id)
                 rendered = out.color.permute(1, 2, 0).numpy()
                 scores["psnr"].append(psnr(rendered, frame.image))

@@ -411,3 +411,21 @@ def test_a_fixed_size_that_crops_says_how_much(tmp_path, caplog):
     with caplog.at_level("WARNING", logger="fgslam"):
         open_dataset(video, intrinsics=[150, 150, 95.5, 53.5], size=4800)
     assert caplog.text == ""
+
+
+def test_read_ahead_yields_the_frames_in_order_reading_the_next_on_another_thread():
+    import threading
+
+    from fgslam.data import read_ahead
+
+    class Frames:
+        readers: list = []
+
+        def __getitem__(self, i):
+            self.readers.append(threading.get_ident())
+            return i * 10
+
+    frames = Frames()
+    assert list(read_ahead(frames, [3, 1, 2])) == [30, 10, 20]
+    assert threading.get_ident() not in frames.readers
+    assert list(read_ahead(frames, [])) == []

@@ -5,7 +5,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from fgslam.data.base import Camera, Dataset, Frame, Preprocessor, parse_frame_range
+from fgslam.data.base import Camera, Dataset, Frame, Preprocessor, parse_frame_range, read_ahead
 from fgslam.data.errors import DatasetError
 from fgslam.data.folder import IMAGE_SUFFIXES, VIDEO_SUFFIXES, ImageFolderDataset, VideoDataset
 from fgslam.data.replica import ReplicaDataset
@@ -18,7 +18,7 @@ KINDS = ("tum", "replica", "scannet", "folder", "synthetic")
 
 __all__ = [
     "KINDS", "Camera", "Dataset", "DatasetError", "Frame", "Preprocessor", "dataset_from_config", "dataset_info",
-    "detect_kind", "open_dataset", "parse_frame_range", "read_tum_trajectory", "write_tum_trajectory",
+    "detect_kind", "open_dataset", "parse_frame_range", "read_ahead", "read_tum_trajectory", "write_tum_trajectory",
 ]
 
 

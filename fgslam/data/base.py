@@ -5,6 +5,7 @@ intrinsics of the image the caller gets."""
 from __future__ import annotations
 
 import logging
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -323,6 +324,22 @@ class Dataset:
     def __repr__(self) -> str:
         c = self.camera
         return f"{type(self).__name__}({self.name!r}, {len(self)} frames, {c.width}x{c.height})"
+
+
+def read_ahead(dataset, indices):
+    """The frames `dataset[i]` of `indices` in order, each next one read on a background thread while the
+    caller works on the current one (reading, undistorting and rectifying a frame releases the GIL, so it
+    overlaps a render or a metric). One frame ahead: memory stays one frame."""
+    indices = list(indices)
+    if not indices:
+        return
+    with ThreadPoolExecutor(1) as pool:
+        pending = pool.submit(dataset.__getitem__, indices[0])
+        for following in indices[1:]:
+            frame = pending.result()
+            pending = pool.submit(dataset.__getitem__, following)
+            yield frame
+        yield pending.result()
 
 
 def resolve_camera(
