@@ -338,14 +338,13 @@ def downsampled_view(kf: Keyframe, factor: int, depth: torch.Tensor | None = Non
     shares the keyframe's own tensors."""
     if factor == 1:
         return View(kf.image, kf.depth if depth is None else depth, kf.intrinsics)
-    width, height = kf.size[0] // factor, kf.size[1] // factor
-    def blocks(x):
-        return x[..., :height * factor, :width * factor].unflatten(-1, (width, factor)).unflatten(-3, (height, factor))
-    image = blocks(kf.image).mean(dim=(-3, -1))
+    image = torch.nn.functional.avg_pool2d(kf.image[None], factor)[0]    # every step asks: the fastest block mean
     if depth is None:
-        depth = blocks(kf.depth[None])[0]
-        valid = (depth > 0).to(depth.dtype)
-        depth = ((depth * valid).sum(dim=(-3, -1)) / valid.sum(dim=(-3, -1)).clamp_min(1.0)).contiguous()
+        width, height = kf.size[0] // factor, kf.size[1] // factor
+        cropped = kf.depth[:height * factor, :width * factor]
+        blocks = cropped.unflatten(-1, (width, factor)).unflatten(-3, (height, factor))
+        valid = (blocks > 0).to(blocks.dtype)
+        depth = ((blocks * valid).sum(dim=(-3, -1)) / valid.sum(dim=(-3, -1)).clamp_min(1.0)).contiguous()
     fx, fy, cx, cy = kf.intrinsics
     half = (factor - 1) / 2
     return View(image.contiguous(), depth, (fx / factor, fy / factor, (cx - half) / factor, (cy - half) / factor))
