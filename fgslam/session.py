@@ -224,7 +224,8 @@ class Session:
         if self.given_poses is not None or not (b["loop"] or b["global_ba"]):
             return None
         from fgslam.backend import Backend, BackendSettings
-        return Backend(self.tracker.graph, self.flow, BackendSettings.from_config(b), self.plugins, self.lock)
+        return Backend(self.tracker.graph, self.flow, BackendSettings.from_config(b), self.plugins, self.lock,
+                       border=self.cfg["tracking"]["flow_border"])
 
     def _timed(self, stage: str, fn, *args):
         since = time.perf_counter()

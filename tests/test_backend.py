@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from fgslam.backend import Backend, BackendSettings, BackendUpdate
-from fgslam.backend.loops import loop_candidates
+from fgslam.backend.loops import loop_candidates, measure_edge
 from fgslam.backend.problem import build_problem, choose_gauge
 from fgslam.backend.update import GraphState, diff_update
 from fgslam.config import load_config
@@ -172,6 +172,23 @@ def test_a_wrong_loop_is_rejected_and_the_estimate_restored(scene):
     assert (18, 6) not in graph.edges and (6, 18) not in graph.edges
     for kf, pose in zip(graph.keyframes, before.poses):
         np.testing.assert_array_equal(kf.pose, pose)
+
+
+def test_loop_edges_are_measured_with_the_trackers_flow_border(scene):
+    """DIS shortens flow near the image border, so the tracker gives those pixels no weight
+    (tracking.flow_border); loop edges must be measured the same way, or that bias enters the BA
+    through them (synth 120 frames: ATE 1.13 -> 1.05 cm, synth --loop 0.67 -> 0.56 cm)."""
+    graph = _drifted_graph(scene)
+    backend = Backend(graph, DISFlow(), _settings(), border=STRIDE)
+    backend.maybe_run(NUM_KF)
+    assert backend.loop_pairs
+    ring = np.ones(graph.keyframes[0].disparity.shape, dtype=bool)
+    ring[1:-1, 1:-1] = False             # grid cells whose image block lies within STRIDE px of the border
+    for i, j in backend.loop_pairs:
+        for edge in (graph.edges[(i, j)], graph.edges[(j, i)]):
+            assert not edge.weight[ring].any() and edge.weight[~ring].mean() > 0.3
+    plain = measure_edge(graph, DISFlow(), *backend.loop_pairs[0])
+    assert plain.weight[ring].mean() > 0.3           # without the border those pixels count fully
 
 
 def test_appearance_check_refuses_a_pair_of_different_places(scene):

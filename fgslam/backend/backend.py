@@ -1,7 +1,8 @@
 """The backend the pipeline calls: loop closure + global BA on a schedule, emitting map updates.
 
-    backend = Backend(graph, flow, settings, plugins, lock)  # the tracker's graph, its flow method, graph plug-ins,
-                                                             # the lock the graph's readers take
+    backend = Backend(graph, flow, settings, plugins, lock, border)  # the tracker's graph, its flow method,
+                                                      # graph plug-ins, the lock the graph's readers take, and
+                                                      # its tracking.flow_border (loop edges measured alike)
     update = backend.maybe_run(num_keyframes)         # after each new keyframe; None when nothing ran
     final = backend.finish()                          # final global BA over every keyframe, loop edges re-measured
     backend.metrics()                                 # counters + settings for metrics.json
@@ -54,8 +55,9 @@ class BackendCounters:
 
 class Backend:
     def __init__(self, graph: KeyframeGraph, flow, settings: BackendSettings, plugins: PluginSet | None = None,
-                 lock: AbstractContextManager | None = None):
-        self.graph, self.flow, self.s = graph, flow, settings
+                 lock: AbstractContextManager | None = None, border: int = 0):
+        """`border`: the tracker's `tracking.flow_border`, so that loop edges are measured as its edges are."""
+        self.graph, self.flow, self.s, self.border = graph, flow, settings, int(border)
         self.plugins = plugins if plugins is not None else PluginSet()
         self.lock = nullcontext() if lock is None else lock
         self.counters = BackendCounters()
@@ -127,7 +129,8 @@ class Backend:
         added = []
         for i, j in pairs:
             self.counters.loops_detected += 1
-            edges = given_edges or [measure_edge(self.graph, self.flow, a, b) for a, b in ((i, j), (j, i))]
+            edges = given_edges or [measure_edge(self.graph, self.flow, a, b, self.border)
+                                     for a, b in ((i, j), (j, i))]
             if min(float(e.weight.mean()) for e in edges) < self.s.loop_min_confidence:
                 self._reject(i, j)
                 continue
@@ -159,7 +162,7 @@ class Backend:
             keys = [p for i, j in pairs for p in ((i, j), (j, i))]
             state, edges = GraphState.of(self.graph), {p: self.graph.edges[p] for p in keys}
             for i, j in keys:
-                self.graph.set_edge(measure_edge(self.graph, self.flow, i, j))
+                self.graph.set_edge(measure_edge(self.graph, self.flow, i, j, self.border))
             if self._global_ba(iterations) and not self._failing_loops(pairs):
                 self.counters.loop_rounds += 1
                 continue

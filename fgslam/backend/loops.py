@@ -39,15 +39,17 @@ def loop_candidates(graph: KeyframeGraph, sources, min_gap: int, max_flow: float
     return chosen
 
 
-def measure_edge(graph: KeyframeGraph, flow, i: int, j: int) -> Edge:
+def measure_edge(graph: KeyframeGraph, flow, i: int, j: int, border: int = 0) -> Edge:
     """Flow edge (i, j) from the flow method seeded with the flow the current geometry predicts
-    (the tracker's own recipe, so loop edges and temporal edges mean the same)."""
+    (the tracker's own recipe, so loop edges and temporal edges mean the same): pass the tracker's
+    `border` (`tracking.flow_border`), else the flow that DIS shortens near the image border
+    (`border_mask`) enters the loop edges with full weight."""
     a, b = graph.keyframes[i], graph.keyframes[j]
     stride = a.image.shape[0] // a.disparity.shape[0]
     predicted, _ = predict_targets(a.pose, b.pose, a.disparity, graph.intrinsics)
     init = targets_to_image_flow(predicted, stride, (a.image.shape[1], a.image.shape[0]))
     result = flow(a.image, b.image, init_flow=init)
-    target, weight = pool_flow(result.flow, result.confidence, stride)
+    target, weight = pool_flow(result.flow, result.confidence, stride, border)
     return Edge(i, j, target, weight)
 
 
