@@ -202,7 +202,6 @@ class Session:
         self.frame_log = FrameLog()
         self.start = time.perf_counter()
         self.submitted: set[int] = set()
-        self.closing = False        # from the final BA on: bends are left to the closing refinement if it covers them
         mode = cfg["pipeline"]["mode"]
         if mode not in ("sequential", "async"):
             raise ValueError(f"pipeline.mode must be sequential or async, got {mode!r}")
@@ -320,16 +319,13 @@ class Session:
     def _follow_geometry(self) -> list[int]:
         """Deform the map for every mapped keyframe whose pose or depth scale has changed, then re-fit
         the views that an update bent (`Mapper.refit` says why deformation alone cannot keep them);
-        returns the keyframes re-fitted. From the final BA on (`closing`), a closing refinement that
-        gives every keyframe at least `backend.refit_steps` steps is that re-fit."""
+        returns the keyframes re-fitted."""
         poses, ratios = {}, {}
         with self.lock:
             bent = self._collect_changes(poses, ratios)
         if poses or ratios:
             self.mapper.update_keyframes(poses, ratios)
         steps = self.cfg["backend"]["refit_steps"]
-        if self.closing and self.mapper.config.final_iters >= steps * len(self.tracker.graph.keyframes):
-            steps = 0       # the closing refinement next gives every keyframe at least as many steps as a re-fit would
         if not (bent and steps):
             return []
         self._timed("refit", self.mapper.refit, bent, steps, STOP.check)
@@ -439,7 +435,6 @@ class Session:
         if self.worker is not None:         # mapped while the final BA runs, deformed after it
             for k in remaining:
                 self._submit([k])
-        self.closing = True     # before the final BA: the mapping thread may deform for it at any time
         if self.backend is not None:
             with stage("final BA", self.progress) as s:
                 update = self._run_backend(self.backend.finish)
