@@ -454,7 +454,8 @@ class Session:
             with stage("deformation", self.progress) as s:
                 refitted = self._timed("deformation", self._follow_geometry)
                 s.note(f"{len(refitted)} keyframes re-fitted")
-            self._fuse_final([k for k in self.mapped if k not in set(fused)])
+            done = set(fused)
+            self._fuse_final([k for k in self.mapped if k not in done])
             with stage("refinement", self.progress, self.mapper.config.final_iters) as s:
                 loss = self._timed("refinement", self.mapper.finalize, None, s.step)
                 s.note(f"loss {loss:.4f}, {self.mapper.num_gaussians} Gaussians")

@@ -128,15 +128,12 @@ class FlowAngularVelocities:
     def __getitem__(self, index: int) -> np.ndarray:
         n = len(self._timestamps)
         before, after = max(index - 1, 0), min(index + 1, n - 1)
+        poses = np.tile(np.eye(4), (2, 1, 1))
         with self._lock:
             while len(self._orientations) <= after:
                 self._extend()
-            R_before, R_after = self._orientations[before], self._orientations[after]
-        dt = self._timestamps[after] - self._timestamps[before]
-        if dt <= 0:
-            raise ValueError("angular_velocities: timestamps must increase strictly")
-        rotations = Rotation.from_matrix(np.stack([R_before, R_after]))
-        return (rotations[0].inv() * rotations[1]).as_rotvec() / dt
+            poses[:, :3, :3] = self._orientations[before], self._orientations[after]
+        return angular_velocities(self._timestamps[[before, after]], poses)[0]
 
     def _extend(self) -> None:
         i = len(self._orientations)
