@@ -14,6 +14,7 @@ import cv2
 import numpy as np
 
 from fgslam.console import LOG, stage
+from fgslam.data.base import to_pixels
 from fgslam.data.trajectory import write_tum_trajectory
 from fgslam.profiling import peak_rss_mb
 from fgslam.runio import atomic_path, save_npy, write_json
@@ -115,7 +116,7 @@ def colorize(values: np.ndarray, vmin: float, vmax: float) -> np.ndarray:
 
 
 def to_bgr8(rgb: np.ndarray) -> np.ndarray:
-    return cv2.cvtColor((np.clip(rgb, 0, 1) * 255 + 0.5).astype(np.uint8), cv2.COLOR_RGB2BGR)
+    return cv2.cvtColor(to_pixels(rgb), cv2.COLOR_RGB2BGR)
 
 
 def write_image(path: Path, image: np.ndarray) -> None:

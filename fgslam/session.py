@@ -33,6 +33,7 @@ from fgslam.console import LOG, stage
 from fgslam.data.pose_source import given_poses
 from fgslam.fusion import FusedDepth, proxy_depths
 from fgslam.geometry import rotation_angle_deg
+from fgslam.heap import limit_heaps, release_freed
 from fgslam.profiling import FrameLog
 from fgslam.rundir import COMPLETE, one_line
 from fgslam.stop import STOP, Interrupted
@@ -167,6 +168,7 @@ class Session:
         from fgslam.plugins import RunView, load_plugins
         from fgslam.priors import prior_from_config
 
+        limit_heaps()                    # before the mapping thread and the workers start allocating
         self.cfg, self.dataset, self.progress = cfg, dataset, progress
         self.run_dir = Path(run_dir) if run_dir is not None else None
         self.camera = dataset.camera
@@ -267,6 +269,7 @@ class Session:
                 self._timed("viz", self._log_keyframe_state, index, frame)
 
     def _on_new_keyframe(self) -> None:
+        release_freed()                  # the transients of the frames since the last keyframe
         if self.backend is not None:
             self._run_backend(self.backend.maybe_run, len(self.tracker.graph.keyframes))
         if self.mapper is None or not self.tracker.initialised:
@@ -306,12 +309,13 @@ class Session:
             with self.lock:
                 fused = self._timed("fusion", self._fuse, k)
                 kf = self.tracker.graph.keyframes[k]
-                image = torch.from_numpy(kf.image).permute(2, 0, 1)    # shares the tracker's keyframe image
+                image = torch.from_numpy(kf.pixels).permute(2, 0, 1)    # shares the tracker's 8-bit keyframe image
                 pose, median = kf.pose.copy(), float(np.median(kf.disparity))
             self._timed("mapping", self.mapper.add_keyframe, k, image, torch.from_numpy(fused.depth),
                         pose, self.intrinsics)
             self.mapped[k] = MappedKeyframe(pose, median)
             self._timed("mapping", self.mapper.optimize, None, STOP.check)
+            release_freed()              # its renders and gradients
             if self.viz is not None:
                 self._timed("viz", self.viz.keyframe, kf.frame, kf.image, fused, fused.mono_depth)
                 self._timed("viz", self._log_map, kf.frame, pose)

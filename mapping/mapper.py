@@ -43,7 +43,8 @@ class View:
 @dataclass
 class Keyframe:
     kf_id: int
-    image: torch.Tensor        # (3, H, W) float32 in [0, 1]; may be a view of the caller's (H, W, 3) array
+    stored_image: torch.Tensor # (3, H, W) float32 in [0, 1] or uint8 (a quarter of the memory, what 8-bit video
+                               # holds); may be a view of the caller's (H, W, 3) array
     depth: torch.Tensor | None # (H, W) proxy depth, 0 = invalid; None once seeded, unless the view is the keyframe
     T_wc: np.ndarray           # (4, 4) float64 camera-to-world
     intrinsics: tuple          # (fx, fy, cx, cy)
@@ -52,7 +53,15 @@ class Keyframe:
 
     @property
     def size(self) -> tuple[int, int]:
-        return self.image.shape[2], self.image.shape[1]
+        return self.stored_image.shape[2], self.stored_image.shape[1]
+
+    @property
+    def image(self) -> torch.Tensor:
+        """(3, H, W) float32 in [0, 1]; made from 8-bit storage when a step asks for it (a fraction of a
+        millisecond)."""
+        if self.stored_image.dtype == torch.uint8:
+            return self.stored_image.to(torch.float32) / 255.0
+        return self.stored_image
 
     @property
     def view(self) -> View:
@@ -86,7 +95,8 @@ class Mapper:
     # ----------------------------------------------------------------------------------- inputs
     def add_keyframe(self, kf_id: int, image, depth, T_wc, intrinsics) -> int:
         """Register a keyframe and seed Gaussians where the map does not explain it yet.
-        `image` (3, H, W) in [0, 1], `depth` (H, W) proxy depth (0 = invalid), `T_wc` (4, 4).
+        `image` (3, H, W) float in [0, 1] or uint8 (kept as given), `depth` (H, W) proxy depth (0 = invalid),
+        `T_wc` (4, 4).
         Returns the number of new Gaussians."""
         kf = _make_keyframe(kf_id, image, depth, T_wc, intrinsics)
         if kf_id in self.keyframes:
@@ -358,7 +368,9 @@ def _check_pose(T_wc, name: str) -> np.ndarray:
 
 
 def _make_keyframe(kf_id, image, depth, T_wc, intrinsics) -> Keyframe:
-    image = torch.as_tensor(image, dtype=torch.float32)
+    image = torch.as_tensor(image)
+    if image.dtype != torch.uint8:
+        image = image.to(torch.float32)
     depth = torch.as_tensor(depth, dtype=torch.float32)
     if image.dim() != 3 or image.shape[0] != 3:
         raise ValueError(f"Mapper: keyframe {kf_id} image must be (3, H, W), got {tuple(image.shape)}")

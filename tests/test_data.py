@@ -18,7 +18,7 @@ from fgslam.data import (
     read_tum_trajectory,
     write_tum_trajectory,
 )
-from fgslam.data.base import budget_size
+from fgslam.data.base import budget_size, from_pixels, to_pixels
 from fgslam.data.tum import associate, lookup_poses
 from fgslam.geometry import depth_to_points, project, relative_pose, transform_points
 
@@ -190,6 +190,18 @@ def test_preprocessing_keeps_projection_consistent(size):
         pooled = cv2.resize(out, (64, 48), interpolation=cv2.INTER_AREA)
         grid_uv, _ = project(points, pre.camera.scaled(1 / 8, 1 / 8).intrinsics)
         assert np.abs(centroids(pooled, grid_uv, radius=2) - grid_uv).max() < 0.1
+
+
+def test_preprocessed_frames_are_8_bit_values_that_to_pixels_keeps_exactly():
+    """What a keyframe keeps in 8 bits gives the loader's float image back bit for bit (resized and
+    undistorted ones included); a resampled float image comes back within half a grey level."""
+    native = np.random.default_rng(0).integers(0, 256, (480, 640, 3), dtype=np.uint8)
+    for size in ((320, 240), (300, 120)):
+        out = Preprocessor(FR1, FR1_DISTORTION, size).image(native)
+        np.testing.assert_array_equal(from_pixels(to_pixels(out)), out)
+    resampled = np.random.default_rng(1).random((24, 32, 3), dtype=np.float32)
+    assert np.abs(from_pixels(to_pixels(resampled)) - resampled).max() <= 0.5 / 255 + 1e-7
+    assert to_pixels(np.array([-0.1, 1.2])).tolist() == [0, 255]
 
 
 def test_undistortion_leaves_no_black_border():

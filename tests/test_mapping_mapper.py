@@ -242,16 +242,18 @@ def test_the_refinement_goes_coarse_to_fine(fraction, full_steps):
 
 
 def test_keyframe_keeps_only_what_its_steps_read():
-    """The mapper keeps a view of the caller's image (no copy) and, at downsample > 1, releases the
-    full-resolution depth once it has seeded: memory per keyframe is what the later steps read."""
+    """The mapper keeps a view of the caller's image (no copy; 8-bit stays 8-bit) and, at downsample > 1,
+    releases the full-resolution depth once it has seeded: memory per keyframe is what the later steps read."""
     image, depth = view(pose())
-    hwc = image.permute(1, 2, 0).contiguous()
-    for downsample in (1, 2):
-        mapper = Mapper(dict(FAST, backend="cpu", exposure=False, downsample=downsample))
-        mapper.add_keyframe(0, hwc.permute(2, 0, 1), depth, pose(), K)
-        kf = mapper.keyframes[0]
-        assert kf.image.data_ptr() == hwc.data_ptr()
-        assert (kf.depth is None) == (downsample > 1)
-        assert kf.view.depth.shape == (H // downsample, W // downsample)
-        mapper.optimize(4)
-        assert np.isfinite(mapper.finalize(4))
+    for hwc in (image.permute(1, 2, 0).contiguous(), (image.permute(1, 2, 0) * 255 + 0.5).to(torch.uint8)):
+        for downsample in (1, 2):
+            mapper = Mapper(dict(FAST, backend="cpu", exposure=False, downsample=downsample))
+            mapper.add_keyframe(0, hwc.permute(2, 0, 1), depth, pose(), K)
+            kf = mapper.keyframes[0]
+            assert kf.stored_image.data_ptr() == hwc.data_ptr() and kf.stored_image.dtype == hwc.dtype
+            assert kf.image.dtype == torch.float32
+            assert torch.allclose(kf.image, image, atol=0.5 / 255 + 1e-6)
+            assert (kf.depth is None) == (downsample > 1)
+            assert kf.view.depth.shape == (H // downsample, W // downsample)
+            mapper.optimize(4)
+            assert np.isfinite(mapper.finalize(4))

@@ -112,6 +112,9 @@ def test_keyframes_and_graph_are_exposed_for_the_backend(clean_run):
     graph = result.graph
     np.testing.assert_array_equal(result.keyframe_poses, graph.poses)
     assert [k.frame for k in graph.keyframes] == list(kf)
+    for k in graph.keyframes:                         # kept in 8 bits, within half a grey level of the frame
+        assert k.pixels.dtype == np.uint8 and k.image.dtype == np.float32
+        assert np.abs(k.image - frames[k.frame].image).max() <= 0.5 / 255 + 1e-6
     for n in range(1, len(kf)):                       # temporal edges both ways to the previous keyframe
         assert (n - 1, n) in graph.edges and (n, n - 1) in graph.edges
     edge = graph.edges[(0, 1)]

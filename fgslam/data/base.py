@@ -73,6 +73,17 @@ class Frame:
     pose: np.ndarray | None
 
 
+def to_pixels(image: np.ndarray) -> np.ndarray:
+    """RGB in [0, 1] -> uint8, rounded: the 8-bit values the loaders divided by 255 (`from_pixels` gives the
+    same floats back), within half a grey level for a resampled image (rolling-shutter rectification)."""
+    return np.clip(image * 255.0 + 0.5, 0, 255).astype(np.uint8)
+
+
+def from_pixels(pixels: np.ndarray) -> np.ndarray:
+    """uint8 RGB -> float32 RGB in [0, 1], as every loader makes its frames."""
+    return pixels.astype(np.float32) / np.float32(255.0)
+
+
 def parse_frame_range(spec: str | None, count: int, source: str | Path) -> np.ndarray:
     """Indices selected by ``"A:B[:S]"`` (Python slice rules, A and B optional, no negatives)."""
     if spec is None:
@@ -230,7 +241,7 @@ class Preprocessor:
         """uint8 RGB native image -> float32 RGB in [0, 1]."""
         shrinking = self._resized is not None and self._resized[0] < self.native.width
         out = self._apply(rgb, cv2.INTER_LINEAR, cv2.INTER_AREA if shrinking else cv2.INTER_LINEAR)
-        return out.astype(np.float32) / np.float32(255.0)
+        return from_pixels(out)
 
     def depth(self, depth: np.ndarray) -> np.ndarray:
         """Depth in metres; nearest-neighbour so depth edges and invalid zeros never blend."""

@@ -5,6 +5,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
+from fgslam.data.base import to_pixels
 from fgslam.flow.base import FlowEstimator
 
 PRESETS = {
@@ -18,8 +19,7 @@ FINEST_SCALE = {"fine": 0}   # OpenCV's presets match patches at 1/2 (medium) or
 
 def _gray_u8(image: np.ndarray) -> np.ndarray:
     """DIS works on 8-bit grayscale."""
-    rgb = np.clip(image * 255.0 + 0.5, 0, 255).astype(np.uint8)
-    return cv2.cvtColor(rgb, cv2.COLOR_RGB2GRAY)
+    return cv2.cvtColor(to_pixels(image), cv2.COLOR_RGB2GRAY)
 
 
 class DISFlow(FlowEstimator):

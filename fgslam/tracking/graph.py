@@ -10,6 +10,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from fgslam.data.base import from_pixels, to_pixels
 from fgslam.geometry import Sim3
 from fgslam.tracking.geometry import mean_flow_magnitude, predict_rotation_targets, predict_targets
 
@@ -21,11 +22,17 @@ class Keyframe:
     id: int                       # position in the graph (0, 1, ...)
     frame: int                    # index of the input frame
     timestamp: float
-    image: np.ndarray             # HxWx3 float32 tracking image
+    pixels: np.ndarray            # HxWx3 uint8 tracking image (`fgslam.data.base.to_pixels`)
     pose: np.ndarray              # 4x4 T_wc
     disparity: np.ndarray         # (h, w) inverse depth on the grid
     mono: np.ndarray | None = None          # (h, w) mono-prior depth on the grid
     scale_shift: np.ndarray | None = None   # [theta, gamma] of the mono prior
+
+    @property
+    def image(self) -> np.ndarray:
+        """HxWx3 float32 in [0, 1]. Kept as 8 bits, the loaders' own values, so a keyframe holds a quarter of
+        a float image for the whole run (the largest array it keeps)."""
+        return from_pixels(self.pixels)
 
 
 @dataclass
@@ -47,8 +54,9 @@ class KeyframeGraph:
         for edge in self.edges.values():
             self._out.setdefault(edge.i, {})[edge.j] = edge
 
-    def add_keyframe(self, **fields) -> Keyframe:
-        kf = Keyframe(id=len(self.keyframes), **fields)
+    def add_keyframe(self, image: np.ndarray, **fields) -> Keyframe:
+        """A new keyframe from its HxWx3 float `image` in [0, 1] (kept in 8 bits) and the other fields."""
+        kf = Keyframe(id=len(self.keyframes), pixels=to_pixels(image), **fields)
         self.keyframes.append(kf)
         return kf
 
