@@ -14,8 +14,8 @@ import cv2
 import numpy as np
 
 from fgslam.console import LOG, stage
-from fgslam.data.base import to_pixels
 from fgslam.data.trajectory import write_tum_trajectory
+from fgslam.pixels import to_pixels
 from fgslam.profiling import peak_rss_mb
 from fgslam.runio import atomic_path, save_npy, write_json
 

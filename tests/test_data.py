@@ -18,9 +18,10 @@ from fgslam.data import (
     read_tum_trajectory,
     write_tum_trajectory,
 )
-from fgslam.data.base import budget_size, from_pixels, to_pixels
+from fgslam.data.base import budget_size
 from fgslam.data.tum import associate, lookup_poses
 from fgslam.geometry import depth_to_points, project, relative_pose, transform_points
+from fgslam.pixels import from_pixels, to_pixels
 
 FR1 = Camera(517.3, 516.5, 318.6, 255.3, 640, 480)
 FR1_DISTORTION = np.array([0.2624, -0.9531, -0.0054, 0.0026, 1.1633])

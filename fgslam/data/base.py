@@ -14,6 +14,7 @@ import numpy as np
 import yaml
 
 from fgslam.data.errors import DatasetError
+from fgslam.pixels import from_pixels
 
 LOG = logging.getLogger(__name__)
 
@@ -71,17 +72,6 @@ class Frame:
     image: np.ndarray
     depth: np.ndarray | None
     pose: np.ndarray | None
-
-
-def to_pixels(image: np.ndarray) -> np.ndarray:
-    """RGB in [0, 1] -> uint8, rounded: the 8-bit values the loaders divided by 255 (`from_pixels` gives the
-    same floats back), within half a grey level for a resampled image (rolling-shutter rectification)."""
-    return np.clip(image * 255.0 + 0.5, 0, 255).astype(np.uint8)
-
-
-def from_pixels(pixels: np.ndarray) -> np.ndarray:
-    """uint8 RGB -> float32 RGB in [0, 1], as every loader makes its frames."""
-    return pixels.astype(np.float32) / np.float32(255.0)
 
 
 def parse_frame_range(spec: str | None, count: int, source: str | Path) -> np.ndarray:

@@ -5,8 +5,8 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from fgslam.data.base import to_pixels
 from fgslam.flow.base import FlowEstimator
+from fgslam.pixels import to_pixels
 
 PRESETS = {
     "ultrafast": cv2.DISOPTICAL_FLOW_PRESET_ULTRAFAST,

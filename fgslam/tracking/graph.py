@@ -10,8 +10,8 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from fgslam.data.base import from_pixels, to_pixels
 from fgslam.geometry import Sim3
+from fgslam.pixels import from_pixels, to_pixels
 from fgslam.tracking.geometry import mean_flow_magnitude, predict_rotation_targets, predict_targets
 
 NEAREST_VIEWS = 64     # keyframes a candidate search tests per source keyframe (KeyframeGraph.nearest_views)
@@ -22,17 +22,18 @@ class Keyframe:
     id: int                       # position in the graph (0, 1, ...)
     frame: int                    # index of the input frame
     timestamp: float
-    pixels: np.ndarray            # HxWx3 uint8 tracking image (`fgslam.data.base.to_pixels`)
+    pixels: np.ndarray | None     # HxWx3 uint8 tracking image (`fgslam.pixels.to_pixels`); None in a graph built
+                                  # without images (backend and plug-in tests)
     pose: np.ndarray              # 4x4 T_wc
     disparity: np.ndarray         # (h, w) inverse depth on the grid
     mono: np.ndarray | None = None          # (h, w) mono-prior depth on the grid
     scale_shift: np.ndarray | None = None   # [theta, gamma] of the mono prior
 
     @property
-    def image(self) -> np.ndarray:
+    def image(self) -> np.ndarray | None:
         """HxWx3 float32 in [0, 1]. Kept as 8 bits, the loaders' own values, so a keyframe holds a quarter of
         a float image for the whole run (the largest array it keeps)."""
-        return from_pixels(self.pixels)
+        return None if self.pixels is None else from_pixels(self.pixels)
 
 
 @dataclass
@@ -54,9 +55,9 @@ class KeyframeGraph:
         for edge in self.edges.values():
             self._out.setdefault(edge.i, {})[edge.j] = edge
 
-    def add_keyframe(self, image: np.ndarray, **fields) -> Keyframe:
+    def add_keyframe(self, image: np.ndarray | None, **fields) -> Keyframe:
         """A new keyframe from its HxWx3 float `image` in [0, 1] (kept in 8 bits) and the other fields."""
-        kf = Keyframe(id=len(self.keyframes), pixels=to_pixels(image), **fields)
+        kf = Keyframe(id=len(self.keyframes), pixels=None if image is None else to_pixels(image), **fields)
         self.keyframes.append(kf)
         return kf
 
