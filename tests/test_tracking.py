@@ -263,3 +263,22 @@ def test_held_depths_pin_the_window_scale_when_the_held_poses_barely_move(anchor
             np.testing.assert_array_equal(graph.keyframes[k].disparity, disparities[k])
     else:
         assert error > 0.2 * baseline
+
+
+@pytest.mark.parametrize("damping", [0.0, 1.0])
+def test_damped_depths_keep_the_translations_from_shrinking(damping):
+    """With no baseline between the held poses the flow accepts translations and depths shrunk together:
+    free keyframes started at half their translation stay collapsed unless their depths are damped."""
+    graph, poses, disparities = _zero_baseline_graph(1.0)
+    for k in (2, 3, 4):
+        kf = graph.keyframes[k]
+        kf.pose[:3, 3] = poses[0][:3, 3] + 0.5 * (poses[k][:3, 3] - poses[0][:3, 3])
+    report = _window_optimizer().optimize(graph, [0, 1, 2, 3, 4], {0, 1}, "poses", iterations=30,
+                                          depth_damping=damping)
+    assert report.accepted
+    error = max(np.linalg.norm(graph.keyframes[k].pose[:3, 3] - poses[k][:3, 3]) for k in (2, 3, 4))
+    baseline = np.linalg.norm(poses[4][:3, 3] - poses[0][:3, 3])
+    if damping:
+        assert error < 0.01 * baseline
+    else:
+        assert error > 0.2 * baseline

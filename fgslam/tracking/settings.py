@@ -31,6 +31,7 @@ class TrackerSettings:
     dspo_rounds: int
     fixed_keyframes: int
     depth_anchor: float
+    depth_damping: float
     posed_depth_prior: float
     robust: float
     alpha1: float

@@ -196,13 +196,18 @@ class Tracker:
                     self._init_scale_shift(window)
                     low_error = self._low_error(window)
                 report = self.window_optimizer.optimize(self.graph, window, fixed, stage, iterations, low_error,
-                                                        self._depth_anchor())
+                                                        self._depth_anchor(), self._depth_damping())
                 if not report.accepted and report.reason != "no edges":
                     self.rejected += 1
 
     def _depth_anchor(self) -> float:
         """Weight holding the held keyframes' depths (none during warm-up: no depth is estimated yet)."""
         return self.s.depth_anchor if self.initialised else 0.0
+
+    def _depth_damping(self) -> float:
+        """Weight holding the free keyframes' depths near their last estimate (none during warm-up: no
+        estimate yet, every depth starts at 1)."""
+        return self.s.depth_damping if self.initialised else 0.0
 
     def _stages(self) -> list[str]:
         has_prior = self.prior is not None

@@ -57,19 +57,23 @@ class WindowOptimizer:
         self.plugins = plugins if plugins is not None else PluginSet()
 
     def optimize(self, graph: KeyframeGraph, window: list[int], fixed: set[int], stage: str, iterations: int,
-                 low_error: dict[int, np.ndarray] | None = None, depth_anchor: float = 0.0) -> StageReport:
+                 low_error: dict[int, np.ndarray] | None = None, depth_anchor: float = 0.0,
+                 depth_damping: float = 0.0) -> StageReport:
         """Run `iterations` of LM for one stage on keyframes `window` (ids), holding the poses of `fixed`
         and of everything outside.
 
         `low_error` maps a keyframe id to its multi-view consistent pixels (strong mono prior there).
         `depth_anchor` > 0 holds the depths of held sources of edges into free poses with a prior of
-        that weight (0 during warm-up, when no depth is estimated yet).
+        that weight (0 during warm-up, when no depth is estimated yet). `depth_damping` > 0 puts a prior
+        of that weight at the depths each other source enters the stage with (where it has no mono prior):
+        where the parallax is too small to measure a translation, the flow alone lets the translations and
+        the inverse depths shrink together towards the pure-rotation solution, and the scale collapses.
         """
         if stage not in STAGES:
             raise ValueError(f"window stage must be one of {STAGES}, got {stage!r}")
         if stage == "depths":
             return self._solve_depths(graph, window, depth_anchor)
-        problem = self.problem(graph, window, fixed, stage, low_error, depth_anchor)
+        problem = self.problem(graph, window, fixed, stage, low_error, depth_anchor, depth_damping)
         if not problem.factors:
             return StageReport(False, "no edges", 0.0, 0.0)
         factors, values, nonlinear = problem.factors, problem.values, problem.graph
@@ -93,14 +97,15 @@ class WindowOptimizer:
         return StageReport(True, "", cost_before, cost_after)
 
     def problem(self, graph: KeyframeGraph, window: list[int], fixed: set[int], stage: str,
-                low_error: dict[int, np.ndarray] | None = None, depth_anchor: float = 0.0) -> WindowProblem:
+                low_error: dict[int, np.ndarray] | None = None, depth_anchor: float = 0.0,
+                depth_damping: float = 0.0) -> WindowProblem:
         """The LM problem of one stage ("poses", "scales" or "joint"; arguments as `optimize`): the flow
         factors, with the plug-ins' depth terms inside, and the plug-ins' factors on the free poses."""
         use_prior = stage in ("scales", "joint")
         free_poses = [] if stage == "scales" else [i for i in window if i not in fixed]
         anchored = self._anchored(graph, set(free_poses)) if free_poses and depth_anchor > 0 else set()
         factors, values = self._build(graph, sorted(set(window) | anchored), set(free_poses), use_prior,
-                                      low_error or {}, anchored, depth_anchor)
+                                      low_error or {}, anchored, depth_anchor, depth_damping)
         nonlinear = gtsam.NonlinearFactorGraph()
         for f in factors.values():
             nonlinear.add(f.factor)
@@ -147,7 +152,7 @@ class WindowOptimizer:
         everywhere = np.ones(kf.disparity.shape, dtype=bool)
         return MonoPrior(None, 1.0 / kf.disparity, everywhere, alpha1=0.0, alpha2=weight)
 
-    def _build(self, graph, window, free_poses, use_prior, low_error, anchored, depth_anchor):
+    def _build(self, graph, window, free_poses, use_prior, low_error, anchored, depth_anchor, depth_damping=0.0):
         s = self.settings
         values = gtsam.Values()
         for i in free_poses:
@@ -171,6 +176,8 @@ class WindowOptimizer:
                 prior = MonoPrior(scale_key(i), kf.mono, mask, alpha1=s.alpha1, alpha2=s.alpha2,
                                   theta_gamma=tuple(kf.scale_shift))
                 values.insert(scale_key(i), np.asarray(kf.scale_shift, dtype=np.float64))
+            elif depth_damping > 0:
+                prior = self._anchor_prior(kf, depth_damping)
             flow_edges = [FlowEdge(pose_key(e.j), e.target, e.weight) for e in edges]
             factors[i] = DenseFlowFactor(pose_key(i), flow_edges, graph.intrinsics, kf.disparity, prior=prior,
                                          robust=RobustKernel("huber", s.robust), fixed_poses=fixed_poses or None,
