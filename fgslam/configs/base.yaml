@@ -58,8 +58,10 @@ tracking:
   fixed_keyframes: 2   # oldest window keyframes held (gauge: pose and scale)
   depth_anchor: 0.0    # prior weight holding the depths of held keyframes with edges into the window (0: off;
                        # fgslam/tracking/window.py); 1.0 helps the frontend alone, not the pipeline whose BA re-solves depths
-  depth_damping: 0.0   # prior weight at the depths each window keyframe (but depth_anchor's) enters a stage with (0: off;
-                       # none in the warm-up): with too little parallax the flow lets translations and depths shrink together
+  depth_damping: 0.1   # prior weight at the depths each window keyframe (but depth_anchor's) enters a stage with (0: off;
+                       # none in the warm-up): with too little parallax the flow lets translations and depths shrink together.
+                       # TUM fr1/rpy, five offsets: frontend alone 2.12-2.47 cm against 2.13-3.57 at 0; with the backend
+                       # 1.63-2.21 (mean 1.80) against 1.52-2.23 (1.84); synthetic room unchanged (docs/RESULTS.md)
   posed_depth_prior: 2.0   # source gt/file: weak prior at each keyframe's current depths (fgslam/tracking/posed.py)
   robust: 0.5          # Huber threshold of the weighted flow residual (grid px)
   alpha1: 0.01         # mono prior weight on high-error (multi-view inconsistent) pixels
