@@ -247,6 +247,12 @@ def _zero_baseline_graph(scale: float):
     return graph, poses, window.disparities
 
 
+def _free_translation_error(graph, poses) -> tuple[float, float]:
+    """The free keyframes' (2-4) largest position error, and the window's baseline it is judged against."""
+    error = max(np.linalg.norm(graph.keyframes[k].pose[:3, 3] - poses[k][:3, 3]) for k in (2, 3, 4))
+    return error, np.linalg.norm(poses[4][:3, 3] - poses[0][:3, 3])
+
+
 @pytest.mark.parametrize("anchor", [0.0, 1.0])
 def test_held_depths_pin_the_window_scale_when_the_held_poses_barely_move(anchor):
     """Two held poses with no baseline between them leave the scale free: a window started at the wrong
@@ -255,8 +261,7 @@ def test_held_depths_pin_the_window_scale_when_the_held_poses_barely_move(anchor
     report = _window_optimizer().optimize(graph, [0, 1, 2, 3, 4], {0, 1}, "poses", iterations=30,
                                           depth_anchor=anchor)
     assert report.accepted
-    error = max(np.linalg.norm(graph.keyframes[k].pose[:3, 3] - poses[k][:3, 3]) for k in (2, 3, 4))
-    baseline = np.linalg.norm(poses[4][:3, 3] - poses[0][:3, 3])
+    error, baseline = _free_translation_error(graph, poses)
     if anchor:
         assert error < 1e-4 * baseline
         for k in (0, 1):       # held keyframes keep their depths exactly
@@ -276,8 +281,7 @@ def test_damped_depths_keep_the_translations_from_shrinking(damping):
     report = _window_optimizer().optimize(graph, [0, 1, 2, 3, 4], {0, 1}, "poses", iterations=30,
                                           depth_damping=damping)
     assert report.accepted
-    error = max(np.linalg.norm(graph.keyframes[k].pose[:3, 3] - poses[k][:3, 3]) for k in (2, 3, 4))
-    baseline = np.linalg.norm(poses[4][:3, 3] - poses[0][:3, 3])
+    error, baseline = _free_translation_error(graph, poses)
     if damping:
         assert error < 0.01 * baseline
     else:

@@ -45,9 +45,9 @@ def measure_edge(graph: KeyframeGraph, flow, i: int, j: int, border: int = 0) ->
     `border` (`tracking.flow_border`), else the flow that DIS shortens near the image border
     (`border_mask`) enters the loop edges with full weight."""
     a, b = graph.keyframes[i], graph.keyframes[j]
-    stride = a.image.shape[0] // a.disparity.shape[0]
+    stride = a.pixels.shape[0] // a.disparity.shape[0]
     predicted, _ = predict_targets(a.pose, b.pose, a.disparity, graph.intrinsics)
-    init = targets_to_image_flow(predicted, stride, (a.image.shape[1], a.image.shape[0]))
+    init = targets_to_image_flow(predicted, stride, (a.pixels.shape[1], a.pixels.shape[0]))
     result = flow(a.image, b.image, init_flow=init)
     target, weight = pool_flow(result.flow, result.confidence, stride, border)
     return Edge(i, j, target, weight)

@@ -327,6 +327,22 @@ class Dataset:
         return f"{type(self).__name__}({self.name!r}, {len(self)} frames, {c.width}x{c.height})"
 
 
+class WrappedDataset:
+    """A dataset that changes the frames of the one it wraps (`self._dataset`, set by the subclass; its
+    `__getitem__` says how) and is that one in everything else: length, camera, timestamps, GT."""
+
+    def __getattr__(self, name):
+        if name.startswith("_"):    # private names (and copy/pickle probes before __init__) are not delegated
+            raise AttributeError(name)
+        return getattr(self._dataset, name)
+
+    def __len__(self) -> int:
+        return len(self._dataset)
+
+    def __iter__(self):
+        return (self[i] for i in range(len(self)))
+
+
 def read_ahead(dataset, indices):
     """The frames `dataset[i]` of `indices` in order, each next one read on a background thread while the
     caller works on the current one (reading, undistorting and rectifying a frame releases the GIL, so it

@@ -4,10 +4,10 @@ from __future__ import annotations
 
 import numpy as np
 
-from fgslam.data.base import Frame
+from fgslam.data.base import Frame, WrappedDataset
 
 
-class NoisyDataset:
+class NoisyDataset(WrappedDataset):
     """`dataset` with zero-mean Gaussian noise of `sigma` (in [0, 1] image units) added to every image and
     clipped to [0, 1]. Frame i's noise is drawn from its own generator, seeded by (`seed`, i): the same
     frame gets the same noise however often and in whatever order it is read. Everything else (camera,
@@ -18,14 +18,6 @@ class NoisyDataset:
             raise ValueError(f"NoisyDataset: sigma must be >= 0, got {sigma!r}")
         self._dataset, self.sigma, self.seed = dataset, float(sigma), int(seed)
 
-    def __getattr__(self, name):
-        if name.startswith("_"):    # private names (and copy/pickle probes before __init__) are not delegated
-            raise AttributeError(name)
-        return getattr(self._dataset, name)
-
-    def __len__(self) -> int:
-        return len(self._dataset)
-
     def __getitem__(self, index: int) -> Frame:
         frame = self._dataset[index]
         if self.sigma == 0:
@@ -34,6 +26,3 @@ class NoisyDataset:
         noise = rng.normal(0.0, self.sigma, frame.image.shape).astype(np.float32)
         image = np.clip(frame.image + noise, 0.0, 1.0)
         return Frame(frame.index, frame.timestamp, image, frame.depth, frame.pose)
-
-    def __iter__(self):
-        return (self[i] for i in range(len(self)))

@@ -25,7 +25,7 @@ from scipy.optimize import least_squares
 from scipy.spatial.transform import Rotation
 from tqdm import tqdm
 
-from fgslam.data.base import Camera, Frame
+from fgslam.data.base import Camera, Frame, WrappedDataset
 from fgslam.data.pose_source import given_poses
 from fgslam.flow.dis import DISFlow
 
@@ -209,7 +209,7 @@ class RollingShutterRectifier:
                          borderValue=0)
 
 
-class RectifiedDataset:
+class RectifiedDataset(WrappedDataset):
     """`dataset` whose frames come rectified (`RollingShutterRectifier.image` / `.depth`) with the per-frame
     angular velocities `omegas`: an (N, 3) array, or a `FlowAngularVelocities` that computes them as frames
     are read; everything else is the wrapped dataset's."""
@@ -231,22 +231,11 @@ class RectifiedDataset:
         """(N, 3) angular velocities of every frame (computes the ones not read yet)."""
         return np.stack([self._omegas[i] for i in range(len(self))])
 
-    def __getattr__(self, name):
-        if name.startswith("_"):    # private names (and copy/pickle probes before __init__) are not delegated
-            raise AttributeError(name)
-        return getattr(self._dataset, name)
-
-    def __len__(self) -> int:
-        return len(self._dataset)
-
     def __getitem__(self, index: int) -> Frame:
         frame = self._dataset[index]
         omega = self._omegas[frame.index]
         depth = None if frame.depth is None else self.rectifier.depth(frame.depth, omega)
         return Frame(frame.index, frame.timestamp, self.rectifier.image(frame.image, omega), depth, frame.pose)
-
-    def __iter__(self):
-        return (self[i] for i in range(len(self)))
 
 
 def rectified_dataset(dataset, cfg: dict):

@@ -223,7 +223,7 @@ class Tracker:
         for i, j in pairs:
             a, b = self.graph.keyframes[i], self.graph.keyframes[j]
             predicted, _ = predict_targets(a.pose, b.pose, a.disparity, self.graph.intrinsics)
-            init = targets_to_image_flow(predicted, stride, (a.image.shape[1], a.image.shape[0]))
+            init = targets_to_image_flow(predicted, stride, (a.pixels.shape[1], a.pixels.shape[0]))
             result = self.flow(a.image, b.image, init_flow=init)
             target, weight = pool_flow(result.flow, result.confidence, stride, self.s.flow_border)
             self.graph.set_edge(Edge(i, j, target, weight))
