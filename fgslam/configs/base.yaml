@@ -26,7 +26,8 @@ tracking:
   trajectory_max_diff: 0.02  # source=file: seconds; a frame takes the pose interpolated / nearest within this
   flow: dis            # dis | spynet | raft
   weights: null        # flow weights (spynet folder, raft .pth); null: ../shared/weights or torch cache
-  flow_preset: medium  # dis: ultrafast | fast | medium | fine (medium, patches at full resolution: ~3x slower)
+  flow_preset: fine    # dis: ultrafast | fast | medium | fine (patches at full resolution, no variational
+                       # refinement: ~1.3x medium's time, fgslam/flow/dis.py says why)
   flow_levels: null    # spynet: pyramid levels to run, coarsest first (1-6); null: all the image supports
   flow_model: small    # raft: small | large
   allow_download: false  # raft: let torchvision fetch its default weights into the torch hub cache (else cache only)

@@ -20,7 +20,7 @@ Contract::
 Backends and their options (config ``tracking.flow`` picks the backend, ``tracking.weights`` the
 weights, ``tracking.flow_*`` the options; ``make_flow_from_config`` maps them):
 
-- ``dis``: OpenCV DIS, no weights. ``preset`` ultrafast | fast | medium (default medium).
+- ``dis``: OpenCV DIS, no weights. ``preset`` ultrafast | fast | medium | fine (default fine: ``fgslam.flow.dis``).
 - ``spynet``: SPyNet with the original Torch7 files ``modelL{1..6}_F.t7``; ``weights`` is their
   folder (default: fgslam/weights.py finds it). ``levels`` 1..6 stops the pyramid early for speed
   (default None: every level the image size supports).

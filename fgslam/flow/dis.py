@@ -12,9 +12,14 @@ PRESETS = {
     "ultrafast": cv2.DISOPTICAL_FLOW_PRESET_ULTRAFAST,
     "fast": cv2.DISOPTICAL_FLOW_PRESET_FAST,
     "medium": cv2.DISOPTICAL_FLOW_PRESET_MEDIUM,
-    "fine": cv2.DISOPTICAL_FLOW_PRESET_MEDIUM,   # medium with patches at full resolution (FINEST_SCALE)
+    "fine": cv2.DISOPTICAL_FLOW_PRESET_MEDIUM,
 }
-FINEST_SCALE = {"fine": 0}   # OpenCV's presets match patches at 1/2 (medium) or 1/4 of the image at best
+# "fine" matches patches at full resolution (OpenCV's presets stop at 1/2 or 1/4 of the image), every 4th pixel,
+# and leaves out the variational refinement: the tracker averages the flow over each grid block anyway
+# (tracking.geometry.pool_flow), and the refinement's smoothness term drags the flow across depth edges,
+# where the parallax is measured. Synthetic 120 frames: ATE 1.05 -> 0.56 cm; TUM fr1/rpy: 1.63 -> 1.26 cm,
+# rotation 1.61 -> 1.33 deg; about 1.3x medium's time (docs/RESULTS.md).
+PRESET_CHANGES = {"fine": {"setFinestScale": 0, "setPatchStride": 4, "setVariationalRefinementIterations": 0}}
 
 
 def _gray_u8(image: np.ndarray) -> np.ndarray:
@@ -38,7 +43,7 @@ class DISFlow(FlowEstimator):
 
     name = "dis"
 
-    def __init__(self, preset: str = "medium", fb_check: bool = True):
+    def __init__(self, preset: str = "fine", fb_check: bool = True):
         super().__init__(fb_check)
         if preset not in PRESETS:
             raise ValueError(f"dis flow: unknown preset {preset!r} (tracking.flow_preset); "
@@ -48,6 +53,6 @@ class DISFlow(FlowEstimator):
     def _estimate(self, img1, img2, init_flow):
         flow = None if init_flow is None else init_flow.copy()
         dis = cv2.DISOpticalFlow_create(PRESETS[self.preset])
-        if self.preset in FINEST_SCALE:
-            dis.setFinestScale(FINEST_SCALE[self.preset])
+        for setter, value in PRESET_CHANGES.get(self.preset, {}).items():
+            getattr(dis, setter)(value)
         return dis.calc(_gray_u8(img1), _gray_u8(img2), flow).astype(np.float32)
