@@ -17,6 +17,7 @@ from fgslam.data import open_dataset
 from fgslam.flow import FlowResult, make_flow, make_flow_from_config, warp
 from fgslam.flow.dis import DISFlow
 from fgslam.flow.spynet import pyramid_depth
+from fgslam.tracking.geometry import pool_flow
 
 needs_torchvision = pytest.mark.skipif(importlib.util.find_spec("torchvision") is None, reason="no torchvision")
 
@@ -85,6 +86,35 @@ def test_dis_recovers_a_similarity_warp(preset):
     result = make_flow("dis", preset=preset)(img1, img2)
     check_result(result, img1.shape)
     assert median_epe(result, flow) < 0.3
+
+
+def moving_square_pair(shift: float, width: int = 160, height: int = 120):
+    """A textured square moved right by `shift` px over a still textured background: a motion edge, as a
+    near object's edge is under parallax. Returns img1, img2 and the true flow."""
+    background, square = texture(0)[:height, :width], texture(1)[100:156, 100:156]
+    x0, y0, size = 48, 32, 56
+    img1, img2 = background.copy(), background.copy()
+    img1[y0:y0 + size, x0:x0 + size] = square
+    img2[y0:y0 + size, x0 + int(shift):x0 + int(shift) + size] = square
+    flow = np.zeros((height, width, 2), np.float32)
+    flow[y0:y0 + size, x0:x0 + size, 0] = shift
+    return img1, img2, flow
+
+
+@pytest.mark.parametrize("shift", [2.0, 5.0])
+def test_dis_fine_preset_keeps_the_pooled_flow_unbiased_at_a_motion_edge(shift):
+    """The tracker reads the flow pooled on its grid: without the variational refinement, whose smoothness
+    drags the flow across the edge, the fine preset's pooled error there is a fraction of medium's."""
+    img1, img2, flow = moving_square_pair(shift)
+    truth, _ = pool_flow(flow, np.ones(flow.shape[:2], np.float32), 8, 8)
+
+    def pooled_error(preset):
+        result = make_flow("dis", preset=preset)(img1, img2)
+        targets, weight = pool_flow(result.flow, result.confidence, 8, 8)
+        return float((np.linalg.norm(targets - truth, axis=-1) * weight).sum() / weight.sum())
+
+    fine, medium = pooled_error("fine"), pooled_error("medium")
+    assert fine < 0.005 and fine < 0.5 * medium
 
 
 def test_dis_needs_the_initial_flow_for_large_motion():
@@ -220,9 +250,9 @@ def test_factory_rejects_unknown_backends_and_options():
         make_flow("dis", levels=3)
 
 
-def test_config_defaults_make_dis_medium():
+def test_config_defaults_make_dis_fine():
     est = make_flow_from_config(load_config()["tracking"])
-    assert isinstance(est, DISFlow) and est.preset == "medium" and est.fb_check
+    assert isinstance(est, DISFlow) and est.preset == "fine" and est.fb_check
 
 
 def test_inputs_are_checked():
