@@ -27,7 +27,7 @@ tracking:
   flow: dis            # dis | spynet | raft
   weights: null        # flow weights (spynet folder, raft .pth); null: ../shared/weights or torch cache
   flow_preset: fine    # dis: ultrafast | fast | medium | fine (patches at full resolution, no variational
-                       # refinement: ~1.3x medium's time, fgslam/flow/dis.py says why)
+                       # refinement: the grid's block mean averages instead; fgslam/flow/dis.py says why)
   flow_levels: null    # spynet: pyramid levels to run, coarsest first (1-6); null: all the image supports
   flow_model: small    # raft: small | large
   allow_download: false  # raft: let torchvision fetch its default weights into the torch hub cache (else cache only)
