@@ -10,7 +10,7 @@ import numpy as np
 import pytest
 
 from fgslam.backend import Backend, BackendSettings, BackendUpdate
-from fgslam.backend.loops import loop_candidates, measure_edge
+from fgslam.backend.loops import loop_candidates
 from fgslam.backend.problem import build_problem, choose_gauge
 from fgslam.backend.update import GraphState, diff_update
 from fgslam.config import load_config
@@ -19,7 +19,7 @@ from fgslam.flow.dis import DISFlow
 from fgslam.geometry import pixel_grid
 from fgslam.synth import Renderer, build_scene, camera_path, default_intrinsics
 from fgslam.tracking.geometry import grid_intrinsics, predict_targets
-from fgslam.tracking.graph import Edge, KeyframeGraph
+from fgslam.tracking.graph import Edge, KeyframeGraph, measure_edge
 
 NUM_KF, SIZE, STRIDE = 32, (320, 240), 8
 

@@ -32,12 +32,12 @@ from contextlib import AbstractContextManager, nullcontext
 from dataclasses import asdict, dataclass
 
 from fgslam.backend.incremental import IncrementalSolver
-from fgslam.backend.loops import loop_candidates, measure_edge, reprojection_inliers
+from fgslam.backend.loops import loop_candidates, reprojection_inliers
 from fgslam.backend.problem import build_problem, check_solution, choose_gauge, solve_lm, write_back
 from fgslam.backend.settings import BackendSettings
 from fgslam.backend.update import BackendUpdate, GraphState, diff_update
 from fgslam.plugins import PluginSet
-from fgslam.tracking.graph import KeyframeGraph
+from fgslam.tracking.graph import KeyframeGraph, measure_edge
 
 
 @dataclass

@@ -11,7 +11,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from fgslam.tracking.geometry import pool_flow, predict_targets, targets_to_image_flow
+from fgslam.tracking.geometry import predict_targets
 from fgslam.tracking.graph import Edge, KeyframeGraph
 
 
@@ -37,20 +37,6 @@ def loop_candidates(graph: KeyframeGraph, sources, min_gap: int, max_flow: float
         if all(abs(i - a) > nms or abs(j - b) > nms for a, b in chosen):
             chosen.append((i, j))
     return chosen
-
-
-def measure_edge(graph: KeyframeGraph, flow, i: int, j: int, border: int = 0) -> Edge:
-    """Flow edge (i, j) from the flow method seeded with the flow the current geometry predicts
-    (the tracker's own recipe, so loop edges and temporal edges mean the same): pass the tracker's
-    `border` (`tracking.flow_border`), else the flow that DIS shortens near the image border
-    (`border_mask`) enters the loop edges with full weight."""
-    a, b = graph.keyframes[i], graph.keyframes[j]
-    stride = a.pixels.shape[0] // a.disparity.shape[0]
-    predicted, _ = predict_targets(a.pose, b.pose, a.disparity, graph.intrinsics)
-    init = targets_to_image_flow(predicted, stride, (a.pixels.shape[1], a.pixels.shape[0]))
-    result = flow(a.image, b.image, init_flow=init)
-    target, weight = pool_flow(result.flow, result.confidence, stride, border)
-    return Edge(i, j, target, weight)
 
 
 def reprojection_inliers(graph: KeyframeGraph, edge: Edge, inlier_px: float) -> float:

@@ -12,7 +12,13 @@ import numpy as np
 
 from fgslam.geometry import Sim3
 from fgslam.pixels import from_pixels, to_pixels
-from fgslam.tracking.geometry import mean_flow_magnitude, predict_rotation_targets, predict_targets
+from fgslam.tracking.geometry import (
+    mean_flow_magnitude,
+    pool_flow,
+    predict_rotation_targets,
+    predict_targets,
+    targets_to_image_flow,
+)
 
 NEAREST_VIEWS = 64     # keyframes a candidate search tests per source keyframe (KeyframeGraph.nearest_views)
 
@@ -203,3 +209,17 @@ class KeyframeGraph:
             if all(abs(k - c) > nms for c in [*chosen, *exclude]) and (new, k) not in self.edges:
                 chosen.append(k)
         return [pair for k in sorted(chosen) for pair in ((k, new), (new, k))]
+
+
+def measure_edge(graph: KeyframeGraph, flow, i: int, j: int, border: int = 0) -> Edge:
+    """Flow edge (i, j) from the flow method seeded with the flow the current geometry predicts: the
+    tracker's edges and the backend's loop edges alike, so that both mean the same. Pass the tracker's
+    `border` (`tracking.flow_border`), else the flow that DIS shortens near the image border
+    (`border_mask`) enters with full weight."""
+    a, b = graph.keyframes[i], graph.keyframes[j]
+    stride = a.pixels.shape[0] // a.disparity.shape[0]
+    predicted, _ = predict_targets(a.pose, b.pose, a.disparity, graph.intrinsics)
+    init = targets_to_image_flow(predicted, stride, (a.pixels.shape[1], a.pixels.shape[0]))
+    result = flow(a.image, b.image, init_flow=init)
+    target, weight = pool_flow(result.flow, result.confidence, stride, border)
+    return Edge(i, j, target, weight)

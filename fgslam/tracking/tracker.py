@@ -22,8 +22,8 @@ from factors import init_scale_shift
 from fgslam.consistency import consistency_count, neighbour_indices
 from fgslam.geometry import interpolate_pose
 from fgslam.plugins import PluginSet
-from fgslam.tracking.geometry import grid_intrinsics, pool_flow, predict_targets, targets_to_image_flow
-from fgslam.tracking.graph import Edge, KeyframeGraph
+from fgslam.tracking.geometry import grid_intrinsics
+from fgslam.tracking.graph import Edge, KeyframeGraph, measure_edge
 from fgslam.tracking.motion_filter import FlowMeasurement, MotionFilter
 from fgslam.tracking.motion_only import refine_pose
 from fgslam.tracking.settings import TrackerSettings
@@ -219,14 +219,8 @@ class Tracker:
 
     def _flow_edges(self, pairs) -> None:
         """(Re-)estimate the flow of edges (i, j), seeded with the flow the current geometry predicts."""
-        stride = self.s.stride
         for i, j in pairs:
-            a, b = self.graph.keyframes[i], self.graph.keyframes[j]
-            predicted, _ = predict_targets(a.pose, b.pose, a.disparity, self.graph.intrinsics)
-            init = targets_to_image_flow(predicted, stride, (a.pixels.shape[1], a.pixels.shape[0]))
-            result = self.flow(a.image, b.image, init_flow=init)
-            target, weight = pool_flow(result.flow, result.confidence, stride, self.s.flow_border)
-            self.graph.set_edge(Edge(i, j, target, weight))
+            self.graph.set_edge(measure_edge(self.graph, self.flow, i, j, self.s.flow_border))
 
     def _init_scale_shift(self, window) -> None:
         for i in window:
