@@ -80,6 +80,8 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--speed", type=float, default=None,
                    help="corridor / street: metres per frame (default 0.05 / 0.5)")
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--focal", type=float, default=0.8125,
+                   help="focal length as a fraction of the width (another camera: 0.55 wide, 1.2 narrow)")
 
     p = add("export", help="write a run's poses, frames and map as a COLMAP text model or nerfstudio transforms.json")
     p.add_argument("run_dir")
@@ -123,12 +125,12 @@ def synth_from_cli(args) -> Path:
         if args.speed is not None:
             raise UsageError("--speed is for --path corridor | street")
         out = generate(args.out, frames=args.frames, size=_parse_size(args.size), loop=args.loop, seed=args.seed,
-                       laps=args.laps, progress=progress_of(args))
+                       laps=args.laps, progress=progress_of(args), focal=args.focal)
     else:
         if args.loop or args.laps is not None:
             raise UsageError("--loop and --laps are for --path orbit")
         out = generate_forward(args.out, args.path, frames=args.frames, speed=args.speed, size=_parse_size(args.size),
-                               seed=args.seed, progress=progress_of(args))
+                               seed=args.seed, progress=progress_of(args), focal=args.focal)
     return out
 
 

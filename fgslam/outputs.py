@@ -161,6 +161,7 @@ def run_info(session) -> dict:
         "uninformative_frames": list(session.uninformative),
         "backend": backend,
         "mono_simulated": bool(getattr(session.prior, "simulated", False)),
+        "intrinsics": session.intrinsics_record,
         "fused_keyframes": sorted(session.fused),
         "peak_rss_mb": peak_rss_mb(),
         **session.frame_log.as_dict(),

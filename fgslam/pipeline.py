@@ -24,6 +24,7 @@ from fgslam.evaluate import evaluate_run_dir
 from fgslam.report import metrics_table, summary_line
 from fgslam.rundir import FAILED, INTERRUPTED, RunFailed, claim_run_dir, one_line, unique_dir
 from fgslam.runio import write_json, write_text
+from fgslam.self_calibration import calibrate, write_intrinsics
 from fgslam.stop import EXIT_INTERRUPTED, STOP, Interrupted
 
 
@@ -66,6 +67,11 @@ def run(cfg: dict, tracking_only: bool = False, progress: bool = True, overwrite
     resolve_config(cfg, tracking_only)
     with STOP.catching():
         STOP.at("opening the dataset")
+        dataset = dataset_from_config(cfg, rectify=False)
+        STOP.at("estimating the intrinsics")
+        _, intrinsics = calibrate(cfg, dataset, progress=progress)
+        if intrinsics["source"] != "given":
+            write_intrinsics(cfg, intrinsics)
         dataset = dataset_from_config(cfg)
         STOP.check()
         run_dir = claim_run_dir(cfg["out"] or default_run_dir(dataset.name), cfg["data"]["path"], overwrite)
@@ -77,7 +83,7 @@ def run(cfg: dict, tracking_only: bool = False, progress: bool = True, overwrite
             session = None
             try:
                 STOP.at("set-up")
-                session = Session(cfg, dataset, run_dir, progress=progress, plugins=plugins)
+                session = Session(cfg, dataset, run_dir, progress=progress, plugins=plugins, intrinsics=intrinsics)
                 session.process_frames()
                 LOG.info("frame loop: %d frames, %d keyframes, %d Gaussians, %.1f s", session.frames_done,
                          len(session.tracker.graph.keyframes), session._num_gaussians(),

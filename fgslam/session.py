@@ -149,7 +149,10 @@ def stream(cfg: dict, dataset, progress: bool = False, flow=None, prior=None, pl
     """`dataset` through the whole streaming loop as `cfg` configures it (tracking, backend and, with
     `mapping.enabled`, the map), closed with the final stages but without writing a run directory:
     the library form of `fgslam run`, for benchmarks and tests. `session.result` is the trajectory."""
-    session = Session(cfg, dataset, None, progress=progress, flow=flow, prior=prior, plugins=plugins)
+    from fgslam.self_calibration import calibrate
+    dataset, intrinsics = calibrate(cfg, dataset, flow=flow, progress=progress)
+    session = Session(cfg, dataset, None, progress=progress, flow=flow, prior=prior, plugins=plugins,
+                      intrinsics=intrinsics)
     session.process_frames()
     session.complete()
     return session
@@ -157,13 +160,14 @@ def stream(cfg: dict, dataset, progress: bool = False, flow=None, prior=None, pl
 
 class Session:
     def __init__(self, cfg: dict, dataset, run_dir: Path | None, progress: bool = True, on_backend=None,
-                 flow=None, prior=None, plugins=()):
+                 flow=None, prior=None, plugins=(), intrinsics: dict | None = None):
         """`on_backend(event: BackendEvent)`, if given, observes every backend update (sequential mode only:
         in async mode the map belongs to the mapping thread). To show it a map in step with the geometry,
         the map follows the frontend's changes before each backend run instead of at the next mapping step.
         `flow` and `prior` replace the ones the config names; without a `run_dir` nothing is logged or
         cached (`finish` needs one, `complete` does not). `plugins` (`graph.plugins` names or factories,
-        fgslam/plugins) come after the config's `graph.plugins`."""
+        fgslam/plugins) come after the config's `graph.plugins`. `intrinsics`: how the camera's intrinsics were
+        obtained (fgslam/self_calibration.py; `run_info.json` keeps it); the dataset's camera must not be a guess."""
         from fgslam.flow import make_flow_from_config
         from fgslam.plugins import RunView, load_plugins
         from fgslam.priors import prior_from_config
@@ -171,7 +175,11 @@ class Session:
         limit_heaps()                    # before the mapping thread and the workers start allocating
         self.cfg, self.dataset, self.progress = cfg, dataset, progress
         self.run_dir = Path(run_dir) if run_dir is not None else None
+        if dataset.camera.estimated:
+            raise ValueError("Session: the dataset's intrinsics are a guess (data.intrinsics: auto); estimate them "
+                             "first (fgslam.self_calibration.calibrate)")
         self.camera = dataset.camera
+        self.intrinsics_record = intrinsics
         self.intrinsics = tuple(float(v) for v in self.camera.intrinsics)
         t = cfg["tracking"]
         self.given_poses = given_poses(t, dataset)     # None: SLAM estimates the poses

@@ -326,22 +326,27 @@ def scene_mesh(scene: list[tuple[o3d.geometry.TriangleMesh, Material]]) -> o3d.g
     return combined
 
 
-def default_intrinsics(width: int, height: int) -> tuple[float, float, float, float]:
-    """A 63-degree horizontal field of view, principal point at the image centre."""
-    focal = 0.8125 * width
-    return focal, focal, (width - 1) / 2.0, (height - 1) / 2.0
+DEFAULT_FOCAL = 0.8125    # focal length / image width: a 63-degree horizontal field of view
+
+
+def default_intrinsics(width: int, height: int, focal: float = DEFAULT_FOCAL) -> tuple[float, float, float, float]:
+    """Focal length `focal` x the width, principal point at the image centre."""
+    if focal <= 0:
+        raise ValueError(f"focal={focal}: the focal length as a fraction of the width must be > 0")
+    return focal * width, focal * width, (width - 1) / 2.0, (height - 1) / 2.0
 
 
 def generate(out_dir, frames: int = 120, size=(320, 240), loop: bool = False, seed: int = 0,
-             laps: int | None = None, progress: bool = False) -> Path:
+             laps: int | None = None, progress: bool = False, focal: float = DEFAULT_FOCAL) -> Path:
     """Render the room along `camera_path` into ``out_dir`` (`write_sequence`); ``laps`` as in `camera_path`."""
-    return write_sequence(out_dir, build_scene(seed), camera_path(frames, loop, laps), size, progress)
+    return write_sequence(out_dir, build_scene(seed), camera_path(frames, loop, laps), size, progress, focal)
 
 
 def write_sequence(out_dir, scene: list[tuple[o3d.geometry.TriangleMesh, Material]], poses: np.ndarray,
-                   size=(320, 240), progress: bool = False) -> Path:
+                   size=(320, 240), progress: bool = False, focal: float = DEFAULT_FOCAL) -> Path:
     """Render ``scene`` from ``poses`` into ``out_dir`` in the TUM layout (``rgb/``, ``depth/`` scale 5000,
-    ``rgb.txt``, ``depth.txt``, ``groundtruth.txt``) plus ``camera.yaml`` and ``mesh.ply``."""
+    ``rgb.txt``, ``depth.txt``, ``groundtruth.txt``) plus ``camera.yaml`` and ``mesh.ply``; ``focal`` is the
+    focal length as a fraction of the width (another camera: a run told ``data.intrinsics=auto`` must find it)."""
     frames = len(poses)
     if frames < 2:
         raise ValueError(f"frames={frames}: need at least 2 frames")
@@ -351,7 +356,7 @@ def write_sequence(out_dir, scene: list[tuple[o3d.geometry.TriangleMesh, Materia
     out = Path(out_dir)
     (out / "rgb").mkdir(parents=True, exist_ok=True)
     (out / "depth").mkdir(parents=True, exist_ok=True)
-    intrinsics = default_intrinsics(width, height)
+    intrinsics = default_intrinsics(width, height, focal)
     renderer = Renderer(scene, intrinsics, width, height)
     timestamps = np.arange(frames) / FPS
     rgb_lines, depth_lines = ["# color images\n# timestamp filename\n"], ["# depth maps\n# timestamp filename\n"]

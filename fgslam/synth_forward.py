@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
-from fgslam.synth import box, noise_lattice, random_material, write_sequence
+from fgslam.synth import DEFAULT_FOCAL, box, noise_lattice, random_material, write_sequence
 
 PATHS = ("corridor", "street")
 DEFAULT_SPEED = {"corridor": 0.05, "street": 0.5}
@@ -117,8 +117,8 @@ def forward_path(path: str, frames: int, speed: float) -> np.ndarray:
 
 
 def generate_forward(out_dir, path: str = "corridor", frames: int = 60, speed: float | None = None, size=(320, 240),
-                     seed: int = 0, progress: bool = False) -> Path:
+                     seed: int = 0, progress: bool = False, focal: float = DEFAULT_FOCAL) -> Path:
     """Render `path` at `speed` m per frame (default `DEFAULT_SPEED`) into ``out_dir`` (fgslam.synth.write_sequence)."""
     speed = DEFAULT_SPEED[path] if speed is None else float(speed)
     poses = forward_path(path, frames, speed)
-    return write_sequence(out_dir, build_forward_scene(path, seed, frames * speed), poses, size, progress)
+    return write_sequence(out_dir, build_forward_scene(path, seed, frames * speed), poses, size, progress, focal)

@@ -314,6 +314,17 @@ def test_image_folder_groundtruth_is_matched_by_frame_number(tmp_path):
         open_dataset(make_tum(tmp_path / "seq"), groundtruth=tmp_path / "gt.txt")
 
 
+def test_auto_intrinsics_replace_a_readers_own_and_a_new_camera_keeps_the_frames(tmp_path):
+    ds = open_dataset(make_tum(tmp_path / "seq"), intrinsics="auto", size=[16, 12])
+    assert ds.native_camera.estimated and ds.distortion is None and ds.camera.estimated
+    estimate = Camera(20.0, 20.0, ds.native_camera.cx, ds.native_camera.cy, ds.native_camera.width,
+                      ds.native_camera.height)
+    calibrated = ds.with_native_camera(estimate)
+    assert not calibrated.camera.estimated and ds.camera.estimated            # the original keeps its guess
+    assert calibrated.camera.fx == pytest.approx(20.0 * 16 / ds.native_camera.width)
+    np.testing.assert_array_equal(calibrated[1].image, ds[1].image)          # no distortion: the same pixels
+
+
 def test_video_reader(tmp_path):
     video = tmp_path / "clip.avi"
     writer = cv2.VideoWriter(str(video), cv2.VideoWriter_fourcc(*"MJPG"), 10.0, (64, 48))
@@ -324,9 +335,8 @@ def test_video_reader(tmp_path):
     assert ds.kind == "folder" and len(ds) == 6 and np.allclose(ds.timestamps, np.arange(6) / 10.0)
     assert ds[4].image.shape == (24, 32, 3)
     assert [round(float(ds[n].image.mean()) * 255 / 30) for n in (4, 1, 2)] == [4, 1, 2]  # seeks both ways
-    with pytest.raises(DatasetError) as error:
-        open_dataset(video)
-    assert_one_line_error(error, "data.intrinsics", str(video))
+    guessed = open_dataset(video).native_camera     # no camera.yaml, no data.intrinsics: the run estimates them
+    assert guessed.estimated and (guessed.cx, guessed.cy) == (31.5, 23.5) and guessed.fx == guessed.fy == 0.8 * 64
 
 
 # ------------------------------------------------------------------------------------- bad input
@@ -352,9 +362,10 @@ def test_bad_input_errors(tmp_path):
 
     plain = tmp_path / "plain"
     write_image(plain / "a.png", np.zeros((8, 8, 3), np.uint8))
+    assert open_dataset(plain).camera.estimated
     with pytest.raises(DatasetError) as error:
-        open_dataset(plain)
-    assert_one_line_error(error, "data.intrinsics", str(plain))
+        open_dataset(plain, intrinsics="calibrated")
+    assert_one_line_error(error, "data.intrinsics", "auto")
 
     with pytest.raises(DatasetError) as error:
         open_dataset(make_tum(tmp_path / "seq2"), frames="7:9")

@@ -11,7 +11,9 @@ data:
   size: [320, 240]     # [W, H] after resize + centre crop; null keeps the native size
   pixels: null         # a pixel budget instead of size: the native aspect ratio at about this many pixels (76800:
                        # 320x240 at 4:3, 370x208 at 16:9); null: size applies
-  intrinsics: null     # [fx, fy, cx, cy] of the native image (folder datasets, or to override)
+  intrinsics: null     # [fx, fy, cx, cy] of the native image (folder datasets, or to override) | auto: the focal length
+                       # estimated from the opening frames' flow, principal point at the centre, no distortion
+                       # (fgslam/self_calibration.py); a folder or video without camera.yaml and without this is auto
   distortion: null     # [k1, k2, p1, p2, k3]; null: per-sequence table or none
   depth_scale: null    # GT depth PNG scale; null: the dataset's default
   groundtruth: null    # folder datasets: TUM trajectory of GT poses T_wc, timestamps the frames' (frame numbers for images)
@@ -20,6 +22,7 @@ data:
                        # DIS flow between consecutive frames or the given poses (fgslam/data/rolling_shutter.py)
 
 tracking:
+  refine_intrinsics: false  # given intrinsics: refine their focal length from the opening frames' flow as `auto` does
   source: slam         # slam | gt (dataset GT poses) | file (trajectory_file): gt/file hold every pose at the
                        # given one (keyframe depths from flow, no backend, no scale normalisation: outputs keep its units)
   trajectory_file: null   # source=file: TUM trajectory 'timestamp tx ty tz qx qy qz qw' (T_wc), e.g. COLMAP's or a trajectory.txt

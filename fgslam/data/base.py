@@ -4,6 +4,8 @@ intrinsics of the image the caller gets."""
 
 from __future__ import annotations
 
+import copy
+import dataclasses
 import logging
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass
@@ -21,7 +23,9 @@ LOG = logging.getLogger(__name__)
 
 @dataclass(frozen=True)
 class Camera:
-    """Pinhole intrinsics of an image of ``width`` x ``height`` pixels (pixel centres at integers)."""
+    """Pinhole intrinsics of an image of ``width`` x ``height`` pixels (pixel centres at integers).
+    ``estimated``: nobody gave them (``data.intrinsics: auto``): a guess the run replaces by its own estimate
+    (fgslam/self_calibration.py)."""
 
     fx: float
     fy: float
@@ -29,6 +33,7 @@ class Camera:
     cy: float
     width: int
     height: int
+    estimated: bool = False
 
     def __post_init__(self):
         # Plain Python numbers, whether they came from YAML, JSON or OpenCV's numpy matrices.
@@ -48,18 +53,23 @@ class Camera:
     def scaled(self, sx: float, sy: float) -> Camera:
         """Camera of the image resized by ``(sx, sy)``. Pixel centres map as ``(u + 0.5) s - 0.5``, the
         convention of cv2.resize and of average pooling (a stride-8 grid is ``scaled(1/8, 1/8)``)."""
-        return Camera(
-            self.fx * sx,
-            self.fy * sy,
-            (self.cx + 0.5) * sx - 0.5,
-            (self.cy + 0.5) * sy - 0.5,
-            int(round(self.width * sx)),
-            int(round(self.height * sy)),
+        return dataclasses.replace(
+            self,
+            fx=self.fx * sx,
+            fy=self.fy * sy,
+            cx=(self.cx + 0.5) * sx - 0.5,
+            cy=(self.cy + 0.5) * sy - 0.5,
+            width=int(round(self.width * sx)),
+            height=int(round(self.height * sy)),
         )
 
     def cropped(self, x0: int, y0: int, width: int, height: int) -> Camera:
         """Camera of the ``width`` x ``height`` window whose top-left pixel is ``(x0, y0)``."""
-        return Camera(self.fx, self.fy, self.cx - x0, self.cy - y0, width, height)
+        return dataclasses.replace(self, cx=self.cx - x0, cy=self.cy - y0, width=width, height=height)
+
+    def with_focal_scale(self, scale: float) -> Camera:
+        """The same camera with both focal lengths times ``scale``: what a focal-length estimate changes."""
+        return dataclasses.replace(self, fx=self.fx * scale, fy=self.fy * scale)
 
 
 @dataclass
@@ -133,12 +143,26 @@ def read_camera_yaml(path: Path) -> tuple[Camera, np.ndarray | None]:
     return camera, check_distortion(spec.get("distortion"), f"{path}: distortion")
 
 
+AUTO = "auto"
+GUESS_FOCAL = 0.8
+"""The starting focal length of ``data.intrinsics: auto`` as a fraction of the larger image side (a 64 deg
+field of view: phones at 1x, Kinects, webcams lie within 20% of it); the estimate searches far beyond it."""
+
+
+def guessed_camera(width: int, height: int) -> Camera:
+    """The starting camera of ``data.intrinsics: auto``: square pixels, principal point at the image centre."""
+    focal = GUESS_FOCAL * max(width, height)
+    return Camera(focal, focal, (width - 1) / 2.0, (height - 1) / 2.0, width, height, estimated=True)
+
+
 def check_intrinsics(values, width: int, height: int, key: str = "data.intrinsics") -> Camera:
-    """Camera from ``[fx, fy, cx, cy]`` given in a config or on the command line."""
+    """Camera from ``[fx, fy, cx, cy]`` given in a config or on the command line, or ``auto`` (estimated)."""
+    if values == AUTO:
+        return guessed_camera(width, height)
     try:
         fx, fy, cx, cy = (float(v) for v in values)
     except (TypeError, ValueError):
-        raise DatasetError(f"{key}={values!r}: expected [fx, fy, cx, cy]") from None
+        raise DatasetError(f"{key}={values!r}: expected [fx, fy, cx, cy] or auto") from None
     if fx <= 0 or fy <= 0:
         raise DatasetError(f"{key}={values!r}: focal lengths must be positive")
     return Camera(fx, fy, cx, cy, width, height)
@@ -265,7 +289,8 @@ class Dataset:
         self.native_camera = camera
         self.distortion = distortion
         self._source = parse_frame_range(frames, len(timestamps), self.path)
-        self._preprocess = Preprocessor(camera, distortion, check_size(size))
+        self._target_size = check_size(size)
+        self._preprocess = Preprocessor(camera, distortion, self._target_size)
         self.camera = self._preprocess.camera
         self.timestamps = np.asarray(timestamps, dtype=np.float64)[self._source]
         self._poses = [poses[i] for i in self._source]
@@ -273,6 +298,15 @@ class Dataset:
 
     def __len__(self) -> int:
         return len(self._source)
+
+    def with_native_camera(self, camera: Camera) -> Dataset:
+        """This dataset seen through another native camera (an estimate replacing the guess of
+        ``data.intrinsics: auto``); the frames, GT and selection are shared."""
+        other = copy.copy(self)
+        other.native_camera = camera
+        other._preprocess = Preprocessor(camera, self.distortion, self._target_size)
+        other.camera = other._preprocess.camera
+        return other
 
     def __getitem__(self, index: int) -> Frame:
         if not -len(self) <= index < len(self):
@@ -368,7 +402,8 @@ def resolve_camera(
     distortion=None,
 ) -> tuple[Camera, np.ndarray | None]:
     """The native camera: ``data.intrinsics`` / ``data.distortion`` override ``default`` (a reader's
-    file or table). Without either, a clear error naming ``data.intrinsics``."""
+    file or table). ``data.intrinsics: auto``, or neither given: a guess the run estimates (no distortion
+    unless ``data.distortion`` gives it)."""
     if intrinsics is not None:
         camera = check_intrinsics(intrinsics, width, height)
         coefficients = check_distortion(distortion)
@@ -381,9 +416,9 @@ def resolve_camera(
         if distortion is not None:
             coefficients = check_distortion(distortion)
     else:
-        raise DatasetError(
-            f"{source}: no intrinsics: set data.intrinsics=[fx,fy,cx,cy] or add a camera.yaml beside the images"
-        )
+        LOG.info("%s: no intrinsics given (data.intrinsics, camera.yaml): the run estimates the focal length",
+                 source)
+        camera, coefficients = guessed_camera(width, height), check_distortion(distortion)
     return camera, coefficients
 
 

@@ -1,0 +1,110 @@
+"""Intrinsics nobody gave (`data.intrinsics: auto`, or a folder or video without `camera.yaml`): the focal
+length estimated from the opening frames' flow before the run starts (and `tracking.refine_intrinsics`: a
+given focal length refined the same way).
+
+The opening frames are tracked by the frontend alone (no prior, no backend) until `KEYFRAMES` keyframes
+exist, and the profile search (fgslam/tracking/focal.py) re-solves their graph over the focal length. A focal
+length far off bends the geometry that seeds each edge's flow, so the frames are then tracked again at the
+estimate and a narrower search refines it. The principal point stays at the image centre and no distortion
+is estimated. Where the footage does not determine the focal length (too little rotation: a straight
+drive), the run keeps its starting value, warns, and says so in `run_info.json`.
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+
+from fgslam.console import LOG
+from fgslam.data import read_ahead
+from fgslam.tracking.focal import estimate_focal
+from fgslam.tracking.settings import TrackerSettings
+from fgslam.tracking.tracker import Tracker
+
+KEYFRAMES = 12          # keyframes of the opening graph: the warm-up's 8 and a few more (more parallax, more rotation)
+MAX_FRAMES = 300        # frames tracked at most to collect them (slow footage)
+WIDE = ((0.4, 2.5), math.log(1.2))      # first search of `auto`: bounds relative to the guess, log step
+NARROW = ((0.85, 1.18), math.log(1.05))  # the search after re-tracking, and refinement of a given focal length
+
+
+def needs_estimate(cfg: dict, dataset) -> bool:
+    return dataset.camera.estimated or bool(cfg["tracking"]["refine_intrinsics"])
+
+
+def estimate_intrinsics(cfg: dict, dataset, flow=None, progress: bool = False):
+    """(the dataset seen through the estimated native camera, the record `run_info.json` keeps). `dataset`'s
+    camera is the guess of `auto` or, with `tracking.refine_intrinsics`, the given calibration."""
+    from fgslam.flow import make_flow_from_config
+
+    since = time.perf_counter()
+    flow = flow if flow is not None else make_flow_from_config(cfg["tracking"], device=cfg["device"])
+    settings = TrackerSettings.from_config(cfg["tracking"])
+    searches = [WIDE, NARROW] if dataset.camera.estimated else [NARROW, NARROW]
+    scale, rounds, estimate, frames, keyframes = 1.0, [], None, 0, 0
+    for bounds, step in searches:
+        camera = dataset.camera.with_focal_scale(scale)
+        graph, frames = _opening_graph(dataset, camera.intrinsics, settings, flow)
+        keyframes = len(graph.keyframes)
+        if keyframes < 3:
+            estimate = None
+            break
+        tracker_optimizer = Tracker(camera.intrinsics, settings, flow).window_optimizer
+        estimate = estimate_focal(graph, tracker_optimizer, settings.warmup_iterations, bounds, step)
+        rounds.append({"start_fx": camera.fx, **estimate.as_dict()})
+        LOG.info("focal length search: %.1f px -> %.1f px (+-%.1f%%, %s)", camera.fx, camera.fx * estimate.scale,
+                 100 * estimate.uncertainty, "determined" if estimate.determined else estimate.reason)
+        if not math.isfinite(estimate.uncertainty):
+            break
+        scale *= estimate.scale
+    determined = estimate is not None and estimate.determined
+    start = dataset.native_camera
+    native = dataclasses.replace(start.with_focal_scale(scale if determined else 1.0), estimated=False)
+    if not determined:
+        why = "fewer than 3 keyframes in the opening frames" if estimate is None else estimate.reason
+        LOG.warning("the footage does not determine the focal length (%s): the run keeps fx = fy = %.1f px of the "
+                    "native frames (%s)", why, native.fx, "a guess" if start.estimated else "as given")
+    record = {
+        "source": ("auto" if start.estimated else "refined") if determined else
+                  ("guessed" if start.estimated else "given"),
+        "native": [native.fx, native.fy, native.cx, native.cy],
+        "start_native": [start.fx, start.fy, start.cx, start.cy],
+        "determined": determined,
+        "uncertainty": None if estimate is None or not math.isfinite(estimate.uncertainty) else estimate.uncertainty,
+        "reason": "" if determined else ("fewer than 3 keyframes" if estimate is None else estimate.reason),
+        "estimated": ["fx=fy"],
+        "frames": frames, "keyframes": keyframes, "rounds": rounds,
+        "seconds": time.perf_counter() - since,
+    }
+    return dataset.with_native_camera(native), record
+
+
+def given_record(dataset) -> dict:
+    c = dataset.native_camera
+    return {"source": "given", "native": [c.fx, c.fy, c.cx, c.cy], "determined": True}
+
+
+def _opening_graph(dataset, intrinsics, settings: TrackerSettings, flow):
+    """The keyframe graph of the opening frames, tracked at `intrinsics`: (graph, frames read)."""
+    tracker = Tracker(intrinsics, settings, flow)
+    frames = 0
+    for frame in read_ahead(dataset, range(min(len(dataset), MAX_FRAMES))):
+        tracker.track(frame)
+        frames += 1
+        if len(tracker.graph.keyframes) >= KEYFRAMES:
+            break
+    return tracker.graph, frames
+
+
+def calibrate(cfg: dict, dataset, flow=None, progress: bool = False):
+    """(dataset, record): `dataset` through the intrinsics the run uses, estimated where `needs_estimate`,
+    and what `run_info.json` says of them."""
+    if not needs_estimate(cfg, dataset):
+        return dataset, given_record(dataset)
+    return estimate_intrinsics(cfg, dataset, flow, progress)
+
+
+def write_intrinsics(cfg: dict, record: dict) -> None:
+    """Write the native intrinsics the run uses into `cfg` (in place; `config.yaml`: evaluation and export
+    reopen the dataset through them), refinement off: they are now the calibration."""
+    cfg["data"]["intrinsics"] = [round(float(v), 4) for v in record["native"]]
+    cfg["tracking"]["refine_intrinsics"] = False

@@ -1,0 +1,166 @@
+"""The focal length that best explains a keyframe graph's flow: a profile search over the flow cost.
+
+At each trial focal length every free pose and every inverse depth of the graph is re-solved by the
+window's LM (keyframe 0 held), so the cost compared is the least the flow allows at that focal length
+(a profile likelihood). Why a search and not a calibration variable inside `DenseFlowFactor`: the factor
+solves each keyframe's depths inside itself (variable projection, hand-written numba Jacobians), so a
+focal-length variable would need derivatives through that solve, for a single scalar that a dozen solves
+pin down just as well; the profile's curvature at its minimum gives the uncertainty for free.
+
+The focal length is determined where the flow needs it: a rotation's flow grows as f times the angle at
+the centre but as (1 + x^2 / f^2) towards the border, so rotation (handheld footage, a car turning) fixes
+it; a pure forward translation with no rotation leaves it almost free (the flow of a point is its
+position times the translation over its depth, whatever f is).
+"""
+from __future__ import annotations
+
+import dataclasses
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+from fgslam.tracking.graph import KeyframeGraph
+from fgslam.tracking.window import WindowOptimizer
+
+COST_BAND = 0.01
+"""The uncertainty reported: half the range of focal lengths (relative) whose profile cost stays within this
+fraction of the minimum. Dense pixels are correlated and their flow weights are confidences, not variances,
+so a chi-square interval would be far too narrow; a relative cost band stays meaningful whatever the weights."""
+
+FINEST_STEP = 0.012
+"""The search stops halving its step below this (log scale: 1.2%); the parabola through the last three
+points places the minimum well inside it."""
+
+FIT_HALF_WIDTH = 0.025
+"""The parabola is fitted to the solves within this (log scale: +-2.5%) of the lowest: the profile is close to
+quadratic there (further out it is lopsided: a longer focal length costs more than a shorter one), and the
+halving search has put about five solves inside it."""
+
+MAX_UNCERTAINTY = 0.05
+"""An estimate whose 1% cost band is wider than +-5% is reported as not determined by the footage."""
+
+
+@dataclass
+class FocalEstimate:
+    scale: float                 # focal length relative to the graph's (1: the graph's is best)
+    uncertainty: float           # relative half-width of the 1% cost band (inf where the profile has no minimum)
+    determined: bool             # interior minimum, positive curvature, uncertainty <= MAX_UNCERTAINTY
+    reason: str                  # why not determined ('' if it is)
+    profile: list[tuple[float, float]]   # (scale, cost) of every solve, in the order they were made
+
+    def as_dict(self) -> dict:
+        return {"scale": self.scale, "uncertainty": self.uncertainty, "determined": self.determined,
+                "reason": self.reason, "profile": [[round(s, 6), c] for s, c in sorted(self.profile)]}
+
+
+class FocalProfile:
+    """The graph's flow cost as a function of the focal length (scale of the graph's fx and fy).
+
+    Each solve starts from the poses of the nearest scale solved so far, so walking away from the start
+    in small steps follows the optimum instead of restarting far from it. The graph is never changed."""
+
+    def __init__(self, graph: KeyframeGraph, optimizer: WindowOptimizer, iterations: int):
+        self.graph, self.optimizer, self.iterations = graph, optimizer, iterations
+        self.solved: dict[float, tuple[float, list[np.ndarray]]] = {}   # log scale -> (cost, poses)
+
+    def cost(self, log_scale: float) -> float:
+        """The least flow cost at focal scale exp(`log_scale`), inf where every start was rejected (LM ran to a
+        degenerate solution: depths behind the camera, too few pixels left; WindowOptimizer's checks)."""
+        if log_scale in self.solved:
+            return self.solved[log_scale][0]
+        starts = [self._nearest_poses(log_scale), None]
+        best = (math.inf, None)
+        for poses in starts if starts[0] is not None else starts[1:]:
+            trial = self._trial_graph(log_scale, poses)
+            report = self.optimizer.optimize(trial, list(range(len(trial.keyframes))), {0}, "poses", self.iterations)
+            if report.accepted:
+                best = (report.cost_after, [kf.pose for kf in trial.keyframes])
+                break
+        self.solved[log_scale] = best
+        return best[0]
+
+    def _nearest_poses(self, log_scale: float) -> list[np.ndarray] | None:
+        finite = [s for s, (c, _) in self.solved.items() if math.isfinite(c)]
+        return self.solved[min(finite, key=lambda s: abs(s - log_scale))][1] if finite else None
+
+    def _trial_graph(self, log_scale: float, poses: list[np.ndarray] | None) -> KeyframeGraph:
+        """A graph sharing the edges, with the scaled focal length and `poses` (None: the graph's own); copies of
+        the keyframes: the optimiser assigns new arrays to their fields, so the original's stay as they are."""
+        fx, fy, cx, cy = self.graph.intrinsics
+        scale = math.exp(log_scale)
+        keyframes = [dataclasses.replace(kf, pose=kf.pose if poses is None else poses[k])
+                     for k, kf in enumerate(self.graph.keyframes)]
+        return KeyframeGraph((fx * scale, fy * scale, cx, cy), keyframes, dict(self.graph.edges))
+
+    @property
+    def points(self) -> list[tuple[float, float]]:
+        return [(math.exp(s), c) for s, (c, _) in self.solved.items()]
+
+
+def estimate_focal(graph: KeyframeGraph, optimizer: WindowOptimizer, iterations: int, bounds=(0.5, 2.0),
+                   step: float = 0.1) -> FocalEstimate:
+    """The focal-length scale (relative to `graph.intrinsics`, within `bounds`) that minimises the flow cost.
+
+    Walks a log grid of `step` out from scale 1 in both directions until the cost has risen over two steps
+    past the lowest (or a bound), then halves the step around the lowest point until it is under
+    `FINEST_STEP`, and fits a parabola in log scale to the three points around it: its vertex is the
+    estimate, its curvature the uncertainty."""
+    profile = FocalProfile(graph, optimizer, iterations)
+    lo, hi = math.log(bounds[0]), math.log(bounds[1])
+    profile.cost(0.0)
+    for direction in (1.0, -1.0):
+        k, rises = 0, 0
+        while rises < 2:
+            k += 1
+            s = direction * k * step
+            if not lo - 1e-9 <= s <= hi + 1e-9:
+                break
+            best = min(c for c, _ in profile.solved.values())
+            rises = rises + 1 if profile.cost(s) > best else 0
+    h = step
+    while h > FINEST_STEP:
+        best_s = min(profile.solved, key=lambda s: profile.solved[s][0])
+        h /= 2
+        for s in (best_s - h, best_s + h):
+            if lo - 1e-9 <= s <= hi + 1e-9:
+                profile.cost(s)
+    return _fit(profile, lo, hi)
+
+
+def _fit(profile: FocalProfile, lo: float, hi: float) -> FocalEstimate:
+    """Least-squares parabola in log scale through the solved costs within `FIT_HALF_WIDTH` of the lowest,
+    dropping outliers: a solve that LM ended in another local minimum (a few pixels dropped, a slightly other
+    geometry) sits off the profile by more than its neighbours and would otherwise bend the fit."""
+    costs = {s: c for s, (c, _) in profile.solved.items() if math.isfinite(c)}
+    points = profile.points
+    if not costs:
+        return FocalEstimate(1.0, math.inf, False, "no focal length gave a sound solve of the opening frames", points)
+    best_s = min(costs, key=costs.get)
+    if not any(s < best_s for s in costs) or not any(s > best_s for s in costs):
+        return FocalEstimate(math.exp(best_s), math.inf, False, "the lowest cost is at the search bound "
+                             f"({math.exp(lo):.2f}-{math.exp(hi):.2f} x the starting focal length)", points)
+    near = sorted((s, c) for s, c in costs.items() if abs(s - best_s) <= FIT_HALF_WIDTH)
+    if len(near) < 3:      # only the coarse grid around it: the three nearest
+        near = sorted(sorted(costs.items(), key=lambda sc: abs(sc[0] - best_s))[:3])
+    x, y = (np.array(v, dtype=np.float64) for v in zip(*near))
+    coefficients = np.polyfit(x, y, 2)
+    while len(x) > 4:
+        residual = np.abs(y - np.polyval(coefficients, x))
+        worst = int(np.argmax(residual))
+        if residual[worst] <= 3.0 * np.median(residual) + 1e-9 * abs(y).max():
+            break
+        x, y = np.delete(x, worst), np.delete(y, worst)
+        coefficients = np.polyfit(x, y, 2)
+    a, b, _ = coefficients
+    if not a > 0:
+        return FocalEstimate(math.exp(best_s), math.inf, False, "the flow cost has no minimum in the focal "
+                             "length (flat profile)", points)
+    vertex = float(np.clip(-b / (2 * a), x.min(), x.max()))
+    minimum = float(np.polyval(coefficients, vertex))
+    band = math.sqrt(COST_BAND * max(minimum, 1e-12) / a)
+    uncertainty = math.exp(min(band, 5.0)) - 1.0
+    determined = uncertainty <= MAX_UNCERTAINTY
+    reason = "" if determined else (f"focal lengths within +-{100 * uncertainty:.0f}% explain the flow within "
+                                    f"{100 * COST_BAND:.0f}% of the best (too little rotation for it)")
+    return FocalEstimate(math.exp(vertex), uncertainty, determined, reason, points)
