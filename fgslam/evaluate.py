@@ -90,6 +90,7 @@ class Evaluation:
                        "map_size_mb"], "mapping was disabled (no gaussians.ply)" if not self.cfg["mapping"]["enabled"]
                       else "the run stopped before it had a map (no gaussians.ply)")
         m["backend"] = self.info.get("backend", {})
+        m["intrinsics"] = intrinsics_summary(self.info.get("intrinsics"))
         m["null_reasons"] = {k: v for k, v in self.reasons.items() if m.get(k) is None}
         if run_status(self.info) != COMPLETE:
             m["partial"] = partial_note(self.info)
@@ -225,6 +226,13 @@ def _masked_l1(est: np.ndarray, gt: np.ndarray, scale: float) -> float:
     if not mask.any():
         return float("nan")
     return depth_metrics.depth_l1(np.where(mask, est, 0), np.where(mask, gt, 0), scale)
+
+
+def intrinsics_summary(record: dict | None) -> dict | None:
+    """How the run's intrinsics were obtained (fgslam/self_calibration.py), without the search's profiles."""
+    if record is None:
+        return None
+    return {k: record[k] for k in ("source", "native", "determined", "uncertainty", "reason") if k in record}
 
 
 def run_status(info: dict) -> str:

@@ -42,6 +42,13 @@ def write_report(run_dir: Path, metrics: dict, evaluation) -> Path:
         lines += [f"**Partial run:** {metrics['partial']}.", ""]
     if "SIMULATED" in str(metrics.get("mono_prior")):
         lines += ["**The monocular prior is simulated from GT depth (benchmark mode).**", ""]
+    intrinsics = metrics.get("intrinsics") or {}
+    if intrinsics.get("source") in ("auto", "refined", "guessed"):
+        fx, fy, cx, cy = intrinsics["native"]
+        lines += [f"**Intrinsics estimated from the footage** ({intrinsics['source']}): fx = fy = {fx:.1f} px, "
+                  f"principal point ({cx:.1f}, {cy:.1f}), no distortion; " +
+                  (f"+-{100 * intrinsics['uncertainty']:.1f}% (1% cost band)." if intrinsics["determined"]
+                   else f"**not determined**: {intrinsics['reason']}."), ""]
     lines += ["## Metrics", "", "| key | value | note |", "| --- | --- | --- |"]
     reasons = metrics.get("null_reasons", {})
     for key, value in metrics.items():

@@ -15,7 +15,7 @@ import dataclasses
 import math
 import time
 
-from fgslam.console import LOG
+from fgslam.console import LOG, stage
 from fgslam.data import read_ahead
 from fgslam.tracking.focal import estimate_focal
 from fgslam.tracking.settings import TrackerSettings
@@ -40,42 +40,53 @@ def estimate_intrinsics(cfg: dict, dataset, flow=None, progress: bool = False):
     flow = flow if flow is not None else make_flow_from_config(cfg["tracking"], device=cfg["device"])
     settings = TrackerSettings.from_config(cfg["tracking"])
     searches = [WIDE, NARROW] if dataset.camera.estimated else [NARROW, NARROW]
-    scale, rounds, estimate, frames, keyframes = 1.0, [], None, 0, 0
-    for bounds, step in searches:
-        camera = dataset.camera.with_focal_scale(scale)
-        graph, frames = _opening_graph(dataset, camera.intrinsics, settings, flow)
-        keyframes = len(graph.keyframes)
-        if keyframes < 3:
-            estimate = None
-            break
-        tracker_optimizer = Tracker(camera.intrinsics, settings, flow).window_optimizer
-        estimate = estimate_focal(graph, tracker_optimizer, settings.warmup_iterations, bounds, step)
-        rounds.append({"start_fx": camera.fx, **estimate.as_dict()})
-        LOG.info("focal length search: %.1f px -> %.1f px (+-%.1f%%, %s)", camera.fx, camera.fx * estimate.scale,
-                 100 * estimate.uncertainty, "determined" if estimate.determined else estimate.reason)
-        if not math.isfinite(estimate.uncertainty):
-            break
-        scale *= estimate.scale
-    determined = estimate is not None and estimate.determined
+    scale, rounds, kept, why, frames, keyframes = 1.0, [], None, "", 0, 0
+    with stage("estimating the focal length", progress):
+        for bounds, step in searches:
+            estimate, frames, keyframes = _search(dataset, scale, bounds, step, settings, flow, rounds)
+            if estimate is None:
+                why = f"only {keyframes} keyframes in the first {frames} frames (too little motion)"
+                break
+            if not estimate.determined:
+                why = estimate.reason
+                break
+            scale *= estimate.scale
+            kept = (scale, estimate.uncertainty)         # the latest determined round's
     start = dataset.native_camera
-    native = dataclasses.replace(start.with_focal_scale(scale if determined else 1.0), estimated=False)
-    if not determined:
-        why = "fewer than 3 keyframes in the opening frames" if estimate is None else estimate.reason
+    native = dataclasses.replace(start.with_focal_scale(kept[0] if kept else 1.0), estimated=False)
+    if kept is None:
         LOG.warning("the footage does not determine the focal length (%s): the run keeps fx = fy = %.1f px of the "
                     "native frames (%s)", why, native.fx, "a guess" if start.estimated else "as given")
+    elif why:
+        LOG.warning("the refining focal-length search did not converge (%s): the run keeps the first round's "
+                    "fx = fy = %.1f px", why, native.fx)
     record = {
-        "source": ("auto" if start.estimated else "refined") if determined else
-                  ("guessed" if start.estimated else "given"),
+        "source": ("auto" if start.estimated else "refined") if kept else ("guessed" if start.estimated else "given"),
         "native": [native.fx, native.fy, native.cx, native.cy],
         "start_native": [start.fx, start.fy, start.cx, start.cy],
-        "determined": determined,
-        "uncertainty": None if estimate is None or not math.isfinite(estimate.uncertainty) else estimate.uncertainty,
-        "reason": "" if determined else ("fewer than 3 keyframes" if estimate is None else estimate.reason),
-        "estimated": ["fx=fy"],
+        "estimated": ["fx=fy"],        # the principal point stays where it started, no distortion is estimated
+        "determined": kept is not None,
+        "uncertainty": kept[1] if kept else None,
+        "reason": why,
         "frames": frames, "keyframes": keyframes, "rounds": rounds,
         "seconds": time.perf_counter() - since,
     }
     return dataset.with_native_camera(native), record
+
+
+def _search(dataset, scale: float, bounds, step: float, settings: TrackerSettings, flow, rounds: list):
+    """One round: the opening graph tracked at `scale` x the dataset's focal length, and the profile search
+    over it (appended to `rounds`); (estimate or None with under 3 keyframes, frames read, keyframes)."""
+    camera = dataset.camera.with_focal_scale(scale)
+    graph, frames = _opening_graph(dataset, camera.intrinsics, settings, flow)
+    if len(graph.keyframes) < 3:
+        return None, frames, len(graph.keyframes)
+    optimizer = Tracker(camera.intrinsics, settings, flow).window_optimizer
+    estimate = estimate_focal(graph, optimizer, settings.warmup_iterations, bounds, step)
+    rounds.append({"start_fx": camera.fx, **estimate.as_dict()})
+    LOG.info("focal length search: %.1f px -> %.1f px (+-%.1f%%, %s)", camera.fx, camera.fx * estimate.scale,
+             100 * estimate.uncertainty, "determined" if estimate.determined else estimate.reason)
+    return estimate, frames, len(graph.keyframes)
 
 
 def given_record(dataset) -> dict:

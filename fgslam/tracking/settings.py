@@ -5,7 +5,7 @@ from dataclasses import dataclass, fields
 
 MODES = ("dba", "dspo", "joint")
 NONKEYFRAME_MODES = ("smooth", "refine", "interpolate")
-WARMUP_INITS = ("flow", "essential")
+WARMUP_INITS = ("flow", "essential", "auto")
 
 
 @dataclass(frozen=True)

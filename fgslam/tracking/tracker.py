@@ -32,6 +32,17 @@ from fgslam.tracking.two_view import two_view_motion
 from fgslam.tracking.window import WindowOptimizer, WindowSettings
 
 
+FORWARD_COSINE = 0.7
+"""`warmup_init: auto` places a warm-up keyframe by its two-view motion when the direction of travel is within
+45 degrees of the optical axis: that is where constant initial depths read the step as a sideways one
+(fgslam/tracking/two_view.py says why); sideways and rotating steps keep the flow placement."""
+
+
+def is_forward_step(step: np.ndarray) -> bool:
+    """Whether the unit translation of `step` (T_ref_new) runs along the reference camera's optical axis."""
+    return abs(float(step[2, 3])) >= FORWARD_COSINE * float(np.linalg.norm(step[:3, 3]))
+
+
 @dataclass
 class TrackingResult:
     timestamps: np.ndarray            # (N,) every input frame
@@ -154,11 +165,12 @@ class Tracker:
 
     def _place(self, frame, m: FlowMeasurement) -> np.ndarray:
         """A new keyframe's starting pose: motion-only refinement on its flow from the last keyframe
-        (during warm-up with `warmup_init: essential`, the two-view motion instead)."""
+        (during warm-up with `warmup_init: essential`, the two-view motion instead; with `auto`, the two-view
+        motion where it says the camera moved forward: `is_forward_step`)."""
         ref = self.graph.keyframes[-1]
-        if not self.initialised and self.s.warmup_init == "essential":
+        if not self.initialised and self.s.warmup_init != "flow":
             two_view = two_view_motion(m.targets, m.weight, self.graph.intrinsics)
-            if two_view is not None:
+            if two_view is not None and (self.s.warmup_init == "essential" or is_forward_step(two_view.pose)):
                 return ref.pose @ self._scaled_step(two_view.pose, two_view.median_disparity / np.median(ref.disparity))
         placed = refine_pose(ref.pose, ref.disparity, m.targets, m.weight, self.graph.intrinsics, ref.pose)
         return placed.pose if placed.converged else ref.pose
