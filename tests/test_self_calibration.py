@@ -35,7 +35,8 @@ def test_auto_finds_the_focal_length_it_was_not_told_and_tracks_as_well_as_with_
     saved = load_config(auto / "config.yaml", [])          # evaluation and export reopen the dataset through it
     assert saved["data"]["intrinsics"] == pytest.approx(record["native"], abs=1e-3)
     assert dataset_from_config(saved).camera.fx == pytest.approx(record["native"][0], rel=1e-4)
-    metrics = {name: json.loads((path / "metrics.json").read_text()) for name, path in (("auto", auto), ("given", given))}
+    metrics = {name: json.loads((path / "metrics.json").read_text())
+               for name, path in (("auto", auto), ("given", given))}
     assert metrics["auto"]["intrinsics"]["source"] == "auto"
     assert metrics["given"]["intrinsics"]["source"] == "given"
     assert metrics["auto"]["ate_rmse_m"] <= 1.1 * metrics["given"]["ate_rmse_m"] + 1e-3

@@ -31,7 +31,6 @@ from fgslam.tracking.smoothing import moment_noise, smooth_poses
 from fgslam.tracking.two_view import two_view_motion
 from fgslam.tracking.window import WindowOptimizer, WindowSettings
 
-
 FORWARD_COSINE = 0.7
 """`warmup_init: auto` places a warm-up keyframe by its two-view motion when the direction of travel is within
 45 degrees of the optical axis: that is where constant initial depths read the step as a sideways one
