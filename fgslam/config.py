@@ -32,7 +32,7 @@ CHOICES = {
     "tracking.flow": ("dis", "spynet", "raft"),
     "tracking.flow_preset": ("ultrafast", "fast", "medium", "fine"),
     "tracking.flow_model": ("small", "large"),
-    "tracking.warmup_init": ("flow", "essential"),
+    "tracking.warmup_init": ("flow", "essential", "auto"),
     "tracking.mode": ("dba", "dspo", "joint"),
     "tracking.nonkeyframes": ("smooth", "refine", "interpolate"),
     "mono.kind": ("none", "pydnet", "dpt", "depth_anything", "files", "simulated"),
