@@ -81,8 +81,8 @@ def _search(dataset, scale: float, bounds, step: float, settings: TrackerSetting
     graph, frames = _opening_graph(dataset, camera.intrinsics, settings, flow)
     if len(graph.keyframes) < 3:
         return None, frames, len(graph.keyframes)
-    optimizer = Tracker(camera.intrinsics, settings, flow).window_optimizer
-    estimate = estimate_focal(graph, optimizer, settings.warmup_iterations, bounds, step)
+    window = Tracker(camera.intrinsics, settings, flow).window_optimizer.settings
+    estimate = estimate_focal(graph, window, settings.warmup_iterations, bounds, step)
     rounds.append({"start_fx": camera.fx, **estimate.as_dict()})
     LOG.info("focal length search: %.1f px -> %.1f px (+-%.1f%%, %s)", camera.fx, camera.fx * estimate.scale,
              100 * estimate.uncertainty, "determined" if estimate.determined else estimate.reason)

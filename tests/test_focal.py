@@ -7,6 +7,7 @@ import pytest
 
 from factors.synthetic import project
 from fgslam.geometry import matrix_to_pose3
+from fgslam.self_calibration import NARROW, WIDE
 from fgslam.tracking.focal import FocalProfile, estimate_focal
 from fgslam.tracking.graph import Edge, KeyframeGraph
 from fgslam.tracking.window import WindowOptimizer, WindowSettings
@@ -40,7 +41,7 @@ def _path(kind: str, count: int = 8) -> list[np.ndarray]:
 def _graph(kind: str, told_scale: float, seed: int = 0) -> KeyframeGraph:
     """Keyframes of `_path(kind)` looking at a wavy wall 2-5 units away, exact flow along temporal edges
     (two neighbours each way), the graph's intrinsics `told_scale` x the true focal length, every pose but
-    keyframe 0's started at identity and every inverse depth at the median."""
+    keyframe 0's started at identity and every inverse depth at the median, then solved at that focal length."""
     rng = np.random.default_rng(seed)
     poses = _path(kind)
     v, u = np.mgrid[0:SHAPE[0], 0:SHAPE[1]] / np.array(SHAPE)[:, None, None]
@@ -59,26 +60,30 @@ def _graph(kind: str, told_scale: float, seed: int = 0) -> KeyframeGraph:
             inside = (z > 0.1) & (uv[..., 0] > 0) & (uv[..., 0] < SHAPE[1] - 1) & (uv[..., 1] > 0) \
                 & (uv[..., 1] < SHAPE[0] - 1)
             graph.set_edge(Edge(i, j, np.where(inside[..., None], uv, 0.0), inside.astype(np.float64)))
+    # the tracker's warm-up at the focal length it was told: the opening graph the search starts from
+    WindowOptimizer(SETTINGS).optimize(graph, list(range(len(poses))), {0}, "poses", 15)
     return graph
 
 
-def _optimizer() -> WindowOptimizer:
-    return WindowOptimizer(WindowSettings(alpha1=0.01, alpha2=1.0, robust=0.5, min_valid_fraction=0.2,
-                                          max_cost_ratio=10.0))
+SETTINGS = WindowSettings(alpha1=0.01, alpha2=1.0, robust=0.5, min_valid_fraction=0.2, max_cost_ratio=10.0)
 
 
 @pytest.mark.parametrize("kind", ["rotation", "mixed"])
 @pytest.mark.parametrize("told", [0.75, 1.3])
 def test_the_profile_recovers_the_true_focal_length_of_rotating_footage(kind, told):
-    estimate = estimate_focal(_graph(kind, told), _optimizer(), iterations=15, bounds=(0.4, 2.5), step=math.log(1.2))
-    assert estimate.determined, estimate.reason
-    assert estimate.scale * told == pytest.approx(1.0, rel=0.01)
-    assert estimate.uncertainty < 0.05
+    """As fgslam/self_calibration.py runs it: a wide search, the graph solved again at its estimate, a narrow one."""
+    first = estimate_focal(_graph(kind, told), SETTINGS, iterations=15, bounds=WIDE[0], step=WIDE[1])
+    assert first.determined, first.reason
+    assert first.scale * told == pytest.approx(1.0, rel=0.05)
+    told *= first.scale
+    second = estimate_focal(_graph(kind, told), SETTINGS, iterations=15, bounds=NARROW[0], step=NARROW[1])
+    assert second.determined, second.reason
+    assert second.scale * told == pytest.approx(1.0, rel=0.01)
+    assert second.uncertainty < 0.05
 
 
 def test_pure_forward_motion_is_reported_as_not_determining_the_focal_length():
-    estimate = estimate_focal(_graph("forward", 0.75), _optimizer(), iterations=15, bounds=(0.4, 2.5),
-                              step=math.log(1.2))
+    estimate = estimate_focal(_graph("forward", 0.75), SETTINGS, iterations=15, bounds=WIDE[0], step=WIDE[1])
     assert not estimate.determined
     assert "focal" in estimate.reason
 
@@ -86,7 +91,7 @@ def test_pure_forward_motion_is_reported_as_not_determining_the_focal_length():
 def test_the_profile_leaves_the_graph_as_it_was():
     graph = _graph("mixed", 0.8)
     poses, intrinsics = graph.poses.copy(), graph.intrinsics
-    profile = FocalProfile(graph, _optimizer(), iterations=5)
+    profile = FocalProfile(graph, SETTINGS, iterations=5)
     assert profile.cost(math.log(1 / 0.8)) < profile.cost(0.0)     # the true focal length explains the flow better
     assert graph.intrinsics == intrinsics
     np.testing.assert_array_equal(graph.poses, poses)

@@ -18,10 +18,12 @@ import dataclasses
 import math
 from dataclasses import dataclass
 
+import gtsam
 import numpy as np
 
+from fgslam.keys import pose_key
 from fgslam.tracking.graph import KeyframeGraph
-from fgslam.tracking.window import WindowOptimizer
+from fgslam.tracking.window import WindowOptimizer, WindowSettings
 
 COST_BAND = 0.01
 """The uncertainty reported: half the range of focal lengths (relative) whose profile cost stays within this
@@ -36,6 +38,10 @@ FIT_HALF_WIDTH = 0.025
 """The parabola is fitted to the solves within this (log scale: +-2.5%) of the lowest: the profile is close to
 quadratic there (further out it is lopsided: a longer focal length costs more than a shorter one), and the
 halving search has put about five solves inside it."""
+
+MAX_LOST_PIXELS = 0.005
+"""A solve that keeps depth information at 0.5% fewer pixels than the best-kept one is not compared
+(FocalProfile.solved says why)."""
 
 MAX_UNCERTAINTY = 0.05
 """An estimate whose 1% cost band is wider than +-5% is reported as not determined by the footage."""
@@ -54,35 +60,77 @@ class FocalEstimate:
                 "reason": self.reason, "profile": [[round(s, 6), c] for s, c in sorted(self.profile)]}
 
 
+class ScaleGauge:
+    """The terms the profile's solves add (in the place of a run's `PluginSet`): a prior holding the distance
+    between keyframe 0 and the last keyframe where the solve starts it. With only keyframe 0's pose held the
+    scale is free, and LM can run off along it into a degenerate solution (points behind a camera). The flow
+    cost does not change along the scale, so holding it moves no optimum: unlike a prior on depths, which
+    depend on the focal length through the parallax they were solved from."""
+
+    SIGMA = 0.01         # of the distance
+
+    def pose_factors(self, graph: KeyframeGraph, free_poses) -> list[gtsam.NonlinearFactor]:
+        last = len(graph.keyframes) - 1
+        if last not in free_poses or last == 0:
+            return []
+        origin = graph.keyframes[0].pose[:3, 3].copy()
+        length = float(np.linalg.norm(graph.keyframes[last].pose[:3, 3] - origin))
+        if not length > 0:
+            return []
+
+        def error(factor, values, jacobians):
+            pose = values.atPose3(factor.keys()[0])
+            offset = pose.translation() - origin
+            distance = max(float(np.linalg.norm(offset)), 1e-12)
+            if jacobians is not None:      # translation moves by R dv under a perturbation [dw, dv]
+                jacobians[0] = np.concatenate([np.zeros(3), offset / distance @ pose.rotation().matrix()])[None]
+            return np.array([distance - length])
+
+        noise = gtsam.noiseModel.Isotropic.Sigma(1, self.SIGMA * length)
+        return [gtsam.CustomFactor(noise, [pose_key(last)], error)]
+
+    def depth_terms(self, graph: KeyframeGraph, keyframe: int):
+        return None
+
+
 class FocalProfile:
     """The graph's flow cost as a function of the focal length (scale of the graph's fx and fy).
 
     Each solve starts from the poses of the nearest scale solved so far, so walking away from the start
     in small steps follows the optimum instead of restarting far from it. The graph is never changed."""
 
-    def __init__(self, graph: KeyframeGraph, optimizer: WindowOptimizer, iterations: int):
-        self.graph, self.optimizer, self.iterations = graph, optimizer, iterations
-        self.solved: dict[float, tuple[float, list[np.ndarray]]] = {}   # log scale -> (cost, poses)
+    def __init__(self, graph: KeyframeGraph, settings: WindowSettings, iterations: int):
+        self.graph, self.iterations = graph, iterations
+        self.optimizer = WindowOptimizer(settings, ScaleGauge())
+        self.solves: dict[float, tuple[float, int, list[np.ndarray] | None]] = {}   # log s -> (cost, pixels, poses)
+
+    @property
+    def solved(self) -> dict[float, float]:
+        """log scale -> cost of every sound solve, inf for the others. A solve is unsound when WindowOptimizer
+        rejected it, or when it kept depth information at fewer pixels than the best-kept solve (by more than
+        `MAX_LOST_PIXELS`): LM pushed points behind a camera, which drops their residuals from the cost, so such
+        a cost is over fewer pixels and lower for it, not because the focal length explains the flow better."""
+        most = max((n for _, n, _ in self.solves.values()), default=0)
+        return {s: c if n >= (1.0 - MAX_LOST_PIXELS) * most else math.inf for s, (c, n, _) in self.solves.items()}
 
     def cost(self, log_scale: float) -> float:
-        """The least flow cost at focal scale exp(`log_scale`), inf where every start was rejected (LM ran to a
-        degenerate solution: depths behind the camera, too few pixels left; WindowOptimizer's checks)."""
-        if log_scale in self.solved:
-            return self.solved[log_scale][0]
-        starts = [self._nearest_poses(log_scale), None]
-        best = (math.inf, None)
-        for poses in starts if starts[0] is not None else starts[1:]:
-            trial = self._trial_graph(log_scale, poses)
-            report = self.optimizer.optimize(trial, list(range(len(trial.keyframes))), {0}, "poses", self.iterations)
-            if report.accepted:
-                best = (report.cost_after, [kf.pose for kf in trial.keyframes])
-                break
-        self.solved[log_scale] = best
-        return best[0]
+        """The least flow cost at focal scale exp(`log_scale`), from the nearest sound solve's poses and, when
+        that start is rejected, from the graph's own."""
+        if log_scale not in self.solves:
+            nearest = self._nearest_poses(log_scale)
+            for poses in [nearest, None] if nearest is not None else [None]:
+                trial = self._trial_graph(log_scale, poses)
+                report = self.optimizer.optimize(trial, list(range(len(trial.keyframes))), {0}, "poses",
+                                                 self.iterations)
+                self.solves[log_scale] = ((report.cost_after, report.informative, [kf.pose for kf in trial.keyframes])
+                                          if report.accepted else (math.inf, 0, None))
+                if math.isfinite(self.solved[log_scale]):
+                    break
+        return self.solved[log_scale]
 
     def _nearest_poses(self, log_scale: float) -> list[np.ndarray] | None:
-        finite = [s for s, (c, _) in self.solved.items() if math.isfinite(c)]
-        return self.solved[min(finite, key=lambda s: abs(s - log_scale))][1] if finite else None
+        finite = [s for s, c in self.solved.items() if math.isfinite(c)]
+        return self.solves[min(finite, key=lambda s: abs(s - log_scale))][2] if finite else None
 
     def _trial_graph(self, log_scale: float, poses: list[np.ndarray] | None) -> KeyframeGraph:
         """A graph sharing the edges, with the scaled focal length and `poses` (None: the graph's own); copies of
@@ -95,18 +143,18 @@ class FocalProfile:
 
     @property
     def points(self) -> list[tuple[float, float]]:
-        return [(math.exp(s), c) for s, (c, _) in self.solved.items()]
+        return [(math.exp(s), c) for s, c in self.solved.items()]
 
 
-def estimate_focal(graph: KeyframeGraph, optimizer: WindowOptimizer, iterations: int, bounds=(0.5, 2.0),
+def estimate_focal(graph: KeyframeGraph, settings: WindowSettings, iterations: int, bounds=(0.5, 2.0),
                    step: float = 0.1) -> FocalEstimate:
     """The focal-length scale (relative to `graph.intrinsics`, within `bounds`) that minimises the flow cost.
 
     Walks a log grid of `step` out from scale 1 in both directions until the cost has risen over two steps
     past the lowest (or a bound), then halves the step around the lowest point until it is under
-    `FINEST_STEP`, and fits a parabola in log scale to the three points around it: its vertex is the
+    `FINEST_STEP`, and fits a parabola in log scale to the solves near it (`_fit`): its vertex is the
     estimate, its curvature the uncertainty."""
-    profile = FocalProfile(graph, optimizer, iterations)
+    profile = FocalProfile(graph, settings, iterations)
     lo, hi = math.log(bounds[0]), math.log(bounds[1])
     profile.cost(0.0)
     for direction in (1.0, -1.0):
@@ -116,11 +164,12 @@ def estimate_focal(graph: KeyframeGraph, optimizer: WindowOptimizer, iterations:
             s = direction * k * step
             if not lo - 1e-9 <= s <= hi + 1e-9:
                 break
-            best = min(c for c, _ in profile.solved.values())
+            best = min(profile.solved.values())
             rises = rises + 1 if profile.cost(s) > best else 0
     h = step
     while h > FINEST_STEP:
-        best_s = min(profile.solved, key=lambda s: profile.solved[s][0])
+        solved = profile.solved
+        best_s = min(solved, key=solved.get)
         h /= 2
         for s in (best_s - h, best_s + h):
             if lo - 1e-9 <= s <= hi + 1e-9:
@@ -132,7 +181,7 @@ def _fit(profile: FocalProfile, lo: float, hi: float) -> FocalEstimate:
     """Least-squares parabola in log scale through the solved costs within `FIT_HALF_WIDTH` of the lowest,
     dropping outliers: a solve that LM ended in another local minimum (a few pixels dropped, a slightly other
     geometry) sits off the profile by more than its neighbours and would otherwise bend the fit."""
-    costs = {s: c for s, (c, _) in profile.solved.items() if math.isfinite(c)}
+    costs = {s: c for s, c in profile.solved.items() if math.isfinite(c)}
     points = profile.points
     if not costs:
         return FocalEstimate(1.0, math.inf, False, "no focal length gave a sound solve of the opening frames", points)

@@ -41,6 +41,7 @@ class StageReport:
     reason: str
     cost_before: float
     cost_after: float
+    informative: int = 0          # pixels with depth information after the stage (a cost over fewer pixels is lower)
 
 
 @dataclass
@@ -83,8 +84,9 @@ class WindowOptimizer:
         result = gtsam.LevenbergMarquardtOptimizer(nonlinear, values, params).optimize()
         cost_after = nonlinear.error(result)    # also leaves every factor's depths solved at `result`
         reason = self._check(factors, cost_before, cost_after)
+        informative = sum(int((np.asarray(f.information) > 0).sum()) for f in factors.values())
         if reason:
-            return StageReport(False, reason, cost_before, cost_after)
+            return StageReport(False, reason, cost_before, cost_after, informative)
         for i, f in factors.items():
             kf = graph.keyframes[i]
             if i in problem.anchored:
@@ -94,7 +96,7 @@ class WindowOptimizer:
                 kf.pose = pose3_to_matrix(result.atPose3(pose_key(i)))
             if result.exists(scale_key(i)):
                 kf.scale_shift = np.asarray(result.atVector(scale_key(i)), dtype=np.float64).copy()
-        return StageReport(True, "", cost_before, cost_after)
+        return StageReport(True, "", cost_before, cost_after, informative)
 
     def problem(self, graph: KeyframeGraph, window: list[int], fixed: set[int], stage: str,
                 low_error: dict[int, np.ndarray] | None = None, depth_anchor: float = 0.0,
