@@ -3,11 +3,13 @@ length estimated from the opening frames' flow before the run starts (and `track
 given focal length refined the same way).
 
 The opening frames are tracked by the frontend alone (no prior, no backend) until `KEYFRAMES` keyframes
-exist, and the profile search (fgslam/tracking/focal.py) re-solves their graph over the focal length. A focal
-length far off bends the geometry that seeds each edge's flow, so the frames are then tracked again at the
-estimate and a narrower search refines it. The principal point stays at the image centre and no distortion
-is estimated. Where the footage does not determine the focal length (too little rotation: a straight
-drive), the run keeps its starting value, warns, and says so in `run_info.json`.
+exist. For a guessed camera the focal length under which their flow is best a pure rotation is the start
+(`rotation_only_focal`: closed form per edge, so no local minimum). Then, up to `MAX_ROUNDS` times, the frames
+are tracked again at the latest estimate (a focal length far off bends the geometry that seeds each edge's
+flow) and the profile search (`estimate_focal`) re-solves their graph over the focal length, until a round
+moves it by under 2%. The principal point stays at the image centre and no distortion is estimated. Where
+the footage does not determine the focal length (too little rotation: a straight drive), the run keeps its
+starting value, warns, and says so in `run_info.json`.
 """
 from __future__ import annotations
 
@@ -17,14 +19,16 @@ import time
 
 from fgslam.console import LOG, stage
 from fgslam.data import read_ahead
-from fgslam.tracking.focal import estimate_focal
+from fgslam.tracking.focal import estimate_focal, rotation_only_focal
 from fgslam.tracking.settings import TrackerSettings
 from fgslam.tracking.tracker import Tracker
 
 KEYFRAMES = 12          # keyframes of the opening graph: the warm-up's 8 and a few more (more parallax, more rotation)
 MAX_FRAMES = 300        # frames tracked at most to collect them (slow footage)
-WIDE = ((0.4, 2.5), math.log(1.2))      # first search of `auto`: bounds relative to the guess, log step
-NARROW = ((0.85, 1.18), math.log(1.05))  # the search after re-tracking, and refinement of a given focal length
+WIDE = (0.4, 2.5)       # where `rotation_only_focal` looks, relative to the guess of `auto`
+NARROW = ((0.85, 1.18), math.log(1.05))  # each profile search: bounds relative to its start, log step
+MAX_ROUNDS = 3          # profile searches, each on the opening frames tracked again at the latest estimate
+CONVERGED = 0.02        # a round that moves the focal length by less than this (log) ends the search
 
 
 def needs_estimate(cfg: dict, dataset) -> bool:
@@ -39,11 +43,12 @@ def estimate_intrinsics(cfg: dict, dataset, flow=None, progress: bool = False):
     since = time.perf_counter()
     flow = flow if flow is not None else make_flow_from_config(cfg["tracking"], device=cfg["device"])
     settings = TrackerSettings.from_config(cfg["tracking"])
-    searches = [WIDE, NARROW] if dataset.camera.estimated else [NARROW, NARROW]
-    scale, rounds, kept, why, frames, keyframes = 1.0, [], None, "", 0, 0
+    scale, rounds, kept, why, frames, keyframes, converged = 1.0, [], None, "", 0, 0, False
     with stage("estimating the focal length", progress):
-        for bounds, step in searches:
-            estimate, frames, keyframes = _search(dataset, scale, bounds, step, settings, flow, rounds)
+        if dataset.camera.estimated:
+            scale, frames, keyframes = _rotation_start(dataset, settings, flow, rounds)
+        for _ in range(MAX_ROUNDS):
+            estimate, frames, keyframes = _search(dataset, scale, NARROW, settings, flow, rounds)
             if estimate is None:
                 why = f"only {keyframes} keyframes in the first {frames} frames (too little motion)"
                 break
@@ -52,6 +57,9 @@ def estimate_intrinsics(cfg: dict, dataset, flow=None, progress: bool = False):
                 break
             scale *= estimate.scale
             kept = (scale, estimate.uncertainty)         # the latest determined round's
+            converged = abs(math.log(estimate.scale)) <= CONVERGED
+            if converged:
+                break
     start = dataset.native_camera
     native = dataclasses.replace(start.with_focal_scale(kept[0] if kept else 1.0), estimated=False)
     if kept is None:
@@ -66,6 +74,7 @@ def estimate_intrinsics(cfg: dict, dataset, flow=None, progress: bool = False):
         "start_native": [start.fx, start.fy, start.cx, start.cy],
         "estimated": ["fx=fy"],        # the principal point stays where it started, no distortion is estimated
         "determined": kept is not None,
+        "converged": converged,
         "uncertainty": kept[1] if kept else None,
         "reason": why,
         "frames": frames, "keyframes": keyframes, "rounds": rounds,
@@ -74,15 +83,28 @@ def estimate_intrinsics(cfg: dict, dataset, flow=None, progress: bool = False):
     return dataset.with_native_camera(native), record
 
 
-def _search(dataset, scale: float, bounds, step: float, settings: TrackerSettings, flow, rounds: list):
+def _rotation_start(dataset, settings: TrackerSettings, flow, rounds: list):
+    """The profile's starting scale for a guessed camera: the opening graph tracked at the guess, and the focal
+    length under which its flow is best a pure rotation (`rotation_only_focal`); (scale, frames, keyframes)."""
+    graph, frames = _opening_graph(dataset, dataset.camera.intrinsics, settings, flow)
+    if len(graph.keyframes) < 3:
+        return 1.0, frames, len(graph.keyframes)
+    scale = rotation_only_focal(graph, WIDE)
+    rounds.append({"start_fx": dataset.camera.fx, "rotation_only_scale": scale})
+    LOG.info("focal length as a pure rotation explains the flow: %.1f px -> %.1f px", dataset.camera.fx,
+             dataset.camera.fx * scale)
+    return scale, frames, len(graph.keyframes)
+
+
+def _search(dataset, scale: float, bounds, settings: TrackerSettings, flow, rounds: list):
     """One round: the opening graph tracked at `scale` x the dataset's focal length, and the profile search
-    over it (appended to `rounds`); (estimate or None with under 3 keyframes, frames read, keyframes)."""
+    over it within `bounds` (appended to `rounds`); (estimate or None under 3 keyframes, frames, keyframes)."""
     camera = dataset.camera.with_focal_scale(scale)
     graph, frames = _opening_graph(dataset, camera.intrinsics, settings, flow)
     if len(graph.keyframes) < 3:
         return None, frames, len(graph.keyframes)
     window = Tracker(camera.intrinsics, settings, flow).window_optimizer.settings
-    estimate = estimate_focal(graph, window, settings.warmup_iterations, bounds, step)
+    estimate = estimate_focal(graph, window, settings.warmup_iterations, *bounds)
     rounds.append({"start_fx": camera.fx, **estimate.as_dict()})
     LOG.info("focal length search: %.1f px -> %.1f px (+-%.1f%%, %s)", camera.fx, camera.fx * estimate.scale,
              100 * estimate.uncertainty, "determined" if estimate.determined else estimate.reason)

@@ -8,7 +8,7 @@ import pytest
 from factors.synthetic import project
 from fgslam.geometry import matrix_to_pose3
 from fgslam.self_calibration import NARROW, WIDE
-from fgslam.tracking.focal import FocalProfile, estimate_focal
+from fgslam.tracking.focal import FocalProfile, estimate_focal, rotation_only_focal
 from fgslam.tracking.graph import Edge, KeyframeGraph
 from fgslam.tracking.window import WindowOptimizer, WindowSettings
 
@@ -72,7 +72,7 @@ SETTINGS = WindowSettings(alpha1=0.01, alpha2=1.0, robust=0.5, min_valid_fractio
 @pytest.mark.parametrize("told", [0.75, 1.3])
 def test_the_profile_recovers_the_true_focal_length_of_rotating_footage(kind, told):
     """As fgslam/self_calibration.py runs it: a wide search, the graph solved again at its estimate, a narrow one."""
-    first = estimate_focal(_graph(kind, told), SETTINGS, iterations=15, bounds=WIDE[0], step=WIDE[1])
+    first = estimate_focal(_graph(kind, told), SETTINGS, iterations=15, bounds=WIDE, step=math.log(1.2))
     assert first.determined, first.reason
     assert first.scale * told == pytest.approx(1.0, rel=0.05)
     told *= first.scale
@@ -83,9 +83,15 @@ def test_the_profile_recovers_the_true_focal_length_of_rotating_footage(kind, to
 
 
 def test_pure_forward_motion_is_reported_as_not_determining_the_focal_length():
-    estimate = estimate_focal(_graph("forward", 0.75), SETTINGS, iterations=15, bounds=WIDE[0], step=WIDE[1])
+    estimate = estimate_focal(_graph("forward", 0.75), SETTINGS, iterations=15, bounds=WIDE, step=math.log(1.2))
     assert not estimate.determined
     assert "focal" in estimate.reason
+
+
+@pytest.mark.parametrize("told", [0.6, 1.6])
+def test_a_pure_rotation_fit_starts_near_the_true_focal_length(told):
+    scale = rotation_only_focal(_graph("rotation", told), WIDE)
+    assert scale * told == pytest.approx(1.0, rel=0.02)
 
 
 def test_the_profile_leaves_the_graph_as_it_was():

@@ -96,41 +96,60 @@ class ScaleGauge:
 class FocalProfile:
     """The graph's flow cost as a function of the focal length (scale of the graph's fx and fy).
 
-    Each solve starts from the poses of the nearest scale solved so far, so walking away from the start
-    in small steps follows the optimum instead of restarting far from it. The graph is never changed."""
+    Each trial focal length is solved twice from the nearest sound solve's poses carried over to it (`_carried`):
+    with the scale held (`ScaleGauge`) and free. On real opening frames the parallax is small and depth and
+    translation are barely observed, so LM ends in different local minima from the two; the lower sound cost
+    is the better bound on the profile (each is a cost the flow allows at that focal length). Where neither is
+    sound, the graph's own poses, carried, are the start. The graph is never changed."""
 
     def __init__(self, graph: KeyframeGraph, settings: WindowSettings, iterations: int):
         self.graph, self.iterations = graph, iterations
-        self.optimizer = WindowOptimizer(settings, ScaleGauge())
+        self.optimizers = (WindowOptimizer(settings, ScaleGauge()), WindowOptimizer(settings))
         self.solves: dict[float, tuple[float, int, list[np.ndarray] | None]] = {}   # log s -> (cost, pixels, poses)
 
     @property
+    def most_informative(self) -> int:
+        return max((n for _, n, _ in self.solves.values()), default=0)
+
+    def _sound(self, cost: float, informative: int) -> bool:
+        """Not rejected by WindowOptimizer, and depth information kept at about as many pixels as the best-kept
+        solve (within `MAX_LOST_PIXELS`): LM can push points behind a camera, which drops their residuals from
+        the cost, so such a cost is over fewer pixels and lower for it, not because the focal length explains
+        the flow better."""
+        return math.isfinite(cost) and informative >= (1.0 - MAX_LOST_PIXELS) * self.most_informative
+
+    @property
     def solved(self) -> dict[float, float]:
-        """log scale -> cost of every sound solve, inf for the others. A solve is unsound when WindowOptimizer
-        rejected it, or when it kept depth information at fewer pixels than the best-kept solve (by more than
-        `MAX_LOST_PIXELS`): LM pushed points behind a camera, which drops their residuals from the cost, so such
-        a cost is over fewer pixels and lower for it, not because the focal length explains the flow better."""
-        most = max((n for _, n, _ in self.solves.values()), default=0)
-        return {s: c if n >= (1.0 - MAX_LOST_PIXELS) * most else math.inf for s, (c, n, _) in self.solves.items()}
+        """log scale -> cost of every sound solve, inf for the others."""
+        return {s: c if self._sound(c, n) else math.inf for s, (c, n, _) in self.solves.items()}
 
     def cost(self, log_scale: float) -> float:
-        """The least flow cost at focal scale exp(`log_scale`), from the nearest sound solve's poses and, when
-        that start is rejected, from the graph's own."""
-        if log_scale not in self.solves:
-            nearest = self._nearest_poses(log_scale)
-            for poses in [nearest, None] if nearest is not None else [None]:
-                trial = self._trial_graph(log_scale, poses)
-                report = self.optimizer.optimize(trial, list(range(len(trial.keyframes))), {0}, "poses",
-                                                 self.iterations)
-                self.solves[log_scale] = ((report.cost_after, report.informative, [kf.pose for kf in trial.keyframes])
-                                          if report.accepted else (math.inf, 0, None))
-                if math.isfinite(self.solved[log_scale]):
-                    break
+        """The least sound flow cost at focal scale exp(`log_scale`) (class docstring)."""
+        if log_scale in self.solves:
+            return self.solved[log_scale]
+        near = self._nearest(log_scale)
+        starts = [_carried(self.graph.poses, math.exp(-log_scale))] if near is None else \
+            [_carried(self.solves[near][2], math.exp(near - log_scale))]
+        candidates = self._solve_from(log_scale, starts[0])
+        if near is not None and not any(self._sound(c, n) for c, n, _ in candidates):
+            candidates += self._solve_from(log_scale, _carried(self.graph.poses, math.exp(-log_scale)))
+        most = max([self.most_informative] + [n for _, n, _ in candidates])
+        sound = [c for c in candidates if math.isfinite(c[0]) and c[1] >= (1.0 - MAX_LOST_PIXELS) * most]
+        self.solves[log_scale] = min(sound, key=lambda c: c[0]) if sound else (math.inf, 0, None)
         return self.solved[log_scale]
 
-    def _nearest_poses(self, log_scale: float) -> list[np.ndarray] | None:
+    def _solve_from(self, log_scale: float, poses) -> list[tuple[float, int, list[np.ndarray] | None]]:
+        found = []
+        for optimizer in self.optimizers:
+            trial = self._trial_graph(log_scale, poses)
+            report = optimizer.optimize(trial, list(range(len(trial.keyframes))), {0}, "poses", self.iterations)
+            found.append((report.cost_after, report.informative, [kf.pose for kf in trial.keyframes])
+                         if report.accepted else (math.inf, 0, None))
+        return found
+
+    def _nearest(self, log_scale: float) -> float | None:
         finite = [s for s, c in self.solved.items() if math.isfinite(c)]
-        return self.solves[min(finite, key=lambda s: abs(s - log_scale))][2] if finite else None
+        return min(finite, key=lambda s: abs(s - log_scale)) if finite else None
 
     def _trial_graph(self, log_scale: float, poses: list[np.ndarray] | None) -> KeyframeGraph:
         """A graph sharing the edges, with the scaled focal length and `poses` (None: the graph's own); copies of
@@ -144,6 +163,77 @@ class FocalProfile:
     @property
     def points(self) -> list[tuple[float, float]]:
         return [(math.exp(s), c) for s, c in self.solved.items()]
+
+
+def rotation_only_focal(graph: KeyframeGraph, bounds=(0.4, 2.5), samples: int = 61) -> float:
+    """The focal-length scale (relative to `graph.intrinsics`) under which every edge's flow is best explained
+    by a rotation alone, the starting point of the profile search.
+
+    Self-calibration of a rotating camera: per edge the rotation is the orthogonal Procrustes fit of the
+    pixels' bearing vectors to their targets' (closed form), and the cost is the weighted squared pixel error of
+    the rotated bearings, each pixel's capped at the window's Huber threshold's scale, so that parallax and bad
+    flow count as outliers. It needs no depths and no LM, so it cannot stall in a local minimum the way the
+    profile's solves can when the opening frames have little parallax; translation biases it, which is what the
+    profile search after it corrects."""
+    fx, fy, cx, cy = graph.intrinsics
+    scales = np.exp(np.linspace(math.log(bounds[0]), math.log(bounds[1]), samples))
+    edges = list(graph.edges.values())
+    if not edges:
+        return 1.0
+    h, w = edges[0].weight.shape
+    v, u = np.mgrid[0:h, 0:w].astype(np.float64)
+    costs = [sum(_rotation_cost(e, u, v, (fx * s, fy * s, cx, cy)) for e in edges) for s in scales]
+    best = int(np.argmin(costs))
+    if 0 < best < samples - 1:                 # parabola through the best sample and its neighbours (log scale)
+        x = np.log(scales[best - 1 : best + 2])
+        a, b, _ = np.polyfit(x, costs[best - 1 : best + 2], 2)
+        if a > 0:
+            return float(math.exp(np.clip(-b / (2 * a), x[0], x[-1])))
+    return float(scales[best])
+
+
+ROTATION_CAP = 2.0
+"""Grid pixels at which a pixel's error stops growing in `rotation_only_focal` (parallax and bad flow)."""
+
+
+def _rotation_cost(edge, u, v, intrinsics) -> float:
+    fx, fy, cx, cy = intrinsics
+    use = edge.weight > 0
+    if use.sum() < 10:
+        return 0.0
+    weight = edge.weight[use]
+    source = np.stack([(u[use] - cx) / fx, (v[use] - cy) / fy, np.ones(int(use.sum()))], axis=1)
+    target = np.stack([(edge.target[..., 0][use] - cx) / fx, (edge.target[..., 1][use] - cy) / fy,
+                       np.ones(int(use.sum()))], axis=1)
+    source /= np.linalg.norm(source, axis=1, keepdims=True)
+    target /= np.linalg.norm(target, axis=1, keepdims=True)
+    robust = np.ones_like(weight)
+    for _ in range(3):                         # IRLS: Procrustes, then down-weight the pixels it cannot explain
+        U, _, Vt = np.linalg.svd((target * (weight * robust)[:, None]).T @ source)
+        R = U @ np.diag([1.0, 1.0, np.linalg.det(U @ Vt)]) @ Vt
+        rotated = source @ R.T
+        with np.errstate(divide="ignore", invalid="ignore"):
+            du = fx * rotated[:, 0] / rotated[:, 2] + cx - edge.target[..., 0][use]
+            dv = fy * rotated[:, 1] / rotated[:, 2] + cy - edge.target[..., 1][use]
+        error = np.nan_to_num(np.hypot(du, dv), nan=1e6, posinf=1e6)
+        robust = np.minimum(1.0, ROTATION_CAP / np.maximum(error, 1e-12))
+    return float(np.sum(weight * np.minimum(error, ROTATION_CAP) ** 2))
+
+
+def _carried(poses, ratio: float) -> list[np.ndarray]:
+    """`poses` (T_wc) as a focal length `ratio` times shorter sees them: each keyframe's rotation angle and
+    translation from keyframe 0 times `ratio`. To first order a rotation's flow is f x angle and a translation's
+    f x t / Z, so the carried poses predict the same flow at the new focal length and LM starts near its
+    optimum; started from the uncarried poses it stalls in another local minimum on real footage."""
+    base = np.asarray(poses[0])
+    carried = []
+    for pose in poses:
+        relative = np.linalg.inv(base) @ np.asarray(pose)
+        rotation = gtsam.Rot3.Expmap(ratio * gtsam.Rot3.Logmap(gtsam.Rot3(relative[:3, :3]))).matrix()
+        step = np.eye(4)
+        step[:3, :3], step[:3, 3] = rotation, ratio * relative[:3, 3]
+        carried.append(base @ step)
+    return carried
 
 
 def estimate_focal(graph: KeyframeGraph, settings: WindowSettings, iterations: int, bounds=(0.5, 2.0),
