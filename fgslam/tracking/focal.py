@@ -96,11 +96,13 @@ class ScaleGauge:
 class FocalProfile:
     """The graph's flow cost as a function of the focal length (scale of the graph's fx and fy).
 
-    Each trial focal length is solved twice from the nearest sound solve's poses carried over to it (`_carried`):
-    with the scale held (`ScaleGauge`) and free. On real opening frames the parallax is small and depth and
-    translation are barely observed, so LM ends in different local minima from the two; the lower sound cost
-    is the better bound on the profile (each is a cost the flow allows at that focal length). Where neither is
-    sound, the graph's own poses, carried, are the start. The graph is never changed."""
+    Each trial focal length is solved three times: from the nearest solve's poses carried over to it
+    (`_carried`) with the scale held (`ScaleGauge`) and free, and, as the tracker's warm-up starts, from the
+    rotations alone (`rotation_chain`) with every inverse depth at 1. On real opening frames the parallax is
+    small and depth and translation are barely observed, so LM ends in different local minima from different
+    starts, and the ones carried from the tracker's own solution keep its focal length's bias; each sound cost
+    is one the flow allows at that focal length, so the lowest is the best bound on the profile. The graph is
+    never changed."""
 
     def __init__(self, graph: KeyframeGraph, settings: WindowSettings, iterations: int):
         self.graph, self.iterations = graph, iterations
@@ -131,17 +133,22 @@ class FocalProfile:
         starts = [_carried(self.graph.poses, math.exp(-log_scale))] if near is None else \
             [_carried(self.solves[near][2], math.exp(near - log_scale))]
         candidates = self._solve_from(log_scale, starts[0])
-        if near is not None and not any(self._sound(c, n) for c, n, _ in candidates):
-            candidates += self._solve_from(log_scale, _carried(self.graph.poses, math.exp(-log_scale)))
+        candidates += self._solve_from(log_scale, rotation_chain(self.graph, self._intrinsics(log_scale)),
+                                       self.optimizers[1:], flat=True)   # no translation: the gauge has no distance
         most = max([self.most_informative] + [n for _, n, _ in candidates])
         sound = [c for c in candidates if math.isfinite(c[0]) and c[1] >= (1.0 - MAX_LOST_PIXELS) * most]
         self.solves[log_scale] = min(sound, key=lambda c: c[0]) if sound else (math.inf, 0, None)
         return self.solved[log_scale]
 
-    def _solve_from(self, log_scale: float, poses) -> list[tuple[float, int, list[np.ndarray] | None]]:
+    def _solve_from(self, log_scale: float, poses, optimizers=None, flat: bool = False) -> list:
+        """(cost, informative pixels, poses) of one solve per optimiser (default: scale held, scale free) from
+        `poses`; `flat`: every inverse depth at 1, as the tracker's warm-up starts, instead of the graph's."""
         found = []
-        for optimizer in self.optimizers:
+        for optimizer in optimizers or self.optimizers:
             trial = self._trial_graph(log_scale, poses)
+            if flat:
+                for kf in trial.keyframes:
+                    kf.disparity = np.ones_like(kf.disparity)
             report = optimizer.optimize(trial, list(range(len(trial.keyframes))), {0}, "poses", self.iterations)
             found.append((report.cost_after, report.informative, [kf.pose for kf in trial.keyframes])
                          if report.accepted else (math.inf, 0, None))
@@ -151,14 +158,15 @@ class FocalProfile:
         finite = [s for s, c in self.solved.items() if math.isfinite(c)]
         return min(finite, key=lambda s: abs(s - log_scale)) if finite else None
 
-    def _trial_graph(self, log_scale: float, poses: list[np.ndarray] | None) -> KeyframeGraph:
-        """A graph sharing the edges, with the scaled focal length and `poses` (None: the graph's own); copies of
-        the keyframes: the optimiser assigns new arrays to their fields, so the original's stay as they are."""
+    def _intrinsics(self, log_scale: float) -> tuple[float, float, float, float]:
         fx, fy, cx, cy = self.graph.intrinsics
-        scale = math.exp(log_scale)
-        keyframes = [dataclasses.replace(kf, pose=kf.pose if poses is None else poses[k])
-                     for k, kf in enumerate(self.graph.keyframes)]
-        return KeyframeGraph((fx * scale, fy * scale, cx, cy), keyframes, dict(self.graph.edges))
+        return fx * math.exp(log_scale), fy * math.exp(log_scale), cx, cy
+
+    def _trial_graph(self, log_scale: float, poses: list[np.ndarray]) -> KeyframeGraph:
+        """A graph sharing the edges, with the scaled focal length and `poses`; copies of the keyframes: the
+        optimiser assigns new arrays to their fields, so the original's stay as they are."""
+        keyframes = [dataclasses.replace(kf, pose=poses[k]) for k, kf in enumerate(self.graph.keyframes)]
+        return KeyframeGraph(self._intrinsics(log_scale), keyframes, dict(self.graph.edges))
 
     @property
     def points(self) -> list[tuple[float, float]]:
@@ -196,28 +204,53 @@ ROTATION_CAP = 2.0
 """Grid pixels at which a pixel's error stops growing in `rotation_only_focal` (parallax and bad flow)."""
 
 
-def _rotation_cost(edge, u, v, intrinsics) -> float:
+def _bearings(edge, u, v, intrinsics):
+    """Unit bearing vectors of an edge's weighted source pixels and of their flow targets, and the weights."""
     fx, fy, cx, cy = intrinsics
     use = edge.weight > 0
-    if use.sum() < 10:
+    ones = np.ones(int(use.sum()))
+    source = np.stack([(u[use] - cx) / fx, (v[use] - cy) / fy, ones], axis=1)
+    target = np.stack([(edge.target[..., 0][use] - cx) / fx, (edge.target[..., 1][use] - cy) / fy, ones], axis=1)
+    return (source / np.linalg.norm(source, axis=1, keepdims=True),
+            target / np.linalg.norm(target, axis=1, keepdims=True), edge.weight[use], use)
+
+
+def _procrustes(source, target, weight) -> np.ndarray:
+    """The rotation R (3x3) minimising sum weight |target - R source|^2 (orthogonal Procrustes)."""
+    U, _, Vt = np.linalg.svd((target * weight[:, None]).T @ source)
+    return U @ np.diag([1.0, 1.0, np.linalg.det(U @ Vt)]) @ Vt
+
+
+def _rotation_cost(edge, u, v, intrinsics) -> float:
+    if (edge.weight > 0).sum() < 10:
         return 0.0
-    weight = edge.weight[use]
-    source = np.stack([(u[use] - cx) / fx, (v[use] - cy) / fy, np.ones(int(use.sum()))], axis=1)
-    target = np.stack([(edge.target[..., 0][use] - cx) / fx, (edge.target[..., 1][use] - cy) / fy,
-                       np.ones(int(use.sum()))], axis=1)
-    source /= np.linalg.norm(source, axis=1, keepdims=True)
-    target /= np.linalg.norm(target, axis=1, keepdims=True)
+    fx, fy, cx, cy = intrinsics
+    source, target, weight, use = _bearings(edge, u, v, intrinsics)
     robust = np.ones_like(weight)
     for _ in range(3):                         # IRLS: Procrustes, then down-weight the pixels it cannot explain
-        U, _, Vt = np.linalg.svd((target * (weight * robust)[:, None]).T @ source)
-        R = U @ np.diag([1.0, 1.0, np.linalg.det(U @ Vt)]) @ Vt
-        rotated = source @ R.T
+        rotated = source @ _procrustes(source, target, weight * robust).T
         with np.errstate(divide="ignore", invalid="ignore"):
             du = fx * rotated[:, 0] / rotated[:, 2] + cx - edge.target[..., 0][use]
             dv = fy * rotated[:, 1] / rotated[:, 2] + cy - edge.target[..., 1][use]
         error = np.nan_to_num(np.hypot(du, dv), nan=1e6, posinf=1e6)
         robust = np.minimum(1.0, ROTATION_CAP / np.maximum(error, 1e-12))
     return float(np.sum(weight * np.minimum(error, ROTATION_CAP) ** 2))
+
+
+def rotation_chain(graph: KeyframeGraph, intrinsics) -> list[np.ndarray]:
+    """Poses T_wc that start a solve from nothing the tracker estimated: keyframe 0 where it is, each next one
+    turned by the Procrustes rotation of the edge from its predecessor (under `intrinsics`), no translation."""
+    h, w = graph.keyframes[0].disparity.shape
+    v, u = np.mgrid[0:h, 0:w].astype(np.float64)
+    poses = [np.asarray(graph.keyframes[0].pose, dtype=np.float64).copy()]
+    for k in range(1, len(graph.keyframes)):
+        edge = graph.edges.get((k - 1, k))
+        pose = poses[-1].copy()
+        if edge is not None and (edge.weight > 0).sum() >= 10:
+            source, target, weight, _ = _bearings(edge, u, v, intrinsics)
+            pose[:3, :3] = poses[-1][:3, :3] @ _procrustes(source, target, weight).T    # R_wk = R_w(k-1) R_(k)(k-1)^T
+        poses.append(pose)
+    return poses
 
 
 def _carried(poses, ratio: float) -> list[np.ndarray]:
