@@ -26,8 +26,9 @@ from fgslam.tracking.tracker import Tracker
 KEYFRAMES = 12          # keyframes of the opening graph: the warm-up's 8 and a few more (more parallax, more rotation)
 MAX_FRAMES = 300        # frames tracked at most to collect them (slow footage)
 WIDE = (0.4, 2.5)       # where `rotation_only_focal` looks, relative to the guess of `auto`
-NARROW = ((0.85, 1.18), math.log(1.05))  # each profile search: bounds relative to its start, log step
-MAX_ROUNDS = 3          # profile searches, each on the opening frames tracked again at the latest estimate
+FIRST = ((0.5, 2.0), math.log(1.1))     # the first profile search of `auto`: bounds relative to its start, log step
+NARROW = ((0.85, 1.18), math.log(1.05))  # each later one (and the first of `tracking.refine_intrinsics`)
+MAX_ROUNDS = 4          # profile searches, each on the opening frames tracked again at the latest estimate
 CONVERGED = 0.02        # a round that moves the focal length by less than this (log) ends the search
 
 
@@ -47,14 +48,19 @@ def estimate_intrinsics(cfg: dict, dataset, flow=None, progress: bool = False):
     with stage("estimating the focal length", progress):
         if dataset.camera.estimated:
             scale, frames, keyframes = _rotation_start(dataset, settings, flow, rounds)
-        for _ in range(MAX_ROUNDS):
-            estimate, frames, keyframes = _search(dataset, scale, NARROW, settings, flow, rounds)
+        for search in [FIRST if dataset.camera.estimated else NARROW] + [NARROW] * (MAX_ROUNDS - 1):
+            estimate, frames, keyframes = _search(dataset, scale, search, settings, flow, rounds)
             if estimate is None:
                 why = f"only {keyframes} keyframes in the first {frames} frames (too little motion)"
                 break
+            if estimate.at_bound:               # the walk goes on from the bound, tracked again there
+                scale *= estimate.scale
+                why = estimate.reason
+                continue
             if not estimate.determined:
                 why = estimate.reason
                 break
+            why = ""
             scale *= estimate.scale
             kept = (scale, estimate.uncertainty)         # the latest determined round's
             converged = abs(math.log(estimate.scale)) <= CONVERGED

@@ -43,7 +43,7 @@ tracking:
   warmup_init: flow    # how warm-up keyframes are placed: flow (motion-only on the current depths, 1 before any is
                        # estimated) | essential (five-point essential matrix + triangulation: forward motion, where
                        # constant depths read a forward step as a sideways one; fgslam/tracking/two_view.py)
-                       # | auto (essential where the two-view motion runs within 45 deg of the optical axis, else flow:
+                       # | auto (essential where the two-view motion runs within 26 deg of the optical axis, else flow:
                        # own footage that drives, walks or turns; fgslam/tracking/tracker.py is_forward_step)
   window: 10
   mode: dspo           # dba | dspo | joint (dspo/joint need a mono prior; without one they run dba)

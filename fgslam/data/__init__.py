@@ -89,6 +89,7 @@ def dataset_info(ds: Dataset) -> dict:
         "frames": len(ds),
         "image_size": [camera.width, camera.height],
         "intrinsics": [round(float(v), 6) for v in camera.intrinsics],
+        "intrinsics_estimated": camera.estimated,   # a guess: `fgslam run` estimates the focal length first
         "has_gt_pose": ds.has_gt_pose,
         "has_gt_depth": ds.has_gt_depth,
         "frames_with_gt_pose": ds.frames_with_gt_pose,

@@ -54,10 +54,12 @@ class FocalEstimate:
     determined: bool             # interior minimum, positive curvature, uncertainty <= MAX_UNCERTAINTY
     reason: str                  # why not determined ('' if it is)
     profile: list[tuple[float, float]]   # (scale, cost) of every solve, in the order they were made
+    at_bound: bool = False       # the lowest cost lies at a search bound (the minimum is further out)
 
     def as_dict(self) -> dict:
         return {"scale": self.scale, "uncertainty": self.uncertainty, "determined": self.determined,
-                "reason": self.reason, "profile": [[round(s, 6), c] for s, c in sorted(self.profile)]}
+                "at_bound": self.at_bound, "reason": self.reason,
+                "profile": [[round(s, 6), c] for s, c in sorted(self.profile)]}
 
 
 class ScaleGauge:
@@ -311,7 +313,8 @@ def _fit(profile: FocalProfile, lo: float, hi: float) -> FocalEstimate:
     best_s = min(costs, key=costs.get)
     if not any(s < best_s for s in costs) or not any(s > best_s for s in costs):
         return FocalEstimate(math.exp(best_s), math.inf, False, "the lowest cost is at the search bound "
-                             f"({math.exp(lo):.2f}-{math.exp(hi):.2f} x the starting focal length)", points)
+                             f"({math.exp(lo):.2f}-{math.exp(hi):.2f} x the starting focal length)", points,
+                             at_bound=True)
     near = sorted((s, c) for s, c in costs.items() if abs(s - best_s) <= FIT_HALF_WIDTH)
     if len(near) < 3:      # only the coarse grid around it: the three nearest
         near = sorted(sorted(costs.items(), key=lambda sc: abs(sc[0] - best_s))[:3])

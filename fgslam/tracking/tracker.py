@@ -31,10 +31,12 @@ from fgslam.tracking.smoothing import moment_noise, smooth_poses
 from fgslam.tracking.two_view import two_view_motion
 from fgslam.tracking.window import WindowOptimizer, WindowSettings
 
-FORWARD_COSINE = 0.7
+FORWARD_COSINE = 0.9
 """`warmup_init: auto` places a warm-up keyframe by its two-view motion when the direction of travel is within
-45 degrees of the optical axis: that is where constant initial depths read the step as a sideways one
-(fgslam/tracking/two_view.py says why); sideways and rotating steps keep the flow placement."""
+26 degrees of the optical axis: that is where constant initial depths read the step as a sideways one
+(fgslam/tracking/two_view.py says why). Driving and walking run within a few degrees of it; a wider cone
+(45 degrees) let the noisy two-view motion of small sideways steps (a 160x120 orbit) take the essential
+placement, with more jitter than the flow's. Sideways and rotating steps keep the flow placement."""
 
 
 def is_forward_step(step: np.ndarray) -> bool:
