@@ -19,12 +19,11 @@ import torch
 from fgslam import package_version
 from fgslam.config import CONFIG_DIR, absolute_paths, dump, load_config
 from fgslam.console import LOG, progress_enabled, result, run_log
-from fgslam.data import dataset_from_config
 from fgslam.evaluate import evaluate_run_dir
 from fgslam.report import metrics_table, summary_line
 from fgslam.rundir import FAILED, INTERRUPTED, RunFailed, claim_run_dir, one_line, unique_dir
 from fgslam.runio import write_json, write_text
-from fgslam.self_calibration import calibrate, write_intrinsics
+from fgslam.self_calibration import calibrated_dataset
 from fgslam.stop import EXIT_INTERRUPTED, STOP, Interrupted
 
 
@@ -67,12 +66,7 @@ def run(cfg: dict, tracking_only: bool = False, progress: bool = True, overwrite
     resolve_config(cfg, tracking_only)
     with STOP.catching():
         STOP.at("opening the dataset")
-        dataset = dataset_from_config(cfg, rectify=False)
-        STOP.at("estimating the intrinsics")
-        _, intrinsics = calibrate(cfg, dataset, progress=progress)
-        if intrinsics["source"] != "given":
-            write_intrinsics(cfg, intrinsics)
-        dataset = dataset_from_config(cfg)
+        dataset, intrinsics = calibrated_dataset(cfg, progress=progress)
         STOP.check()
         run_dir = claim_run_dir(cfg["out"] or default_run_dir(dataset.name), cfg["data"]["path"], overwrite)
         cfg["out"] = str(run_dir)

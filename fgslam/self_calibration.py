@@ -142,6 +142,34 @@ def calibrate(cfg: dict, dataset, flow=None, progress: bool = False):
     return estimate_intrinsics(cfg, dataset, flow, progress)
 
 
+def calibrated_dataset(cfg: dict, progress: bool = False):
+    """(dataset, record) of `fgslam run`: the dataset of `cfg` through the intrinsics the run uses, which are
+    written into `cfg` (`write_intrinsics`) where they were estimated or refined.
+
+    With a rolling-shutter readout (`data.rolling_shutter` > 0) the raw frames' flow is bent by it: on TUM
+    fr1/rpy refining the calibration on raw frames moves the focal length by +13%, on the rectified frames by
+    +2%. Rectification needs intrinsics, so `auto` estimates them on the raw frames first, then refines them
+    on the frames rectified through that estimate; a given calibration is refined on rectified frames."""
+    from fgslam.data import dataset_from_config
+
+    raw = dataset_from_config(cfg, rectify=False)
+    if not needs_estimate(cfg, raw):
+        return dataset_from_config(cfg), given_record(raw)
+    first = None
+    if raw.camera.estimated:
+        _, first = estimate_intrinsics(cfg, raw, progress=progress)
+        write_intrinsics(cfg, first)
+        if not (cfg["data"]["rolling_shutter"] > 0 and first["determined"]):
+            return dataset_from_config(cfg), first
+        cfg["tracking"]["refine_intrinsics"] = True
+    _, record = estimate_intrinsics(cfg, dataset_from_config(cfg), progress=progress)
+    if first is not None:       # the estimate from nothing given, refined (or, where that fails, as it was)
+        record = ({**record, "source": "auto", "start_native": first["start_native"], "raw_frames": first}
+                  if record["determined"] else {**first, "rectified_frames": record})
+    write_intrinsics(cfg, record)
+    return dataset_from_config(cfg), record
+
+
 def write_intrinsics(cfg: dict, record: dict) -> None:
     """Write the native intrinsics the run uses into `cfg` (in place; `config.yaml`: evaluation and export
     reopen the dataset through them), refinement off: they are now the calibration."""

@@ -59,3 +59,12 @@ def test_a_step_along_the_optical_axis_is_forward_and_a_sideways_one_is_not():
     assert not is_forward_step(step)
     step[:3, 3] = (0.0, 0.2, -0.98)           # reversing is forward motion too
     assert is_forward_step(step)
+
+
+def test_with_a_rolling_shutter_readout_the_estimate_is_refined_on_the_rectified_frames(wide_scene, tmp_path):
+    out = _run(wide_scene, tmp_path / "readout", "data.intrinsics=auto", "data.rolling_shutter=0.002")
+    record = json.loads((out / "run_info.json").read_text())["intrinsics"]
+    assert record["source"] == "auto" and record["determined"]
+    assert record["raw_frames"]["source"] == "auto"                       # the first pass, on the raw frames
+    assert record["start_native"] == record["raw_frames"]["start_native"]  # the guess both passes started from
+    assert record["native"][0] == pytest.approx(FOCAL * 192, rel=0.025)
