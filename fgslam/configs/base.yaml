@@ -23,6 +23,7 @@ data:
 
 tracking:
   refine_intrinsics: false  # given intrinsics: refine their focal length from the opening frames' flow as `auto` does
+                            # (off: on TUM fr1/rpy it moves the calibration +2% and ATE 1.29 -> 1.73 cm)
   source: slam         # slam | gt (dataset GT poses) | file (trajectory_file): gt/file hold every pose at the
                        # given one (keyframe depths from flow, no backend, no scale normalisation: outputs keep its units)
   trajectory_file: null   # source=file: TUM trajectory 'timestamp tx ty tz qx qy qz qw' (T_wc), e.g. COLMAP's or a trajectory.txt
