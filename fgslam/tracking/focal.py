@@ -273,51 +273,64 @@ def _carried(poses, ratio: float) -> list[np.ndarray]:
 
 def estimate_focal(graph: KeyframeGraph, settings: WindowSettings, iterations: int, bounds=(0.5, 2.0),
                    step: float = 0.1) -> FocalEstimate:
-    """The focal-length scale (relative to `graph.intrinsics`, within `bounds`) that minimises the flow cost.
-
-    Walks a log grid of `step` out from scale 1 in both directions until the cost has risen over two steps
-    past the lowest (or a bound), then halves the step around the lowest point until it is under
-    `FINEST_STEP`, and fits a parabola in log scale to the solves near it (`_fit`): its vertex is the
-    estimate, its curvature the uncertainty."""
+    """The focal-length scale (relative to `graph.intrinsics`, within `bounds`) that minimises the flow cost
+    (`_minimise` in log scale: the vertex is the estimate, the 1% cost band the uncertainty)."""
     profile = FocalProfile(graph, settings, iterations)
     lo, hi = math.log(bounds[0]), math.log(bounds[1])
+    vertex, band, failure = _minimise(profile, lo, hi, step, FINEST_STEP, FIT_HALF_WIDTH)
+    points = profile.points
+    if failure == "none":
+        return FocalEstimate(1.0, math.inf, False, "no focal length gave a sound solve of the opening frames", points)
+    if failure == "bound":
+        return FocalEstimate(math.exp(vertex), math.inf, False, "the lowest cost is at the search bound "
+                             f"({bounds[0]:.2f}-{bounds[1]:.2f} x the starting focal length)", points, at_bound=True)
+    if failure == "flat":
+        return FocalEstimate(math.exp(vertex), math.inf, False, "the flow cost has no minimum in the focal "
+                             "length (flat profile)", points)
+    uncertainty = math.exp(min(band, 5.0)) - 1.0
+    determined = uncertainty <= MAX_UNCERTAINTY
+    reason = "" if determined else (f"focal lengths within +-{100 * uncertainty:.0f}% explain the flow within "
+                                    f"{100 * COST_BAND:.0f}% of the best (too little rotation for it)")
+    return FocalEstimate(math.exp(vertex), uncertainty, determined, reason, points)
+
+
+def _minimise(profile: FocalProfile, lo: float, hi: float, step: float, finest: float, half_width: float):
+    """(vertex, band, failure) of `profile` over its parameter x in [lo, hi], starting at x = 0.
+
+    Walks a grid of `step` out from 0 in both directions until the cost has risen over two steps past the
+    lowest (or a bound), then halves the step around the lowest point until it is under `finest`, and fits a
+    least-squares parabola to the sound solves within `half_width` of the lowest, dropping outliers: a solve
+    that LM ended in another local minimum sits off the profile by more than its neighbours and would otherwise
+    bend the fit. `band` is the half-width of the x range whose cost stays within COST_BAND of the vertex's;
+    `failure` is '' or why there is no vertex: 'none' (no sound solve), 'bound' (the lowest cost at a bound,
+    `vertex` is its x), 'flat' (no curvature)."""
     profile.cost(0.0)
     for direction in (1.0, -1.0):
         k, rises = 0, 0
         while rises < 2:
             k += 1
-            s = direction * k * step
-            if not lo - 1e-9 <= s <= hi + 1e-9:
+            x = direction * k * step
+            if not lo - 1e-9 <= x <= hi + 1e-9:
                 break
             best = min(profile.solved.values())
-            rises = rises + 1 if profile.cost(s) > best else 0
+            rises = rises + 1 if profile.cost(x) > best else 0
     h = step
-    while h > FINEST_STEP:
+    while h > finest:
         solved = profile.solved
-        best_s = min(solved, key=solved.get)
+        best_x = min(solved, key=solved.get)
         h /= 2
-        for s in (best_s - h, best_s + h):
-            if lo - 1e-9 <= s <= hi + 1e-9:
-                profile.cost(s)
-    return _fit(profile, lo, hi)
-
-
-def _fit(profile: FocalProfile, lo: float, hi: float) -> FocalEstimate:
-    """Least-squares parabola in log scale through the solved costs within `FIT_HALF_WIDTH` of the lowest,
-    dropping outliers: a solve that LM ended in another local minimum (a few pixels dropped, a slightly other
-    geometry) sits off the profile by more than its neighbours and would otherwise bend the fit."""
-    costs = {s: c for s, c in profile.solved.items() if math.isfinite(c)}
-    points = profile.points
+        for x in (best_x - h, best_x + h):
+            if lo - 1e-9 <= x <= hi + 1e-9:
+                profile.cost(x)
+    costs = {x: c for x, c in profile.solved.items() if math.isfinite(c)}
     if not costs:
-        return FocalEstimate(1.0, math.inf, False, "no focal length gave a sound solve of the opening frames", points)
-    best_s = min(costs, key=costs.get)
-    if not any(s < best_s for s in costs) or not any(s > best_s for s in costs):
-        return FocalEstimate(math.exp(best_s), math.inf, False, "the lowest cost is at the search bound "
-                             f"({math.exp(lo):.2f}-{math.exp(hi):.2f} x the starting focal length)", points,
-                             at_bound=True)
-    near = sorted((s, c) for s, c in costs.items() if abs(s - best_s) <= FIT_HALF_WIDTH)
+        return 0.0, math.inf, "none"
+    best_x = min(costs, key=costs.get)
+    if not any(x < best_x for x in costs) or not any(x > best_x for x in costs):
+        return best_x, math.inf, "bound"
+    near = sorted((x, c) for x, c in costs.items() if abs(x - best_x) <= half_width)
     if len(near) < 3:      # only the coarse grid around it: the three nearest
-        near = sorted(sorted(costs.items(), key=lambda sc: abs(sc[0] - best_s))[:3])
+        near = sorted(sorted(costs.items(), key=lambda xc: abs(xc[0] - best_x))[:3])
     x, y = (np.array(v, dtype=np.float64) for v in zip(*near))
     coefficients = np.polyfit(x, y, 2)
     while len(x) > 4:
@@ -329,13 +342,7 @@ def _fit(profile: FocalProfile, lo: float, hi: float) -> FocalEstimate:
         coefficients = np.polyfit(x, y, 2)
     a, b, _ = coefficients
     if not a > 0:
-        return FocalEstimate(math.exp(best_s), math.inf, False, "the flow cost has no minimum in the focal "
-                             "length (flat profile)", points)
+        return best_x, math.inf, "flat"
     vertex = float(np.clip(-b / (2 * a), x.min(), x.max()))
     minimum = float(np.polyval(coefficients, vertex))
-    band = math.sqrt(COST_BAND * max(minimum, 1e-12) / a)
-    uncertainty = math.exp(min(band, 5.0)) - 1.0
-    determined = uncertainty <= MAX_UNCERTAINTY
-    reason = "" if determined else (f"focal lengths within +-{100 * uncertainty:.0f}% explain the flow within "
-                                    f"{100 * COST_BAND:.0f}% of the best (too little rotation for it)")
-    return FocalEstimate(math.exp(vertex), uncertainty, determined, reason, points)
+    return vertex, math.sqrt(COST_BAND * max(minimum, 1e-12) / a), ""
