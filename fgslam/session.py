@@ -246,15 +246,20 @@ class Session:
             with self.lock:
                 self.timings[stage] = self.timings.get(stage, 0.0) + time.perf_counter() - since
 
+    def _timings_now(self) -> dict[str, float]:
+        """A copy of the stage totals, taken under the lock the mapping thread adds to them under."""
+        with self.lock:
+            return dict(self.timings)
+
     # -------------------------------------------------------------------------------- streaming
     def process_frames(self) -> None:
         total = len(self.dataset)
         bar = tqdm(range(total), unit="frame", desc="slam", disable=not self.progress)
         for index in bar:
             STOP.at(f"{'frame loop' if self.tracker.initialised else 'warm-up'}, frame {index + 1} of {total}")
-            since, stages = time.perf_counter(), dict(self.timings)
+            since, stages = time.perf_counter(), self._timings_now()
             self._process_frame(index)
-            self.frame_log.record(time.perf_counter() - since, stages, self.timings,
+            self.frame_log.record(time.perf_counter() - since, stages, self._timings_now(),
                                   len(self.tracker.graph.keyframes), self._num_gaussians())
             bar.set_postfix(kf=len(self.tracker.graph.keyframes), gauss=self._num_gaussians(), refresh=False)
 
@@ -389,7 +394,7 @@ class Session:
         self.viz.trajectory(index, centres)
         loops = self.backend.loop_pairs if self.backend is not None else ()
         self.viz.graph(index, centres, sorted(graph.edges), loops)
-        self.viz.timings(index, self.timings)
+        self.viz.timings(index, self._timings_now())
 
     def _log_map(self, frame_index: int, pose: np.ndarray) -> None:
         """The Gaussian centres after a mapping step (called from the thread that owns the mapper)."""
@@ -501,5 +506,5 @@ class Session:
                 except ValueError:
                     gt_positions = None
         self.viz.trajectory(last, result.poses[:, :3, 3], gt_positions)
-        self.viz.timings(last, self.timings)
+        self.viz.timings(last, self._timings_now())
         self.viz.close()
