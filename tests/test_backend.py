@@ -159,6 +159,25 @@ def test_global_ba_without_loops_cannot_undo_the_drift(scene):
     assert _ate(graph, scene) > 0.8 * drifted_ate
 
 
+def test_a_ba_that_buys_next_to_nothing_leaves_the_graph_as_it_was(scene):
+    """Without a loop the drifted graph's edges already agree with its poses (to 0.05 grid px of noise): the
+    BA can only fit that noise. Below `min_gain` it is not applied; with the gate off it moves every keyframe."""
+    graph = _drifted_graph(scene)
+    graph.normalise_scale()                 # what the global BA does first, kept whatever it finds
+    before = GraphState.of(graph)
+    backend = Backend(graph, DISFlow(), _settings(loop=False))
+    backend.maybe_run(NUM_KF)
+    assert backend.counters.ba_runs == 1 and backend.counters.insignificant_updates == 1
+    for kf, pose, disparity in zip(graph.keyframes, before.poses, before.disparities):
+        np.testing.assert_array_equal(kf.pose, pose)
+        np.testing.assert_array_equal(kf.disparity, disparity)
+    ungated = _drifted_graph(scene)
+    ungated.normalise_scale()
+    Backend(ungated, DISFlow(), _settings(loop=False, min_gain=0.0)).maybe_run(NUM_KF)
+    moved = [np.abs(kf.pose - pose).max() for kf, pose in zip(ungated.keyframes[1:], before.poses[1:])]
+    assert min(moved) > 0
+
+
 def test_a_wrong_loop_is_rejected_and_the_estimate_restored(scene):
     graph = _drifted_graph(scene)
     before = GraphState.of(graph)

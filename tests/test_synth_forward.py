@@ -29,9 +29,10 @@ def test_corridor_is_closed_and_the_street_has_sky_above_the_horizon_only(tmp_pa
     assert np.allclose(np.diff(street.gt_poses()[:, 1, 3]), 0.5)
 
 
-def _track(tmp_path, path, speed, frames):
+def _track(tmp_path, path, speed, frames, overrides=()):
     data = generate_forward(tmp_path / "scene", path, frames=frames, speed=speed, size=(320, 240))
-    cfg = load_config(CONFIG_DIR / "forward.yaml", [f"data.path={data}", "viz.rerun=off", "mapping.enabled=false"])
+    cfg = load_config(CONFIG_DIR / "forward.yaml", [f"data.path={data}", "viz.rerun=off", "mapping.enabled=false",
+                                                    *overrides])
     dataset = open_dataset(data, size=None)
     result = stream(cfg, dataset).result
     gt = dataset.gt_poses()
@@ -52,3 +53,12 @@ def test_faster_walks_track_within_one_percent_of_the_path(tmp_path, speed):
     """0.2 m per frame: median flow about 7 px at 320 px wide, the KITTI snippet's 2% of the width."""
     _, stats, length = _track(tmp_path, "corridor", speed, 60)
     assert stats["ate_rmse_m"] <= 0.01 * length, (stats, length)
+
+
+def test_the_backend_keeps_what_the_frontend_had_on_a_forward_walk(tmp_path):
+    """No loop on a walk down the corridor: the BA has nothing the frontend's windows lacked, and must not
+    bend the path (fgslam/backend/backend.py, min_gain)."""
+    _, alone, _ = _track(tmp_path / "alone", "corridor", 0.1, 40, ["backend.loop=false", "backend.global_ba=false"])
+    _, full, length = _track(tmp_path / "full", "corridor", 0.1, 40)
+    assert alone["ate_rmse_m"] <= 0.01 * length, (alone, length)
+    assert full["ate_rmse_m"] <= 1.05 * alone["ate_rmse_m"], (full, alone)

@@ -15,7 +15,13 @@ the newest `window` keyframes move and the keyframes they share an edge with are
 the same at keyframe 50 and at keyframe 5,000 (with `window: 0` it is a normalised global BA every time
 and a loop goes to iSAM2, or LM with `incremental: false`: the cost per keyframe then grows with the
 graph). After the optimisation each new loop edge must pass the residual test: failing edges are removed, the previous
-estimate is restored and the optimisation re-runs once with the survivors. The result is written into
+estimate is restored and the optimisation re-runs once with the survivors.
+
+An LM BA that lowers the cost by less than `min_gain` of it is not applied. Without a loop the BA's edges are the
+ones the frontend has already solved window by window, and what is left to move is what they barely determine:
+on a forward drive (the KITTI snippet, no loop) each BA bought 0.01-0.05% of the cost by bending the scale along
+the path, and together they took ATE from 12.6 to 32 cm; on TUM fr1/rpy the BAs that absorb loops buy 0.25-36%
+(docs/RESULTS.md, "A backend that keeps what the frontend had"). The result is written into
 the tracker's graph (tracking continues from it) and returned as a `BackendUpdate`. Every write of poses
 and depths (a result, a rescaling, an undo) happens whole under `lock`, so that another thread reading
 the graph under it (the mapping thread) never sees half of one, while the optimisation itself runs
@@ -49,6 +55,7 @@ class BackendCounters:
     isam_updates: int = 0
     lm_iterations: int = 0
     rejected_updates: int = 0        # optimisations discarded by the sanity check
+    insignificant_updates: int = 0   # LM BAs not applied: they lowered the cost by less than `min_gain`
     loop_rounds: int = 0             # final BA rounds run on re-measured loop edges and kept
     seconds: float = 0.0
 
@@ -248,6 +255,9 @@ class Backend:
             self.counters.rejected_updates += 1
             self._restore(state)
             return False
+        if cost_before - cost_after < self.s.min_gain * cost_before:
+            self.counters.insignificant_updates += 1     # sound, but nothing the graph did not know: kept as it is
+            return True
         with self.lock:
             write_back(self.graph, problem.factors, result, active)
         return True

@@ -26,6 +26,7 @@ class BackendSettings:
     loop_inlier_px: float         # residual test: a pixel is an inlier below this reprojection error (grid px)
     loop_min_inliers: float       # residual test: least inlier fraction of a loop edge's observed pixels
     max_cost_ratio: float         # an update multiplying the cost by more than this is rejected
+    min_gain: float               # an LM BA lowering the cost by less than this fraction of it is not applied
     min_valid_fraction: float     # an update leaving fewer constrained pixels in a keyframe is rejected
     refit_steps: int              # map re-fit steps per keyframe an update bent (0: deformation only)
     refit_rotation_deg: float     # a keyframe rotated by more than this is bent
@@ -62,7 +63,7 @@ class BackendSettings:
         for name in ("robust", "loop_max_flow", "loop_inlier_px", "max_cost_ratio"):
             if not float(getattr(self, name)) > 0:
                 raise ValueError(f"backend.{name} must be > 0, got {getattr(self, name)!r}")
-        for name in ("loop_min_confidence", "loop_min_inliers", "min_valid_fraction"):
+        for name in ("loop_min_confidence", "loop_min_inliers", "min_valid_fraction", "min_gain"):
             if not 0.0 <= float(getattr(self, name)) <= 1.0:
                 raise ValueError(f"backend.{name} must be in [0, 1], got {getattr(self, name)!r}")
         for name in ("isam_iterations", "final_loop_rounds", "loop_nms", "refit_steps", "refit_rotation_deg",
