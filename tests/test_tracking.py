@@ -143,6 +143,14 @@ def test_parallax_edges_join_older_keyframes_and_keep_the_trajectory(clean_run):
     assert _ate(result, frames)["ate_rmse_m"] < 0.01
 
 
+def test_edges_to_the_previous_keyframe_only_track(clean_run):
+    """tracking.radius 1: a held keyframe whose only edges reach held keyframes is left out of the stage."""
+    frames, _ = clean_run
+    result = _track(frames, _settings(radius=1, max_proximity_edges=0))
+    assert all(abs(i - j) == 1 for i, j in result.graph.edges)
+    assert _ate(result, frames)["ate_rmse_m"] < 0.01
+
+
 class _AffinePrior:
     """A mono prior that is GT up to an affine map in inverse depth (what DSPO's scale/shift absorbs)."""
 

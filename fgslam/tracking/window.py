@@ -180,6 +180,8 @@ class WindowOptimizer:
                 values.insert(scale_key(i), np.asarray(kf.scale_shift, dtype=np.float64))
             elif depth_damping > 0:
                 prior = self._anchor_prior(kf, depth_damping)
+            if not involved & free_poses and (prior is None or prior.scale_key is None):
+                continue    # every pose it sees is held (tracking.radius 1, held keyframes): a constant here
             flow_edges = [FlowEdge(pose_key(e.j), e.target, e.weight) for e in edges]
             factors[i] = DenseFlowFactor(pose_key(i), flow_edges, graph.intrinsics, kf.disparity, prior=prior,
                                          robust=RobustKernel("huber", s.robust), fixed_poses=fixed_poses or None,
