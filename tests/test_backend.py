@@ -161,9 +161,9 @@ def test_global_ba_without_loops_cannot_undo_the_drift(scene):
 
 def test_a_ba_that_buys_next_to_nothing_leaves_the_graph_as_it_was(scene):
     """Without a loop the drifted graph's edges already agree with its poses (to 0.05 grid px of noise): the
-    BA can only fit that noise. Below `min_gain` it is not applied; with the gate off it moves every keyframe."""
+    BA can only fit that noise. Below `min_gain` it is not applied, and the graph is not rescaled either; with the
+    gate off it moves every keyframe."""
     graph = _drifted_graph(scene)
-    graph.normalise_scale()                 # what the global BA does first, kept whatever it finds
     before = GraphState.of(graph)
     backend = Backend(graph, DISFlow(), _settings(loop=False))
     backend.maybe_run(NUM_KF)
@@ -172,10 +172,9 @@ def test_a_ba_that_buys_next_to_nothing_leaves_the_graph_as_it_was(scene):
         np.testing.assert_array_equal(kf.pose, pose)
         np.testing.assert_array_equal(kf.disparity, disparity)
     ungated = _drifted_graph(scene)
-    ungated.normalise_scale()
     Backend(ungated, DISFlow(), _settings(loop=False, min_gain=0.0)).maybe_run(NUM_KF)
-    moved = [np.abs(kf.pose - pose).max() for kf, pose in zip(ungated.keyframes[1:], before.poses[1:])]
-    assert min(moved) > 0
+    turned = [np.abs(kf.pose[:3, :3] - pose[:3, :3]).max() for kf, pose in zip(ungated.keyframes[1:], before.poses[1:])]
+    assert min(turned) > 0                  # rotations: not just the scale normalisation
 
 
 def test_a_wrong_loop_is_rejected_and_the_estimate_restored(scene):

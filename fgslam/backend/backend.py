@@ -237,7 +237,10 @@ class Backend:
     def _lm_ba(self, iterations: int, active=None) -> bool:
         """LM over the `active` keyframes (default: all, after scale normalisation or the plug-ins' gauge,
         PluginSet.fix_gauge; a local BA keeps the scale its held keyframes have); False (the graph as it was,
-        in its new gauge) if the result is not sound."""
+        in its new gauge) if the result is not sound. A sound result that gains less than `min_gain` leaves the graph
+        as the BA found it, not rescaled either (the frontend goes on as it would alone), unless a plug-in set the
+        gauge."""
+        entered = GraphState.of(self.graph)
         if active is None:
             with self.lock:
                 self.plugins.fix_gauge(self.graph)  # kept when the BA is not: a plug-in's frame stays the world's
@@ -256,7 +259,9 @@ class Backend:
             self._restore(state)
             return False
         if cost_before - cost_after < self.s.min_gain * cost_before:
-            self.counters.insignificant_updates += 1     # sound, but nothing the graph did not know: kept as it is
+            self.counters.insignificant_updates += 1     # sound, but nothing the graph did not know
+            if not self.plugins.plugins:
+                self._restore(entered)
             return True
         with self.lock:
             write_back(self.graph, problem.factors, result, active)
