@@ -6,7 +6,7 @@ datasets:
   - {path: ../shared/data/tum/rgbd_dataset_freiburg1_rpy_frames000-199, name: fr1_rpy}
 config: tum
 overrides: {fusion.mode: [confidence, splatslam, mv, mono]}
-args: [mono.kind=pydnet, viz.rerun=off]
+args: [mono.kind=pydnet, mono.weights=../shared/weights/pydnet/optimized_pydnet++.tflite, viz.rerun=off]
 table:
   - {metric: proxy_depth_l1_m, label: proxy depth L1 (m)}
   - {metric: depth_l1_m, label: rendered depth L1 (m)}
