@@ -42,8 +42,7 @@ def test_loop_closure_closes_the_synthetic_loop_and_lowers_ate(loop_runs):
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason="target not met: the loop users run cuts ATE by 23% here (8.7 -> 6.7 mm; "
-                   "4 final loop rounds: 25%)")
 def test_loop_closure_on_the_synthetic_loop_cuts_ate_by_30_percent(loop_runs):
+    """Measured at 2026-12-22 (commit e90ee4f): 5.5 -> 3.6 mm, 35%."""
     _, _, ate_alone, ate_backend = loop_runs
     assert ate_backend <= 0.7 * ate_alone
