@@ -158,8 +158,13 @@ def test_trajectory_bad_input_is_named(tmp_path):
     with pytest.raises(ValueError, match=r"\(N, 4, 4\)"):
         trajectory.ate((stamps, gt[:, :3]), (stamps, gt))
     line = poses_from(np.column_stack([stamps, 0 * stamps, 0 * stamps]), gt[:, :3, :3])
-    with pytest.raises(ValueError, match="collinear"):  # evo's Umeyama has no unique rotation for a line
+    with pytest.raises(ValueError, match="collinear") as raised:  # evo's Umeyama has no unique rotation for a line
         trajectory.ate((stamps, line), (stamps, gt))
+    assert "one clock" not in str(raised.value)           # every pose matched: no hint about the clocks
+    # Two of the estimate's stamps meet GT's (another clock): two positions always lie on a line.
+    other_clock = np.concatenate([stamps[:2], stamps[2:] + 1000.0])
+    with pytest.raises(ValueError, match=f"only 2 of {len(stamps)} estimated poses .* one clock"):
+        trajectory.ate((other_clock, gt), (stamps, gt))
 
 
 # ---------------------------------------------------------------- images

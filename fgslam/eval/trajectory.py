@@ -88,8 +88,9 @@ def align_trajectories(est: TrajectoryInput, gt: TrajectoryInput, align: str = "
         try:
             rotation, translation, scale = est_sync.align(gt_sync, correct_scale=align == "sim3")
         except GeometryException as e:
+            hint = _few_matched(est, gt, gt_sync.num_poses, max_diff)
             raise ValueError(f"{align} alignment is not unique: the {gt_sync.num_poses} associated estimate "
-                             f"positions are collinear ({e})") from e
+                             f"positions are collinear ({e}){hint}") from e
         alignment = Sim3(rotation, translation, float(scale))
     return AlignedTrajectories(timestamps=gt_sync.timestamps, est_poses=alignment.apply_poses(est_poses),
                                gt_poses=np.array(gt_sync.poses_se3), alignment=alignment, motionless=motionless)
@@ -144,6 +145,17 @@ def _associate(est: TrajectoryInput, gt: TrajectoryInput, max_diff: float):
         return sync.associate_trajectories(traj_gt, traj_est, max_diff=max_diff)
     except sync.SyncException as e:
         raise ValueError(f"no estimated pose lies within {max_diff} s of a ground-truth pose ({e})") from e
+
+
+def _few_matched(est: TrajectoryInput, gt: TrajectoryInput, matched: int, max_diff: float) -> str:
+    """A hint when few estimated poses found a GT pose: the two trajectories' clocks usually differ."""
+    est_stamps = load_trajectory(est, "estimated trajectory").timestamps
+    gt_stamps = load_trajectory(gt, "ground-truth trajectory").timestamps
+    if matched >= 0.5 * len(est_stamps):
+        return ""
+    return (f"; only {matched} of {len(est_stamps)} estimated poses lie within {max_diff} s of a GT pose "
+            f"(estimate {est_stamps.min():.3f}-{est_stamps.max():.3f} s, GT {gt_stamps.min():.3f}-"
+            f"{gt_stamps.max():.3f} s): do both use one clock? An image folder's timestamps are its frame numbers")
 
 
 def _ape(gt: PoseTrajectory3D, est: PoseTrajectory3D, relation: metrics.PoseRelation) -> dict:
