@@ -18,7 +18,7 @@ import math
 import time
 
 from fgslam.console import LOG, stage
-from fgslam.data import read_ahead
+from fgslam.data import dataset_from_config, read_ahead
 from fgslam.tracking.focal import estimate_focal, rotation_only_focal
 from fgslam.tracking.settings import TrackerSettings
 from fgslam.tracking.tracker import Tracker
@@ -150,8 +150,6 @@ def calibrated_dataset(cfg: dict, progress: bool = False):
     fr1/rpy refining the calibration on raw frames moves the focal length by +13%, on the rectified frames by
     +2%. Rectification needs intrinsics, so `auto` estimates them on the raw frames first, then refines them
     on the frames rectified through that estimate; a given calibration is refined on rectified frames."""
-    from fgslam.data import dataset_from_config
-
     raw = dataset_from_config(cfg, rectify=False)
     if not needs_estimate(cfg, raw):
         return dataset_from_config(cfg), given_record(raw)

@@ -241,14 +241,15 @@ class Backend:
         as the BA found it, not rescaled either (the frontend goes on as it would alone), unless a plug-in set the
         gauge."""
         entered = GraphState.of(self.graph)
+        state = entered
         if active is None:
             with self.lock:
                 self.plugins.fix_gauge(self.graph)  # kept when the BA is not: a plug-in's frame stays the world's
+            state = GraphState.of(self.graph)
             problem = build_problem(self.graph, choose_gauge(self.graph), self.s.robust, plugins=self.plugins)
         else:
             active = set(active)
             problem = build_problem(self.graph, None, self.s.robust, active=active, plugins=self.plugins)
-        state = GraphState.of(self.graph)
         result, cost_before, cost_after, done = solve_lm(problem, iterations)
         self.counters.ba_runs += 1
         self.counters.lm_iterations += done
@@ -260,7 +261,7 @@ class Backend:
             return False
         if cost_before - cost_after < self.s.min_gain * cost_before:
             self.counters.insignificant_updates += 1     # sound, but nothing the graph did not know
-            if not self.plugins.plugins:
+            if not self.plugins:
                 self._restore(entered)
             return True
         with self.lock:
