@@ -65,6 +65,20 @@ def build_parser() -> argparse.ArgumentParser:
     p = add("eval", help="recompute metrics.json and report.md of a run directory")
     p.add_argument("run_dir")
 
+    p = add("refine", help="train a finished run's map again at the camera's resolution, poses too, into RUN/refined")
+    p.add_argument("run_dir")
+    p.add_argument("--resolution", choices=["native", "run"], default=None,
+                   help="native: the camera's own images (default refine.resolution) | run: the run's resolution")
+    p.add_argument("--poses", choices=["fixed", "refine"], default=None,
+                   help="refine: the views' poses follow the colour loss too (default refine.poses)")
+    p.add_argument("--views", choices=["keyframes", "all"], default=None,
+                   help="keyframes, or every frame but the held-out ones (default refine.views)")
+    p.add_argument("--iterations", type=int, default=None,
+                   help="steps in all (default: refine.iterations_per_view x the views)")
+    p.add_argument("--budget", type=float, default=None, help="seconds of steps at most (default refine.budget_s)")
+    p.add_argument("--out", default=None, help="the refined run's folder (default RUN/refined)")
+    p.add_argument("--overwrite", action="store_true", help="--out may hold an earlier refinement: it is replaced")
+
     p = add("demo", help="generate the synthetic scene and run the full pipeline on it")
     p.add_argument("--out", default=None)
     p.add_argument("--overwrite", action="store_true", help="replace an earlier demo run in --out")

@@ -1,4 +1,4 @@
-"""The `fgslam` command line: run, batch, eval, demo, synth, view, export, info, ate.
+"""The `fgslam` command line: run, batch, eval, refine, demo, synth, view, export, info, ate.
 
 Each subcommand's arguments (parsed in `fgslam.arguments`) go to one library function, so everything
 the CLI does is also available from Python. Errors a user can fix (bad paths, bad keys) print one line
@@ -74,6 +74,13 @@ def _cmd_demo(args) -> None:
     demo(args.out, progress=progress_of(args), overwrite=args.overwrite)
 
 
+def _cmd_refine(args) -> None:
+    from fgslam.refine import refine_run
+    refine_run(args.run_dir, out=args.out, overwrite=args.overwrite, progress=progress_of(args),
+               iterations=args.iterations, resolution=args.resolution, poses=args.poses, views=args.views,
+               budget_s=args.budget)
+
+
 def _cmd_export(args) -> None:
     from fgslam.console import result
     from fgslam.export import export_run
@@ -87,7 +94,7 @@ def _cmd_view(args) -> None:
 
 
 COMMANDS = {"synth": _cmd_synth, "info": _cmd_info, "ate": _cmd_ate, "run": _cmd_run, "batch": _cmd_batch,
-            "eval": _cmd_eval, "demo": _cmd_demo, "view": _cmd_view, "export": _cmd_export}
+            "eval": _cmd_eval, "refine": _cmd_refine, "demo": _cmd_demo, "view": _cmd_view, "export": _cmd_export}
 
 
 def user_errors() -> tuple[type[BaseException], ...]:

@@ -42,6 +42,9 @@ CHOICES = {
     "fusion.prior_align": ("global", "local"),
     "mapping.backend": ("torch", "cpu", "gsplat"),
     "pipeline.mode": ("sequential", "async"),
+    "refine.resolution": ("native", "run"),
+    "refine.poses": ("fixed", "refine"),
+    "refine.views": ("keyframes", "all"),
     "eval.align": ("sim3", "se3", "none"),
     "eval.lpips_net": ("alex", "vgg", "squeeze"),
 }
@@ -55,6 +58,7 @@ MINIMA = {
     "graph.sparse_depth.samples": (1, True), "graph.sparse_depth.sigma": (0.0, False),
     "graph.sparse_depth.png_scale": (0.0, False), "graph.position_prior.sigma": (0.0, False),
     "graph.position_prior.max_gap": (0.0, False), "graph.position_prior.min_spread": (0.0, True),
+    "refine.iterations_per_view": (0.0, False), "refine.budget_s": (0.0, False), "refine.lr_pose": (0.0, False),
 }
 
 

@@ -136,7 +136,8 @@ class Evaluation:
     def proxy_depth(self) -> None:
         files = sorted((self.run_dir / "proxy_depth").glob("*.npy"))
         if not files:
-            self.null(["proxy_depth_l1_m"], "no proxy depth was fused (mapping disabled)")
+            self.null(["proxy_depth_l1_m"], "no proxy_depth/ in the run directory (mapping disabled, or a "
+                      "refined map's folder: the run's own holds them)")
             return
         if not self.dataset.has_gt_depth or self.scale is None:
             self.null(["proxy_depth_l1_m"], "needs GT depth and a Sim(3) scale from GT poses")
@@ -157,8 +158,7 @@ class Evaluation:
         self.metrics["map_size_mb"] = (self.run_dir / "gaussians.ply").stat().st_size / 2 ** 20
         kf_ts, kf_poses = read_tum_trajectory(self.run_dir / "keyframes.txt")
         ts, poses = read_tum_trajectory(self.run_dir / "trajectory.txt")
-        kf_set = set(self.kf_frames)
-        heldout = [i for i in range(len(ts)) if i not in kf_set][::HELDOUT_EVERY]
+        heldout = heldout_frames(len(ts), self.kf_frames)
         mapped = mapper.exposures.params   # an interrupted run has keyframes it never mapped
         kf_scores = self._score([(f, kf_poses[k], k) for k, f in enumerate(self.kf_frames) if k in mapped],
                                 "keyframes")
@@ -217,6 +217,12 @@ class Evaluation:
         result = mesh_metrics(mesh, str(gt_mesh), threshold=self.cfg["eval"]["mesh_threshold"],
                               num_samples=self.cfg["eval"]["mesh_samples"])
         self.metrics.update(result)
+
+
+def heldout_frames(num_frames: int, kf_frames) -> list[int]:
+    """The frames the held-out scores render: every HELDOUT_EVERY-th frame that is no keyframe."""
+    keyframes = set(kf_frames)
+    return [i for i in range(num_frames) if i not in keyframes][::HELDOUT_EVERY]
 
 
 def _masked_l1(est: np.ndarray, gt: np.ndarray, scale: float) -> float:

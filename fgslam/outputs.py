@@ -79,10 +79,14 @@ def write_run_info(session, status: dict) -> dict:
 
 
 def write_map(session, run_dir: Path) -> None:
+    save_map(session.mapper, run_dir, session.progress)
+
+
+def save_map(mapper, run_dir: Path, progress: bool) -> None:
+    """`gaussians.ply` and the `map_state.npz` (scene scale, per-keyframe exposure) re-rendering it needs."""
     from mapping.ply import save_ply
 
-    mapper = session.mapper
-    with stage("writing the map", session.progress) as s:
+    with stage("writing the map", progress) as s:
         ids = sorted(mapper.exposures.params)
         exposures = (np.stack([mapper.exposures.params[k].detach().numpy() for k in ids]) if ids
                      else np.zeros((0, 3, 4)))

@@ -4,7 +4,8 @@
 neighbours need exist, gets a confidence-weighted proxy depth and goes to the mapper. Whenever the
 frontend window or the backend (loop closure, global BA) moves a mapped keyframe, the mapper
 deforms the Gaussians anchored to it. At the end: final global BA, non-keyframe poses, final
-colour refinement, exports, evaluation. Every file in the run directory is written atomically.
+colour refinement, exports, evaluation; with `pipeline.refine`, the map refined at the camera's resolution into
+RUN/refined (fgslam/refine.py). Every file in the run directory is written atomically.
 """
 from __future__ import annotations
 
@@ -101,6 +102,9 @@ def run(cfg: dict, tracking_only: bool = False, progress: bool = True, overwrite
                                                   "error": one_line(error)})
                 raise RunFailed(run_dir, where, error) from error
             result(summary_line(run_dir, metrics))
+    if cfg["pipeline"]["refine"] and (run_dir / "gaussians.ply").is_file():
+        from fgslam.refine import refine_run
+        refine_run(run_dir, progress=progress)
     return run_dir
 
 

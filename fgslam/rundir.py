@@ -20,11 +20,12 @@ from pathlib import Path
 
 from fgslam.runio import write_json
 
-# every entry a run (or `fgslam eval` / `fgslam export` after it, `fgslam batch` around it) writes into its folder
+# every entry a run (or `fgslam eval` / `export` / `refine` after it, `fgslam batch` around it) writes into its folder
 RUN_ENTRIES = frozenset({
     "config.yaml", "run_info.json", "run.log", "trajectory.txt", "keyframes.txt", "gaussians.ply",
     "gaussians.anchor.npy", "map_state.npz", "mesh.ply", "proxy_depth", "renders", "recording.rrd",
-    "mono_priors", "metrics.json", "report.md", "trajectory.png", "batch.json", "batch_traceback.txt"})
+    "mono_priors", "metrics.json", "report.md", "trajectory.png", "batch.json", "batch_traceback.txt",
+    "refined", "refine.json"})
 EXPORT_PREFIX = "export-"
 RUNNING, COMPLETE, INTERRUPTED, FAILED = "running", "complete", "interrupted", "failed"
 

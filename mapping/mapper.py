@@ -106,7 +106,7 @@ class Mapper:
             if valid.numel() == 0:
                 raise ValueError(f"Mapper.add_keyframe: keyframe {kf_id} (the first) has no valid depth")
             self.scene_scale = float(valid.median())
-            self._optimizer = self._make_optimizer()
+            self._optimizer = self.make_optimizer()
         kf.factor = self.config.downsample
         kf.view_depth = downsampled_view(kf, kf.factor).depth
         self.keyframes[kf_id] = kf
@@ -212,28 +212,41 @@ class Mapper:
                                 torch.zeros_like(alpha))
         return MapRender(color=color.clamp(0.0, 1.0), depth=depth, alpha=alpha)
 
+    def render_differentiable(self, T_wc, intrinsics, width: int, height: int,
+                              pose_correction: torch.Tensor | None = None) -> RenderOutput:
+        """The raw render (accumulated depth, no exposure) with gradients, for an optimisation of the
+        caller's own (mapping/refine.py); `pose_correction` as in `_rasterize`."""
+        return self._rasterize(_check_pose(T_wc, "T_wc"), tuple(float(v) for v in intrinsics), int(width),
+                               int(height), pose_correction)
+
     @property
     def num_gaussians(self) -> int:
         return len(self.model)
 
     # -------------------------------------------------------------------------------- internals
-    def _make_optimizer(self) -> MapOptimizer:
+    def make_optimizer(self) -> MapOptimizer:
+        """Adam over the Gaussians at the configured learning rates (the mapper's own, or a refinement's)."""
         cfg = self.config
         return MapOptimizer(self.model, {
             "means": cfg.lr_means * self.scene_scale, "log_scales": cfg.lr_log_scales,
             "quats": cfg.lr_quats, "opacity_logits": cfg.lr_opacity, "sh_dc": cfg.lr_sh_dc,
             "sh_rest": cfg.lr_sh_rest})
 
-    def _rasterize(self, T_wc: np.ndarray, intrinsics, width: int, height: int) -> RenderOutput:
+    def _rasterize(self, T_wc: np.ndarray, intrinsics, width: int, height: int,
+                   pose_correction: torch.Tensor | None = None) -> RenderOutput:
         """Render the active set: only the Gaussians that may touch this view are gathered, activated and
-        projected (same image and gradients as the whole map, at a cost that follows the view)."""
+        projected (same image and gradients as the whole map, at a cost that follows the view).
+        `pose_correction` (4, 4), if given, left-multiplies the world-to-camera transform and receives its
+        gradient (mapping/pose.py; the refinement's pose steps)."""
         fx, fy, cx, cy = intrinsics
         intrinsics = (fx, fy, cx + 0.5, cy + 0.5)
         near = self.config.near * self.scene_scale
         viewmat = torch.from_numpy(np.linalg.inv(T_wc)).to(torch.float32)
+        if pose_correction is not None:
+            viewmat = pose_correction.to(torch.float32) @ viewmat
         params = self.model.params
-        rows = visible_rows(params["means"].detach(), params["log_scales"].detach().exp(), viewmat, intrinsics,
-                            width, height, near, DEFAULT_FAR)
+        rows = visible_rows(params["means"].detach(), params["log_scales"].detach().exp(), viewmat.detach(),
+                            intrinsics, width, height, near, DEFAULT_FAR)
         act = self.model.activated(rows)
         centre = torch.from_numpy(T_wc[:3, 3]).to(torch.float32)
         out = rasterize(act.means, act.quats, act.scales, act.opacities, self.model.colors(centre, rows),

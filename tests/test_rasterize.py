@@ -8,6 +8,7 @@ import types
 import pytest
 import torch
 
+from mapping.pose import se3_exp
 from mapping.rasterize import available_backends, rasterize, visible_rows
 
 WIDTH, HEIGHT = 70, 45                       # not multiples of the tile size: partial tiles
@@ -140,6 +141,38 @@ def test_torch_gradients_match_finite_differences():
             flat[j] = (up - loss(*shifted)) / (2 * eps)
         torch.testing.assert_close(grads[i], numeric, rtol=1e-5, atol=1e-6 * numeric.abs().max().item(),
                                    msg=f"{name}: autograd vs finite differences")
+
+
+@pytest.mark.parametrize("backend", ["cpu", "torch"])
+def test_pose_gradients_match_finite_differences(backend):
+    """The gradient of a render with respect to a twist correction of the camera (what the refinement's pose
+    steps follow) against central differences of the twist; float64, one tile, no threshold crossed."""
+    g = torch.Generator().manual_seed(5)
+    n, width, height = 8, 24, 18
+    intrinsics = (20.0, 21.0, 12.3, 8.6)
+    means = torch.cat([0.4 * torch.randn(n, 2, generator=g), 2.0 + torch.rand(n, 1, generator=g)], 1)
+    gaussians = [means, torch.randn(n, 4, generator=g), 0.1 + 0.2 * torch.rand(n, 3, generator=g),
+                 0.3 + 0.5 * torch.rand(n, generator=g), torch.rand(n, 3, generator=g)]
+    gaussians = [p.double() for p in gaussians]
+    viewmat = torch.eye(4, dtype=torch.float64)
+    viewmat[:3, :3] = random_rotation(g, 0.1).double()
+    viewmat[:3, 3] = torch.tensor([0.05, -0.1, 0.2])
+    weights = {name: torch.randn(shape, generator=g, dtype=torch.float64)
+               for name, shape in (("color", (3, height, width)), ("depth", (1, height, width)),
+                                   ("alpha", (1, height, width)))}
+
+    def loss(twist):
+        out = rasterize(*gaussians, se3_exp(twist) @ viewmat, intrinsics, width, height, backend=backend,
+                        tile_size=32, background=BACKGROUND.double())
+        return sum((getattr(out, k) * w).sum() for k, w in weights.items())
+
+    twist = torch.tensor([0.01, -0.02, 0.015, 0.03, -0.01, 0.02], dtype=torch.float64, requires_grad=True)
+    (grad,) = torch.autograd.grad(loss(twist), [twist])
+    eps = 1e-6
+    numeric = torch.stack([(loss(twist.detach() + eps * e) - loss(twist.detach() - eps * e)) / (2 * eps)
+                           for e in torch.eye(6, dtype=torch.float64)])
+    assert numeric.abs().min() > 1e-3                      # every direction moves the render
+    torch.testing.assert_close(grad, numeric, rtol=1e-5, atol=1e-6 * numeric.abs().max().item())
 
 
 def camera_facing_scene(zs, opacities, colors, scale=0.05):

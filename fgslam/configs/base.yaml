@@ -213,9 +213,18 @@ graph:
                          # spread (RMS about their mean) over this many sigma
 
 pipeline:
+  refine: false        # after the run's own evaluation, `fgslam refine` its map (the `refine:` section) into RUN/refined
   mode: async          # async: mapping on its own thread while tracking goes on (the trajectory is the sequential
                        # one; the map depends on thread timing). sequential: every run identical, and what
                        # Session(on_backend=...) needs. TUM frames 0-39: 246 s against 391 s wall, same trajectory.
+
+refine:                # `fgslam refine RUN` (and pipeline.refine): the finished map trained again (fgslam/refine.py)
+  resolution: native   # native: the camera's own images | run: the run's resolution
+  poses: refine        # refine: the views' poses follow the colour loss through the rasterizer too | fixed
+  lr_pose: 1.0e-4      # Adam step of a view's pose correction: radians, and scene-scale units for translation
+  views: keyframes     # keyframes | all: every frame but the held-out ones (each with an exposure of its own)
+  iterations_per_view: 10  # steps, times the number of views, at most ...
+  budget_s: 480        # ... and seconds of steps at most
 
 viz:
   rerun: save          # off | save | spawn | connect ADDR

@@ -8,7 +8,8 @@ Contract (the mapper codes against this)::
 
 Inputs (torch tensors, one dtype, float32 normally): means (N,3) world; quats (N,4) wxyz (normalised
 here, so any non-zero quaternion works); scales (N,3) > 0 (linear, not log); opacities (N,) in (0,1);
-colors (N,3); viewmat (4,4) world->camera (= inverse of T_wc, needs no gradient); intrinsics
+colors (N,3); viewmat (4,4) world->camera (= inverse of T_wc; a viewmat that requires grad receives the
+pose gradient through the projection's autograd, `cpu` and `torch` backends); intrinsics
 (fx, fy, cx, cy) of the rendered image; width, height in pixels; near/far: Gaussians whose camera z is
 not strictly inside (near, far) are culled -- pass `near` relative to the scene scale (e.g. a fraction of the
 median depth), monocular maps have no metric scale; background (3,) composited behind the splats, or None
@@ -18,7 +19,7 @@ Output `RenderOutput` (inputs' dtype and device): color (3,H,W); depth (1,H,W) =
 accumulated camera-z depth, NOT normalised (expected depth = depth / alpha where alpha > 0); alpha (1,H,W)
 = sum_i w_i; radii (N,) screen radius in pixels, 0 for Gaussians that touched no tile (culled or
 off-screen; useful for densification statistics). color, depth and alpha are differentiable w.r.t. means,
-quats, scales, opacities and colors.
+quats, scales, opacities, colors and (cpu, torch) viewmat.
 
 Model (3DGS EWA splatting, see `projection.py`): 2D covariance J W Sigma W^T J^T + 0.3 I, pixel centres at
 (u + 0.5, v + 0.5), w_i = alpha_i T_i with alpha_i = min(0.99, o_i exp(-0.5 d^T Sigma_i^-1 d)), Gaussians
@@ -110,7 +111,7 @@ def rasterize(means: torch.Tensor, quats: torch.Tensor, scales: torch.Tensor, op
                                                       tile_size)
         return RenderOutput(color=color, depth=depth, alpha=alpha, radii=radii)
 
-    viewmat = viewmat.detach().to(means.dtype)
+    viewmat = viewmat.to(means.dtype)
     bg = torch.zeros(3, dtype=means.dtype, device=means.device) if background is None \
         else background.to(means)
     proj = project_gaussians(means, quats, scales, viewmat, intrinsics, width, height, near, far)

@@ -1,0 +1,236 @@
+"""`fgslam refine RUN`: a finished run's map trained again at the camera's resolution, poses optionally too.
+
+The streaming map is fitted at the mapping resolution (320x240 for TUM) for tens of steps per keyframe;
+this stage fits it against the keyframes (or every frame but the held-out ones) at the resolution the
+footage has, for a step and a time budget (mapping/refine.py). Its result is a run directory of its own,
+`RUN/refined` by default: config.yaml at the refinement's resolution, the refined trajectory and keyframes,
+the map, sample renders, metrics.json and report.md. So `fgslam eval`, `export` and `view` read it as they
+read any run, and the run's own files stay as they were. `refine.json` beside them records the settings,
+the steps, the time and, for comparison, the run's own map scored against the same images: rendered at
+the run's resolution and upsampled (what a user of the run had), and rendered at this resolution.
+
+With the poses refined, a frame that was not refined itself (a non-keyframe, when only keyframes are)
+moves with the keyframe nearest to it in the sequence, so the trajectory and the map stay together.
+"""
+from __future__ import annotations
+
+import copy
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+import torch
+import yaml
+
+from fgslam.config import ConfigError, check_values, dump, load_config
+from fgslam.console import LOG, result, run_log, stage
+from fgslam.data import dataset_from_config, read_ahead
+from fgslam.data.trajectory import read_tum_trajectory, write_tum_trajectory
+from fgslam.eval.image import psnr
+from fgslam.evaluate import check_run_dir, evaluate_run_dir, heldout_frames, load_map
+from fgslam.outputs import save_map, to_bgr8, write_image
+from fgslam.rundir import RunDirError, claim_run_dir
+from fgslam.runio import write_json, write_text
+
+REFINED = "refined"
+SAMPLE_RENDERS = 6
+
+
+def refine_settings(run_cfg: dict, **overrides) -> dict:
+    """The `refine:` section that applies: base.yaml's, the run's own config.yaml's (runs written before the
+    section existed lack it), then the caller's non-None `overrides`; checked as a config is (ConfigError
+    naming the key)."""
+    base = load_config()
+    section = {**base["refine"], **run_cfg.get("refine", {}), **{k: v for k, v in overrides.items() if v is not None}}
+    unknown = sorted(set(section) - set(base["refine"]))
+    if unknown:
+        raise ConfigError(f"refine: unknown key(s) {', '.join(unknown)} (known: {', '.join(base['refine'])})")
+    check_values({**base, "refine": section})
+    return section
+
+
+def refine_run(run_dir, out=None, overwrite: bool = False, progress: bool = True, iterations: int | None = None,
+               **overrides) -> Path:
+    """Refine the map of `run_dir` (see the module docstring); returns the refined run directory.
+    `iterations`: steps in all (default: refine.iterations_per_view x the views); `overrides`: keys of the
+    `refine:` section (resolution, poses, lr_pose, views, iterations_per_view, budget_s)."""
+    from mapping.refine import Refinement, RefineSettings
+
+    run_dir = Path(run_dir).expanduser().resolve()
+    check_run_dir(run_dir)
+    if not (run_dir / "gaussians.ply").is_file() or not (run_dir / "map_state.npz").is_file():
+        raise RunDirError(f"{run_dir}: no gaussians.ply / map_state.npz (a tracking-only run?): no map to refine")
+    run_cfg = yaml.safe_load((run_dir / "config.yaml").read_text())
+    info = json.loads((run_dir / "run_info.json").read_text())
+    settings = refine_settings(run_cfg, **overrides)
+    cfg = copy.deepcopy(run_cfg)
+    if settings["resolution"] == "native":
+        cfg["data"]["size"], cfg["data"]["pixels"] = None, None
+    out = claim_run_dir(out or run_dir / REFINED, None, overwrite)
+    cfg["out"], cfg["refine"] = str(out), settings
+    write_text(out / "config.yaml", dump(cfg))
+    with run_log(out):
+        LOG.info("refining %s -> %s (%s)", run_dir, out, settings, extra={"console": False})
+        dataset = dataset_from_config(cfg)
+        camera = dataset.camera
+        kf_frames = info["keyframe_frames"]
+        times, frame_poses = read_tum_trajectory(run_dir / "trajectory.txt")
+        kf_times, kf_poses = read_tum_trajectory(run_dir / "keyframes.txt")
+        mapper = load_map(run_dir, run_cfg["mapping"])
+        sources = _sources(kf_frames, len(frame_poses), set(mapper.exposures.params), settings["views"])
+        views = _views(dataset, sources, [kf_poses[s.keyframe] if s.keyframe is not None else frame_poses[s.frame]
+                                          for s in sources], mapper, progress)
+        refinement = Refinement(mapper, views, RefineSettings(
+            iterations=round(settings["iterations_per_view"] * len(views)) if iterations is None else iterations,
+            budget_s=float(settings["budget_s"]),
+            refine_poses=settings["poses"] == "refine", lr_pose=float(settings["lr_pose"])), seed=run_cfg["seed"])
+        with stage(f"refinement at {camera.width}x{camera.height}", progress, refinement.settings.iterations) as s:
+            report = refinement.run(on_step=s.step)
+            s.note(f"{report.steps} steps in {report.seconds:.0f} s, loss {report.loss_first:.4f} -> "
+                   f"{report.loss_last:.4f}" + (" (time budget reached)" if report.stopped_by_budget else ""))
+        poses = refinement.poses()
+        for source in sources:
+            if source.keyframe is None:     # the refinement's own exposures: the saved map keeps the keyframes'
+                mapper.exposures.params.pop(source.view_id)
+        new_kf_poses = np.stack([poses.get(k, T) for k, T in enumerate(kf_poses)])
+        own = {s.frame: poses[s.view_id] for s in sources if s.keyframe is None}
+        write_tum_trajectory(out / "keyframes.txt", kf_times, new_kf_poses)
+        write_tum_trajectory(out / "trajectory.txt", times,
+                             _follow(frame_poses, kf_frames, kf_poses, new_kf_poses, own))
+        save_map(mapper, out, progress)
+        with stage("renders", progress):
+            _write_renders(mapper, camera, sources, views, poses, out)
+        before = _scores_of_the_run(run_dir, run_cfg, dataset, kf_frames, kf_poses, frame_poses, progress)
+        record = {"refined_from": str(run_dir), "settings": settings, "resolution": [camera.width, camera.height],
+                  "views": len(views), "steps": report.steps, "seconds": report.seconds,
+                  "stopped_by_budget": report.stopped_by_budget, "loss_first_pass": report.loss_first,
+                  "loss_last_pass": report.loss_last, "run_map": before}
+        write_json(out / "refine.json", record)
+        write_json(out / "run_info.json", {**info, "status": "complete", "refine": record,
+                                           "runtime_s": info["runtime_s"] + report.seconds,
+                                           "fps": info["frames_processed"] / (info["runtime_s"] + report.seconds)})
+        metrics = evaluate_run_dir(out, progress=progress, dataset=dataset)
+        result(comparison_table(run_dir, metrics, record))
+    return out
+
+
+@dataclass
+class _Source:
+    """What one refinement view is in the run: its view id, frame index and keyframe index (None: another frame)."""
+    view_id: int
+    frame: int
+    keyframe: int | None
+
+
+def _sources(kf_frames: list[int], num_frames: int, mapped: set, which: str) -> list[_Source]:
+    """The keyframes the map holds an exposure for; with `which == "all"` also every other frame but the
+    held-out ones (view id: number of keyframes + frame index, apart from every keyframe's)."""
+    sources = [_Source(k, f, k) for k, f in enumerate(kf_frames) if k in mapped]
+    if which == "all":
+        skip = set(kf_frames) | set(heldout_frames(num_frames, kf_frames))
+        sources += [_Source(len(kf_frames) + i, i, None) for i in range(num_frames) if i not in skip]
+    return sources
+
+
+def _views(dataset, sources: list[_Source], poses: list[np.ndarray], mapper, progress: bool):
+    """The refinement's views at the dataset's resolution. A frame that is no keyframe gets an exposure of its
+    own, started from its nearest keyframe's (the refinement trains it; the saved map does not keep it)."""
+    from mapping.refine import RefineView
+
+    keyframes = [s for s in sources if s.keyframe is not None]
+    for source in sources:
+        if source.keyframe is None:
+            nearest = min(keyframes, key=lambda kf: abs(kf.frame - source.frame))
+            mapper.exposures.add(source.view_id, trainable=False)
+            mapper.exposures.params[source.view_id] = mapper.exposures.params[nearest.view_id].detach().clone()
+    views = []
+    with stage("reading the views", progress, len(sources), "view") as s:
+        for (source, pose), frame in zip(s.each(list(zip(sources, poses))),
+                                         read_ahead(dataset, [src.frame for src in sources])):
+            views.append(RefineView(source.view_id, _uint8_chw(frame.image), pose, dataset.camera.intrinsics))
+    return views
+
+
+def _uint8_chw(image: np.ndarray) -> torch.Tensor:
+    """(3, H, W) uint8 of an (H, W, 3) float image in [0, 1]: a quarter of the memory per view."""
+    pixels = (np.clip(image, 0, 1) * 255 + 0.5).astype(np.uint8)
+    return torch.from_numpy(np.ascontiguousarray(pixels.transpose(2, 0, 1)))
+
+
+def _follow(poses: np.ndarray, kf_frames: list[int], kf_before: np.ndarray, kf_after: np.ndarray,
+            own: dict[int, np.ndarray]) -> np.ndarray:
+    """Every frame's pose after the refinement: its own where it was a view (`own`: frame -> pose), else
+    moved with its nearest keyframe (T_after = K_after K_before^-1 T_before)."""
+    kf_frames = np.asarray(kf_frames)
+    out = np.array(poses, dtype=np.float64)
+    for i in range(len(out)):
+        if i in own:
+            out[i] = own[i]
+            continue
+        k = int(np.argmin(np.abs(kf_frames - i)))
+        out[i] = kf_after[k] @ np.linalg.inv(kf_before[k]) @ poses[i]
+    return out
+
+
+def _write_renders(mapper, camera, sources: list[_Source], views, poses: dict, out: Path) -> None:
+    """A few keyframes at the refinement's resolution: render | input (renders/kf_NNNNN_render.png)."""
+    keyframes = [(s, v) for s, v in zip(sources, views) if s.keyframe is not None]
+    picks = sorted(set(int(i) for i in np.linspace(0, len(keyframes) - 1, min(SAMPLE_RENDERS, len(keyframes)))))
+    for source, view in (keyframes[i] for i in picks):
+        rendered = mapper.render(poses[source.view_id], camera.intrinsics, camera.width, camera.height,
+                                 kf_id=source.view_id).color.permute(1, 2, 0).numpy()
+        image = view.target.permute(1, 2, 0).numpy()
+        write_image(out / "renders" / f"kf_{source.keyframe:05d}_render.png",
+                    np.hstack([to_bgr8(rendered), to_bgr8(image)]))
+
+
+def _scores_of_the_run(run_dir: Path, run_cfg: dict, dataset, kf_frames, kf_poses, poses, progress: bool) -> dict:
+    """The run's own map against the refinement's images, keyframes and held-out frames (fgslam eval's
+    choice): rendered at the run's resolution and upsampled bilinearly, and rendered at this resolution."""
+    mapper = load_map(run_dir, run_cfg["mapping"])
+    native, small = dataset.camera, dataset_from_config(run_cfg, rectify=False).camera
+    aspect_kept = abs(small.width / native.width - small.height / native.height) < 1e-3
+    views = [(f, kf_poses[k], k) for k, f in enumerate(kf_frames) if k in mapper.exposures.params]
+    views += [(i, poses[i], None) for i in heldout_frames(len(poses), kf_frames)]
+    scores = {("kf" if k is not None else "heldout", kind): [] for _, _, k in views for kind in ("up", "native")}
+    with stage("scoring the run's own map", progress, len(views), "view") as s:
+        for (_, pose, kf_id), frame in zip(s.each(views), read_ahead(dataset, [v[0] for v in views])):
+            key = "kf" if kf_id is not None else "heldout"
+            direct = mapper.render(pose, native.intrinsics, native.width, native.height, kf_id=kf_id).color
+            scores[key, "native"].append(psnr(direct.permute(1, 2, 0).numpy(), frame.image))
+            if aspect_kept:
+                low = mapper.render(pose, small.intrinsics, small.width, small.height, kf_id=kf_id).color
+                up = torch.nn.functional.interpolate(low[None], size=(native.height, native.width), mode="bilinear",
+                                                     align_corners=False)[0].clamp(0, 1)
+                scores[key, "up"].append(psnr(up.permute(1, 2, 0).numpy(), frame.image))
+    record = {"resolution": [small.width, small.height]}
+    for (key, kind), values in scores.items():
+        name = f"psnr_{key}_" + ("upsampled" if kind == "up" else "rendered_at_this_resolution")
+        record[name] = float(np.mean(values)) if values else None
+    if not aspect_kept:
+        record["upsampled_note"] = "the run's frames are a crop of these (another aspect ratio): no upsampled score"
+    metrics = run_dir / "metrics.json"
+    record["ate_rmse_m"] = json.loads(metrics.read_text()).get("ate_rmse_m") if metrics.is_file() else None
+    return record
+
+
+def comparison_table(run_dir: Path, metrics: dict, record: dict) -> str:
+    """The run's map and the refined one side by side (what `fgslam refine` prints)."""
+    before = record["run_map"]
+    width, height = record["resolution"]
+    small = "x".join(str(v) for v in before["resolution"])
+
+    def cell(value, scale=1.0, digits=2):
+        return "-" if value is None else f"{scale * value:.{digits}f}"
+
+    rows = [("run's map at " + small + ", upsampled", before.get("psnr_kf_upsampled"),
+             before.get("psnr_heldout_upsampled"), before.get("ate_rmse_m")),
+            (f"run's map rendered at {width}x{height}", before.get("psnr_kf_rendered_at_this_resolution"),
+             before.get("psnr_heldout_rendered_at_this_resolution"), before.get("ate_rmse_m")),
+            (f"refined ({record['steps']} steps, {record['seconds']:.0f} s)", metrics.get("psnr_kf"),
+             metrics.get("psnr_heldout"), metrics.get("ate_rmse_m"))]
+    lines = [f"refinement of {run_dir} against {width}x{height} images:",
+             "| map | PSNR keyframes (dB) | PSNR held-out (dB) | ATE (cm) |", "| --- | --- | --- | --- |"]
+    lines += [f"| {name} | {cell(kf)} | {cell(held)} | {cell(ate, 100)} |" for name, kf, held, ate in rows]
+    return "\n".join(lines)
