@@ -7,7 +7,9 @@ through pycolmap, and the static baseline (a camera that never moves).
 
 Methods: `static`, `fgslam-dis`, `fgslam-spynet`, `fgslam-raft` (frontend only), `fgslam-slam` (the configured
 flow), `fgslam-full` (with `--full`), `colmap`, `colmap-forward` (image folders: COLMAP whose initial pair may
-be a forward step, see `FORWARD_INIT`).
+be a forward step, see `FORWARD_INIT`), `colmap-selfcal` (COLMAP as a user without a calibration runs it: its
+own focal length guess, refined with a radial coefficient; `--only` selects it, beside fgslam's rows run with
+`data.intrinsics=auto`).
 Overrides are config keys as on the CLI (e.g. data.size=null) and apply to every method.
 
 Every method runs in its own child process (this module with `--worker`), so its wall time and peak
@@ -43,7 +45,8 @@ from pathlib import Path
 import numpy as np
 
 FLOWS = ("dis", "spynet", "raft")
-METHODS = ("static", *(f"fgslam-{flow}" for flow in FLOWS), "fgslam-slam", "fgslam-full", "colmap", "colmap-forward")
+METHODS = ("static", *(f"fgslam-{flow}" for flow in FLOWS), "fgslam-slam", "fgslam-full", "colmap", "colmap-forward",
+           "colmap-selfcal")
 FORWARD_INIT = {"init_max_forward_motion": 1.0, "init_min_tri_angle": 4.0}
 """COLMAP mapper options of `colmap-forward`: accept an initial pair whose motion is along the viewing direction
 (default 0.95) with a triangulation angle of 4 degrees (default 16, which a forward step rarely reaches)."""
@@ -145,7 +148,12 @@ def prepare_full(cfg: dict, scratch: Path, tracking_only: bool = False) -> Calla
     return run
 
 
-def prepare_colmap(cfg: dict, scratch: Path, mapper_options: dict | None = None) -> Callable[[], Estimate]:
+def prepare_colmap(cfg: dict, scratch: Path, mapper_options: dict | None = None,
+                   self_calibrate: bool = False) -> Callable[[], Estimate]:
+    """COLMAP on the preprocessed frames; `self_calibrate`: as a user without a calibration runs it (see
+    `run_colmap`), with `FORWARD_INIT` on image folders (without it there is no model of forward footage)."""
+    if self_calibrate and cfg["data"]["kind"] == "folder":
+        mapper_options = {**FORWARD_INIT, **(mapper_options or {})}
     try:
         import pycolmap
     except ImportError:
@@ -154,12 +162,16 @@ def prepare_colmap(cfg: dict, scratch: Path, mapper_options: dict | None = None)
     def run() -> Estimate:
         dataset = open_from_config(cfg)
         stamps = write_images(dataset, scratch / "images")
-        models = run_colmap(pycolmap, scratch, dataset.camera, cfg["seed"], mapper_options or {})
+        models = run_colmap(pycolmap, scratch, None if self_calibrate else dataset.camera, cfg["seed"],
+                            mapper_options or {})
         if not models:
             return Estimate(np.zeros(0), np.zeros((0, 4, 4)), "no model")
         largest = max(models, key=lambda m: m.num_reg_images())
         names, poses = colmap_poses(largest)
         note = f"largest of {len(models)} model(s)"
+        if self_calibrate:
+            camera = next(iter(largest.cameras.values()))
+            note += f", f = {camera.params[0]:.1f} px, k1 = {camera.params[3]:.3f}"
         return Estimate(np.array([stamps[n] for n in names]), poses, note)
     return run
 
@@ -181,26 +193,36 @@ def write_images(dataset, folder: Path) -> dict[str, float]:
 
 
 def run_colmap(pycolmap, scratch: Path, camera, seed: int, mapper_options: dict) -> list:
-    """SIFT extraction, sequential matching and incremental mapping with one fixed PINHOLE camera;
-    `mapper_options` set attributes of the incremental mapper's options (`FORWARD_INIT`)."""
+    """SIFT extraction, sequential matching and incremental mapping with one camera: fixed PINHOLE
+    intrinsics of `camera`, or with `camera` None what an uncalibrated user gets, a SIMPLE_RADIAL camera
+    whose focal length COLMAP guesses (1.2x the longest side without EXIF) and refines with its radial
+    coefficient (its defaults); `mapper_options` set attributes of the incremental mapper's options."""
     database, images, sparse = scratch / "database.db", scratch / "images", scratch / "sparse"
     sparse.mkdir(parents=True, exist_ok=True)
     reader = pycolmap.ImageReaderOptions()
-    reader.camera_model = "PINHOLE"
-    reader.camera_params = ",".join(f"{v:.6f}" for v in camera.intrinsics)
+    reader.camera_model = "PINHOLE" if camera is not None else "SIMPLE_RADIAL"
+    if camera is not None:
+        reader.camera_params = ",".join(f"{v:.6f}" for v in camera.intrinsics)
     pycolmap.extract_features(database, images, camera_mode=pycolmap.CameraMode.SINGLE, reader_options=reader,
                               device=pycolmap.Device.cpu)
     pycolmap.match_sequential(database, device=pycolmap.Device.cpu)
+    options = colmap_options(pycolmap, camera is None, seed, mapper_options)
+    return list(pycolmap.incremental_mapping(database, images, sparse, options).values())
+
+
+def colmap_options(pycolmap, self_calibrate: bool, seed: int, mapper_options: dict):
+    """The incremental pipeline's options: the intrinsics fixed, or refined (focal length and the radial
+    coefficient, COLMAP's defaults; the principal point stays, as COLMAP keeps it by default)."""
     options = pycolmap.IncrementalPipelineOptions()
-    options.ba_refine_focal_length = False
+    options.ba_refine_focal_length = self_calibrate
     options.ba_refine_principal_point = False
-    options.ba_refine_extra_params = False
-    options.mapper.abs_pose_refine_focal_length = False
-    options.mapper.abs_pose_refine_extra_params = False
+    options.ba_refine_extra_params = self_calibrate
+    options.mapper.abs_pose_refine_focal_length = self_calibrate
+    options.mapper.abs_pose_refine_extra_params = self_calibrate
     options.random_seed = int(seed)
     for name, value in mapper_options.items():
         setattr(options.mapper, name, value)
-    return list(pycolmap.incremental_mapping(database, images, sparse, options).values())
+    return options
 
 
 def colmap_poses(reconstruction) -> tuple[list[str], np.ndarray]:
@@ -230,6 +252,7 @@ PREPARE: dict[str, Callable[..., Callable[[], Estimate]]] = {
     "fgslam-full": prepare_full,
     "colmap": prepare_colmap,
     "colmap-forward": partial(prepare_colmap, mapper_options=FORWARD_INIT),
+    "colmap-selfcal": partial(prepare_colmap, self_calibrate=True),
 }
 
 
@@ -353,10 +376,11 @@ def json_line(rows: list[Row]) -> str:
 # ---------------------------------------------------------------------------------------------- main
 
 def selected_methods(only: str | None, full: bool, kind: str = "tum") -> list[str]:
-    """`--only`'s methods, or by default all but `fgslam-full` (unless `full`) and `colmap-forward` (unless the
-    dataset `kind` is an image folder or video)."""
+    """`--only`'s methods, or by default all but `fgslam-full` (unless `full`), `colmap-forward` (unless the
+    dataset `kind` is an image folder or video) and `colmap-selfcal`."""
     if only is None:
-        return [m for m in METHODS if (m != "fgslam-full" or full) and (m != "colmap-forward" or kind == "folder")]
+        return [m for m in METHODS if (m != "fgslam-full" or full) and (m != "colmap-forward" or kind == "folder")
+                and m != "colmap-selfcal"]
     names = [n.strip() for n in only.split(",") if n.strip()]
     unknown = sorted(set(names) - set(METHODS))
     if unknown or not names:

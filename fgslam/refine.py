@@ -30,7 +30,7 @@ from fgslam.data.trajectory import read_tum_trajectory, write_tum_trajectory
 from fgslam.eval.image import psnr
 from fgslam.evaluate import check_run_dir, evaluate_run_dir, heldout_frames, load_map
 from fgslam.outputs import save_map, to_bgr8, write_image
-from fgslam.rundir import RunDirError, claim_run_dir
+from fgslam.rundir import COMPLETE, FAILED, INTERRUPTED, RunDirError, claim_run_dir, one_line
 from fgslam.runio import write_json, write_text
 
 REFINED = "refined"
@@ -55,8 +55,6 @@ def refine_run(run_dir, out=None, overwrite: bool = False, progress: bool = True
     """Refine the map of `run_dir` (see the module docstring); returns the refined run directory.
     `iterations`: steps in all (default: refine.iterations_per_view x the views); `overrides`: keys of the
     `refine:` section (resolution, poses, lr_pose, views, iterations_per_view, budget_s)."""
-    from mapping.refine import Refinement, RefineSettings
-
     run_dir = Path(run_dir).expanduser().resolve()
     check_run_dir(run_dir)
     if not (run_dir / "gaussians.ply").is_file() or not (run_dir / "map_state.npz").is_file():
@@ -71,48 +69,63 @@ def refine_run(run_dir, out=None, overwrite: bool = False, progress: bool = True
     cfg["out"], cfg["refine"] = str(out), settings
     write_text(out / "config.yaml", dump(cfg))
     with run_log(out):
-        LOG.info("refining %s -> %s (%s)", run_dir, out, settings, extra={"console": False})
-        dataset = dataset_from_config(cfg)
-        camera = dataset.camera
-        kf_frames = info["keyframe_frames"]
-        times, frame_poses = read_tum_trajectory(run_dir / "trajectory.txt")
-        kf_times, kf_poses = read_tum_trajectory(run_dir / "keyframes.txt")
-        mapper = load_map(run_dir, run_cfg["mapping"])
-        sources = _sources(kf_frames, len(frame_poses), set(mapper.exposures.params), settings["views"])
-        views = _views(dataset, sources, [kf_poses[s.keyframe] if s.keyframe is not None else frame_poses[s.frame]
-                                          for s in sources], mapper, progress)
-        refinement = Refinement(mapper, views, RefineSettings(
-            iterations=round(settings["iterations_per_view"] * len(views)) if iterations is None else iterations,
-            budget_s=float(settings["budget_s"]),
-            refine_poses=settings["poses"] == "refine", lr_pose=float(settings["lr_pose"])), seed=run_cfg["seed"])
-        with stage(f"refinement at {camera.width}x{camera.height}", progress, refinement.settings.iterations) as s:
-            report = refinement.run(on_step=s.step)
-            s.note(f"{report.steps} steps in {report.seconds:.0f} s, loss {report.loss_first:.4f} -> "
-                   f"{report.loss_last:.4f}" + (" (time budget reached)" if report.stopped_by_budget else ""))
-        poses = refinement.poses()
-        for source in sources:
-            if source.keyframe is None:     # the refinement's own exposures: the saved map keeps the keyframes'
-                mapper.exposures.params.pop(source.view_id)
-        new_kf_poses = np.stack([poses.get(k, T) for k, T in enumerate(kf_poses)])
-        own = {s.frame: poses[s.view_id] for s in sources if s.keyframe is None}
-        write_tum_trajectory(out / "keyframes.txt", kf_times, new_kf_poses)
-        write_tum_trajectory(out / "trajectory.txt", times,
-                             _follow(frame_poses, kf_frames, kf_poses, new_kf_poses, own))
-        save_map(mapper, out, progress)
-        with stage("renders", progress):
-            _write_renders(mapper, camera, sources, views, poses, out)
-        before = _scores_of_the_run(run_dir, run_cfg, dataset, kf_frames, kf_poses, frame_poses, progress)
-        record = {"refined_from": str(run_dir), "settings": settings, "resolution": [camera.width, camera.height],
-                  "views": len(views), "steps": report.steps, "seconds": report.seconds,
-                  "stopped_by_budget": report.stopped_by_budget, "loss_first_pass": report.loss_first,
-                  "loss_last_pass": report.loss_last, "run_map": before}
-        write_json(out / "refine.json", record)
-        write_json(out / "run_info.json", {**info, "status": "complete", "refine": record,
-                                           "runtime_s": info["runtime_s"] + report.seconds,
-                                           "fps": info["frames_processed"] / (info["runtime_s"] + report.seconds)})
-        metrics = evaluate_run_dir(out, progress=progress, dataset=dataset)
-        result(comparison_table(run_dir, metrics, record))
+        try:
+            _refine_into(out, run_dir, run_cfg, cfg, info, settings, iterations, progress)
+        except BaseException as error:     # the folder says how it ended; a new refinement replaces it unasked
+            interrupted = isinstance(error, KeyboardInterrupt)
+            write_json(out / "run_info.json", {"status": INTERRUPTED if interrupted else FAILED,
+                                               "interrupted": interrupted, "stopped_at": "refinement",
+                                               "error": one_line(error), "frames_processed": 0})
+            raise
     return out
+
+
+def _refine_into(out: Path, run_dir: Path, run_cfg: dict, cfg: dict, info: dict, settings: dict,
+                 iterations: int | None, progress: bool) -> None:
+    """The refinement itself, writing into the claimed folder `out`."""
+    from mapping.refine import Refinement, RefineSettings
+
+    LOG.info("refining %s -> %s (%s)", run_dir, out, settings, extra={"console": False})
+    dataset = dataset_from_config(cfg)
+    camera = dataset.camera
+    kf_frames = info["keyframe_frames"]
+    times, frame_poses = read_tum_trajectory(run_dir / "trajectory.txt")
+    kf_times, kf_poses = read_tum_trajectory(run_dir / "keyframes.txt")
+    mapper = load_map(run_dir, run_cfg["mapping"])
+    sources = _sources(kf_frames, len(frame_poses), set(mapper.exposures.params), settings["views"])
+    views = _views(dataset, sources, [kf_poses[s.keyframe] if s.keyframe is not None else frame_poses[s.frame]
+                                      for s in sources], mapper, progress)
+    refinement = Refinement(mapper, views, RefineSettings(
+        iterations=round(settings["iterations_per_view"] * len(views)) if iterations is None else iterations,
+        budget_s=float(settings["budget_s"]),
+        refine_poses=settings["poses"] == "refine", lr_pose=float(settings["lr_pose"])), seed=run_cfg["seed"])
+    with stage(f"refinement at {camera.width}x{camera.height}", progress, refinement.settings.iterations) as s:
+        report = refinement.run(on_step=s.step)
+        s.note(f"{report.steps} steps in {report.seconds:.0f} s, loss {report.loss_first:.4f} -> "
+               f"{report.loss_last:.4f}" + (" (time budget reached)" if report.stopped_by_budget else ""))
+    poses = refinement.poses()
+    for source in sources:
+        if source.keyframe is None:     # the refinement's own exposures: the saved map keeps the keyframes'
+            mapper.exposures.params.pop(source.view_id)
+    new_kf_poses = np.stack([poses.get(k, T) for k, T in enumerate(kf_poses)])
+    own = {s.frame: poses[s.view_id] for s in sources if s.keyframe is None}
+    write_tum_trajectory(out / "keyframes.txt", kf_times, new_kf_poses)
+    write_tum_trajectory(out / "trajectory.txt", times,
+                         _follow(frame_poses, kf_frames, kf_poses, new_kf_poses, own))
+    save_map(mapper, out, progress)
+    with stage("renders", progress):
+        _write_renders(mapper, camera, sources, views, poses, out)
+    before = _scores_of_the_run(run_dir, run_cfg, dataset, kf_frames, kf_poses, frame_poses, progress)
+    record = {"refined_from": str(run_dir), "settings": settings, "resolution": [camera.width, camera.height],
+              "views": len(views), "steps": report.steps, "seconds": report.seconds,
+              "stopped_by_budget": report.stopped_by_budget, "loss_first_pass": report.loss_first,
+              "loss_last_pass": report.loss_last, "run_map": before}
+    write_json(out / "refine.json", record)
+    write_json(out / "run_info.json", {**info, "status": COMPLETE, "refine": record,
+                                       "runtime_s": info["runtime_s"] + report.seconds,
+                                       "fps": info["frames_processed"] / (info["runtime_s"] + report.seconds)})
+    metrics = evaluate_run_dir(out, progress=progress, dataset=dataset)
+    result(comparison_table(run_dir, metrics, record))
 
 
 @dataclass

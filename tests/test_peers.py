@@ -94,10 +94,21 @@ def test_forward_init_names_colmap_mapper_options():
         assert hasattr(mapper, name) and getattr(mapper, name) != value   # a real change from COLMAP's default
 
 
+def test_self_calibrating_colmap_refines_its_intrinsics_and_the_fixed_one_does_not():
+    pycolmap = pytest.importorskip("pycolmap")
+    fixed, selfcal = (peers.colmap_options(pycolmap, flag, 0, {}) for flag in (False, True))
+    for options, on in ((fixed, False), (selfcal, True)):
+        assert options.ba_refine_focal_length is on and options.ba_refine_extra_params is on
+        assert options.mapper.abs_pose_refine_focal_length is on and not options.ba_refine_principal_point
+    assert peers.colmap_options(pycolmap, True, 0, peers.FORWARD_INIT).mapper.init_min_tri_angle == 4.0
+
+
 def test_selected_methods():
     assert "fgslam-full" not in peers.selected_methods(None, full=False)
     assert peers.selected_methods(None, full=True)[-2:] == ["fgslam-full", "colmap"]
     assert peers.selected_methods("static, colmap", full=False) == ["static", "colmap"]
+    assert "colmap-selfcal" not in peers.selected_methods(None, full=True, kind="folder")
+    assert peers.selected_methods("fgslam-slam,colmap-selfcal", full=False) == ["fgslam-slam", "colmap-selfcal"]
     assert peers.selected_methods(None, full=False, kind="folder")[-2:] == ["colmap", "colmap-forward"]
     with pytest.raises(SystemExit, match="unknown method"):
         peers.selected_methods("static,orbslam", full=False)

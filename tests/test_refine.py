@@ -182,3 +182,20 @@ def test_refine_errors_name_what_is_wrong(small_run, tmp_path):
     with pytest.raises(RunDirError, match="no map to refine"):
         refine_run(tracking_only, progress=False)
     assert main(["refine", str(tmp_path / "missing"), "-q"]) == 2
+
+
+def test_a_refinement_that_fails_says_so_and_the_next_one_replaces_it(small_run, tmp_path, monkeypatch):
+    import mapping.refine
+
+    def broken(self, on_step=None):
+        raise RuntimeError("disk on fire")
+
+    out = tmp_path / "failing"
+    with monkeypatch.context() as patch:
+        patch.setattr(mapping.refine.Refinement, "run", broken)
+        with pytest.raises(RuntimeError, match="disk on fire"):
+            refine_run(small_run, out=out, progress=False, iterations=2)
+    info = json.loads((out / "run_info.json").read_text())
+    assert info["status"] == "failed" and "disk on fire" in info["error"] and not (out / "gaussians.ply").exists()
+    refine_run(small_run, out=out, progress=False, iterations=2)          # no --overwrite needed
+    assert json.loads((out / "run_info.json").read_text())["status"] == "complete"

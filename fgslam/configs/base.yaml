@@ -222,9 +222,11 @@ refine:                # `fgslam refine RUN` (and pipeline.refine): the finished
   resolution: native   # native: the camera's own images | run: the run's resolution
   poses: refine        # refine: the views' poses follow the colour loss through the rasterizer too | fixed
   lr_pose: 1.0e-4      # Adam step of a view's pose correction: radians, and scene-scale units for translation
+                       # (TUM 200 frames at 320x240, 150 s: PSNR keyframes 27.12 dB against 26.82 fixed, ATE
+                       # 1.20 cm either way; 1e-3 and 3e-3 cost 0.1 / 0.5 dB for 0.02 cm: docs/RESULTS.md)
   views: keyframes     # keyframes | all: every frame but the held-out ones (each with an exposure of its own)
   iterations_per_view: 10  # steps, times the number of views, at most ...
-  budget_s: 480        # ... and seconds of steps at most
+  budget_s: 400        # ... and seconds of steps at most (TUM at 640x480: the whole command within 10 minutes)
 
 viz:
   rerun: save          # off | save | spawn | connect ADDR
