@@ -41,7 +41,7 @@ class MapperConfig:
     init_alpha_threshold: float = 0.5   # a pixel is unexplained where the map's alpha is below this
     init_depth_tolerance: float = 0.1   # ... or the observed surface lies this much (relative) in front
     densify_every: int = 20           # optimisation steps between densify/prune (0 = never)
-    densify_grad_threshold: float = 2.0e-3   # mean view-space gradient, NDC units (see densify.py)
+    densify_grad_threshold: float = 1.0e-3   # mean view-space gradient, NDC units (see densify.py)
     split_scale: float = 0.01         # Gaussians larger than this (x scene scale) split, smaller clone
     prune_opacity: float = 0.005
     prune_scale: float = 0.5          # Gaussians larger than this (x scene scale) are pruned

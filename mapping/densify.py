@@ -6,8 +6,8 @@ The rasterizer does not hand out the 2D means, so the view-space gradient is rec
 reaches p through u is dL/dp_xy = (f / z) dL/du, hence dL/du = (z / f) (R dL/dm)_xy. It is scaled by
 half the image size, the NDC units of 3DGS. 3DGS's threshold (2e-4) is tuned for megapixel images
 where a Gaussian covers a tiny part of the view; at the CPU sizes here each one covers far more of
-the (mean) loss, so the default is 10x higher (2e-3), which keeps growth to a few tens of percent per
-keyframe on the synthetic scene.
+the (mean) loss, so the default is 5x higher (1e-3: against 2e-3 the demo scene's map holds 1.8x the
+Gaussians and gains 1.2 dB; the numbers are in docs/RESULTS.md).
 
 Each function returns `(params, anchor, source)` for `MapOptimizer.remap`: the new rows and, per
 row, the old row whose Adam state it keeps (-1: fresh state, as 3DGS does for new Gaussians).

@@ -152,7 +152,9 @@ mapping:
   init_alpha_threshold: 0.5
   init_depth_tolerance: 0.1
   densify_every: 20    # steps; 0 = never
-  densify_grad_threshold: 2.0e-3
+  densify_grad_threshold: 1.0e-3  # mean view-space gradient (NDC units, mapping/densify.py). Against 2e-3: demo
+                                  # scene +1.0 and +1.2 dB in two sittings at 1.8x the Gaussians; TUM 200 frames
+                                  # +0.1-0.2 dB at 2.1x, no slower (docs/RESULTS.md "Where the streaming map's dBs go")
   split_scale: 0.01
   prune_opacity: 0.005
   prune_scale: 0.5
