@@ -199,3 +199,15 @@ def test_a_refinement_that_fails_says_so_and_the_next_one_replaces_it(small_run,
     assert info["status"] == "failed" and "disk on fire" in info["error"] and not (out / "gaussians.ply").exists()
     refine_run(small_run, out=out, progress=False, iterations=2)          # no --overwrite needed
     assert json.loads((out / "run_info.json").read_text())["status"] == "complete"
+
+
+def test_pipeline_refine_refines_the_run_it_just_made(tmp_path):
+    scene = generate(tmp_path / "scene", frames=16, size=(192, 144), seed=1, progress=False)
+    cfg = load_config(CONFIG_DIR / "synthetic.yaml", [
+        "mapping.iters_per_keyframe=4", "mapping.final_iters=5", "tracking.warmup=4", "backend.every=3",
+        "data.size=[96,72]", "viz.rerun=off", "pipeline.refine=true", "refine.iterations_per_view=2",
+        f"data.path={scene}", f"out={tmp_path / 'run'}"])
+    run_dir = run(cfg, progress=False)
+    record = json.loads((run_dir / "refined" / "refine.json").read_text())
+    assert record["resolution"] == [192, 144] and record["steps"] == 2 * record["views"]
+    assert json.loads((run_dir / "refined" / "metrics.json").read_text())["psnr_kf"] is not None
