@@ -129,6 +129,11 @@ def write_image(path: Path, image: np.ndarray) -> None:
             raise OSError(f"could not write {path}")
 
 
+def write_render_pair(path: Path, rendered, image) -> None:
+    """A render beside its input image, both (3, H, W) float tensors in [0, 1]: the PNG of renders/."""
+    write_image(path, np.hstack([to_bgr8(rendered.permute(1, 2, 0).numpy()), to_bgr8(image.permute(1, 2, 0).numpy())]))
+
+
 def write_renders(session, run_dir: Path) -> None:
     """A few keyframes: render | input, proxy depth | multi-view weight (renders/kf_NNNNN_*.png)."""
     mapper, c = session.mapper, session.camera
@@ -137,9 +142,7 @@ def write_renders(session, run_dir: Path) -> None:
     for k in picks:
         kf = mapper.keyframes[k]
         out = mapper.render(kf.T_wc, kf.intrinsics, c.width, c.height, kf_id=k)
-        rendered = out.color.permute(1, 2, 0).numpy()
-        image = kf.image.permute(1, 2, 0).numpy()
-        write_image(run_dir / "renders" / f"kf_{k:05d}_render.png", np.hstack([to_bgr8(rendered), to_bgr8(image)]))
+        write_render_pair(run_dir / "renders" / f"kf_{k:05d}_render.png", out.color, kf.image)
         fused = session.fused.get(k)
         if fused is not None:
             valid = fused.depth[fused.depth > 0]

@@ -29,7 +29,8 @@ from fgslam.data import dataset_from_config, read_ahead
 from fgslam.data.trajectory import read_tum_trajectory, write_tum_trajectory
 from fgslam.eval.image import psnr
 from fgslam.evaluate import check_run_dir, evaluate_run_dir, heldout_frames, load_map
-from fgslam.outputs import save_map, to_bgr8, write_image
+from fgslam.outputs import save_map, write_render_pair
+from fgslam.pixels import to_pixels
 from fgslam.rundir import COMPLETE, FAILED, INTERRUPTED, RunDirError, claim_run_dir, one_line
 from fgslam.runio import write_json, write_text
 
@@ -161,14 +162,10 @@ def _views(dataset, sources: list[_Source], poses: list[np.ndarray], mapper, pro
     with stage("reading the views", progress, len(sources), "view") as s:
         for (source, pose), frame in zip(s.each(list(zip(sources, poses))),
                                          read_ahead(dataset, [src.frame for src in sources])):
-            views.append(RefineView(source.view_id, _uint8_chw(frame.image), pose, dataset.camera.intrinsics))
+            # 8-bit: a quarter of the memory per view
+            pixels = torch.from_numpy(np.ascontiguousarray(to_pixels(frame.image).transpose(2, 0, 1)))
+            views.append(RefineView(source.view_id, pixels, pose, dataset.camera.intrinsics))
     return views
-
-
-def _uint8_chw(image: np.ndarray) -> torch.Tensor:
-    """(3, H, W) uint8 of an (H, W, 3) float image in [0, 1]: a quarter of the memory per view."""
-    pixels = (np.clip(image, 0, 1) * 255 + 0.5).astype(np.uint8)
-    return torch.from_numpy(np.ascontiguousarray(pixels.transpose(2, 0, 1)))
 
 
 def _follow(poses: np.ndarray, kf_frames: list[int], kf_before: np.ndarray, kf_after: np.ndarray,
@@ -192,10 +189,8 @@ def _write_renders(mapper, camera, sources: list[_Source], views, poses: dict, o
     picks = sorted(set(int(i) for i in np.linspace(0, len(keyframes) - 1, min(SAMPLE_RENDERS, len(keyframes)))))
     for source, view in (keyframes[i] for i in picks):
         rendered = mapper.render(poses[source.view_id], camera.intrinsics, camera.width, camera.height,
-                                 kf_id=source.view_id).color.permute(1, 2, 0).numpy()
-        image = view.target.permute(1, 2, 0).numpy()
-        write_image(out / "renders" / f"kf_{source.keyframe:05d}_render.png",
-                    np.hstack([to_bgr8(rendered), to_bgr8(image)]))
+                                 kf_id=source.view_id).color
+        write_render_pair(out / "renders" / f"kf_{source.keyframe:05d}_render.png", rendered, view.target)
 
 
 def _scores_of_the_run(run_dir: Path, run_cfg: dict, dataset, kf_frames, kf_poses, poses, progress: bool) -> dict:

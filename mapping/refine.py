@@ -23,11 +23,10 @@ from mapping.pose import corrected_pose, se3_exp
 @dataclass
 class RefineView:
     """One image the map is refined against."""
-    view_id: int                 # the exposure's id (a keyframe's) when `exposure` is True
+    view_id: int                 # the id of the mapper's exposure for this image (a keyframe's, or the caller's own)
     image: torch.Tensor          # (3, H, W) uint8 or float32 in [0, 1]
     T_wc: np.ndarray             # (4, 4) camera-to-world at the start of the refinement
     intrinsics: tuple            # (fx, fy, cx, cy) of this image, data convention
-    exposure: bool = True        # the mapper holds an exposure for `view_id` that applies to this image
 
     @property
     def target(self) -> torch.Tensor:
@@ -82,8 +81,6 @@ class Refinement:
         """Every view's exposure is trained with the map, except the first view's (the colour gauge)."""
         first = self.views[0].view_id
         for view in self.views:
-            if not view.exposure:
-                continue
             if view.view_id not in mapper.exposures.params:
                 raise KeyError(f"refine: the map has no exposure for view {view.view_id}")
             param = mapper.exposures.params[view.view_id]
@@ -126,7 +123,7 @@ class Refinement:
         twist = self.twists.get(view.view_id)
         correction = None if twist is None else se3_exp(self._scaled(twist))
         out = mapper.render_differentiable(view.T_wc, view.intrinsics, width, height, correction)
-        color = mapper.exposures.apply(view.view_id if view.exposure else None, out.color)
+        color = mapper.exposures.apply(view.view_id, out.color)
         loss = colour_loss(color, target, cfg.lambda_ssim)
         loss = loss + cfg.lambda_iso * isotropic_loss(mapper.model.params["log_scales"], mapper.scene_scale)
         self.optimizer.zero_grad()

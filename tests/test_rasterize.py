@@ -108,20 +108,31 @@ def test_rendering_only_the_visible_rows_gives_the_same_image_and_gradients():
         torch.testing.assert_close(g_part, g_full[rows], atol=1e-6, rtol=1e-5)
 
 
-def test_torch_gradients_match_finite_differences():
-    """float64, one tile, opacities <= 0.8 and few Gaussians: no threshold is crossed by the steps."""
-    g = torch.Generator().manual_seed(3)
-    n, width, height = 6, 20, 16
-    intrinsics = (18.0, 19.0, 10.2, 7.7)
+def few_gaussians(g: torch.Generator, n: int) -> list[torch.Tensor]:
+    """float64 means, quats, scales, opacities (<= 0.8) and colours of n Gaussians 2-3 m in front of the camera:
+    sparse enough that a finite-difference step crosses no threshold."""
     means = torch.cat([0.4 * torch.randn(n, 2, generator=g), 2.0 + torch.rand(n, 1, generator=g)], 1)
     params = [means, torch.randn(n, 4, generator=g), 0.1 + 0.2 * torch.rand(n, 3, generator=g),
               0.3 + 0.5 * torch.rand(n, generator=g), torch.rand(n, 3, generator=g)]
-    params = [p.double().requires_grad_(True) for p in params]
+    return [p.double() for p in params]
+
+
+def output_weights(g: torch.Generator, width: int, height: int) -> dict[str, torch.Tensor]:
+    """Random float64 weights of the colour, depth and alpha outputs: a scalar loss that touches all three."""
+    return {name: torch.randn(shape, generator=g, dtype=torch.float64)
+            for name, shape in (("color", (3, height, width)), ("depth", (1, height, width)),
+                                ("alpha", (1, height, width)))}
+
+
+def test_torch_gradients_match_finite_differences():
+    """float64, one tile, opacities <= 0.8 and few Gaussians: no threshold is crossed by the steps."""
+    g = torch.Generator().manual_seed(3)
+    width, height = 20, 16
+    intrinsics = (18.0, 19.0, 10.2, 7.7)
+    params = [p.requires_grad_(True) for p in few_gaussians(g, 6)]
     viewmat = torch.eye(4, dtype=torch.float64)
     viewmat[:3, 3] = torch.tensor([0.05, -0.1, 0.2])
-    weights = {name: torch.randn(shape, generator=g, dtype=torch.float64)
-               for name, shape in (("color", (3, height, width)), ("depth", (1, height, width)),
-                                   ("alpha", (1, height, width)))}
+    weights = output_weights(g, width, height)
 
     def loss(*ps):
         out = rasterize(*ps, viewmat, intrinsics, width, height, backend="torch", tile_size=32,
@@ -148,18 +159,13 @@ def test_pose_gradients_match_finite_differences(backend):
     """The gradient of a render with respect to a twist correction of the camera (what the refinement's pose
     steps follow) against central differences of the twist; float64, one tile, no threshold crossed."""
     g = torch.Generator().manual_seed(5)
-    n, width, height = 8, 24, 18
+    width, height = 24, 18
     intrinsics = (20.0, 21.0, 12.3, 8.6)
-    means = torch.cat([0.4 * torch.randn(n, 2, generator=g), 2.0 + torch.rand(n, 1, generator=g)], 1)
-    gaussians = [means, torch.randn(n, 4, generator=g), 0.1 + 0.2 * torch.rand(n, 3, generator=g),
-                 0.3 + 0.5 * torch.rand(n, generator=g), torch.rand(n, 3, generator=g)]
-    gaussians = [p.double() for p in gaussians]
+    gaussians = few_gaussians(g, 8)
     viewmat = torch.eye(4, dtype=torch.float64)
     viewmat[:3, :3] = random_rotation(g, 0.1).double()
     viewmat[:3, 3] = torch.tensor([0.05, -0.1, 0.2])
-    weights = {name: torch.randn(shape, generator=g, dtype=torch.float64)
-               for name, shape in (("color", (3, height, width)), ("depth", (1, height, width)),
-                                   ("alpha", (1, height, width)))}
+    weights = output_weights(g, width, height)
 
     def loss(twist):
         out = rasterize(*gaussians, se3_exp(twist) @ viewmat, intrinsics, width, height, backend=backend,
