@@ -20,7 +20,10 @@ TINY = ["mapping.iters_per_keyframe=8", "mapping.final_iters=20", "tracking.warm
 def tiny_run(tmp_path_factory):
     root = tmp_path_factory.mktemp("e2e")
     scene = generate(root / "scene", frames=24, size=(128, 96), seed=1)
-    cfg = load_config(CONFIG_DIR / "synthetic.yaml", TINY + [f"data.path={scene}", f"out={root / 'run'}"])
+    # sequential: the map, and so the PSNR bound below, is the same every run (async: 14.7-15.9 dB by thread
+    # timing); tests/test_async.py runs the asynchronous mode
+    cfg = load_config(CONFIG_DIR / "synthetic.yaml", TINY + [f"data.path={scene}", f"out={root / 'run'}",
+                                                             "pipeline.mode=sequential"])
     return run(cfg, progress=False)
 
 
