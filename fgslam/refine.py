@@ -29,13 +29,12 @@ from fgslam.data import dataset_from_config, read_ahead
 from fgslam.data.trajectory import read_tum_trajectory, write_tum_trajectory
 from fgslam.eval.image import psnr
 from fgslam.evaluate import check_run_dir, evaluate_run_dir, heldout_frames, load_map
-from fgslam.outputs import save_map, write_render_pair
+from fgslam.outputs import SAMPLE_RENDERS, save_map, write_render_pair
 from fgslam.pixels import to_pixels
 from fgslam.rundir import COMPLETE, FAILED, INTERRUPTED, RunDirError, claim_run_dir, one_line
 from fgslam.runio import write_json, write_text
 
 REFINED = "refined"
-SAMPLE_RENDERS = 6
 
 
 def refine_settings(run_cfg: dict, **overrides) -> dict:
