@@ -27,7 +27,7 @@ WEIGHT_KEYS = ("tracking.weights", "mono.weights")
 # so that a typo fails before a run starts, naming the key
 CHOICES = {
     "device": ("cpu", "cuda"),
-    "data.kind": (None, "tum", "replica", "scannet", "folder", "synthetic"),
+    "data.kind": (None, "tum", "replica", "scannet", "folder", "synthetic", "kitti"),
     "tracking.source": ("slam", "gt", "file"),
     "tracking.flow": ("dis", "spynet", "raft"),
     "tracking.flow_preset": ("ultrafast", "fast", "medium", "fine"),

@@ -28,6 +28,7 @@ TUM_SHARED = SHARED / "data" / "tum" / "rgbd_dataset_freiburg1_rpy_frames000-199
 REPLICA = SHARED / "data" / "replica" / "office0_frames000-003"
 OFFICE_MESH = SHARED / "data" / "replica" / "office0_mesh.ply"
 SPYNET = SHARED / "weights" / "spynet"
+KITTI_SNIPPET = SHARED / "data" / "kitti" / "odometry_snippet_straight"
 
 
 def _needs(path: Path, what: str) -> pytest.MarkDecorator:
@@ -41,6 +42,8 @@ needs_replica = _needs(REPLICA, "the 4 Replica office0 frames in the NICE-SLAM l
                                 "(non-commercial licence, not in the repository)")
 needs_office_mesh = _needs(OFFICE_MESH, "the decimated Replica office0 GT mesh "
                                         "(non-commercial licence, not in the repository)")
+needs_kitti = _needs(KITTI_SNIPPET, "the 51-frame KITTI odometry snippet (non-commercial licence, "
+                                    "not in the repository)")
 needs_spynet = _needs(SPYNET / "modelL6_F.t7", "the SPyNet weights modelL1_F.t7..modelL6_F.t7 "
                                                "(non-commercial licence, not in the repository)")
 

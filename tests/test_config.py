@@ -1,12 +1,17 @@
 import pytest
 
-from fgslam.config import CONFIG_DIR, ConfigError, absolute_paths, config_path, load_config
+from fgslam.config import CHOICES, CONFIG_DIR, ConfigError, absolute_paths, config_path, load_config
+from fgslam.data import KINDS
 
 
 def test_dataset_configs_fit_the_schema():
     for name in ["tum", "replica", "scannet", "synthetic", "folder"]:
         cfg = load_config(CONFIG_DIR / f"{name}.yaml")
         assert cfg["data"]["kind"] == name
+
+
+def test_every_dataset_kind_is_a_data_kind_choice():
+    assert set(CHOICES["data.kind"]) == {None, *KINDS}
 
 
 def test_overrides_are_typed():

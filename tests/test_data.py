@@ -310,7 +310,7 @@ def test_image_folder_groundtruth_is_matched_by_frame_number(tmp_path):
     ds = open_dataset(folder, size=None, frames="1:4", intrinsics=[25, 25, 14.5, 9.5], groundtruth=tmp_path / "gt.txt")
     assert ds.frames_with_gt_pose == 2 and ds[0].pose[2, 3] == 1.2 and ds[1].pose is None
     assert ds.gt_poses()[2][2, 3] == 3.6
-    with pytest.raises(DatasetError, match="data.groundtruth is for folder datasets"):
+    with pytest.raises(DatasetError, match="data.groundtruth is for folder and kitti datasets, not tum"):
         open_dataset(make_tum(tmp_path / "seq"), groundtruth=tmp_path / "gt.txt")
 
 
@@ -378,7 +378,7 @@ def test_bad_input_errors(tmp_path):
     assert_one_line_error(error, "camera.yaml", "fov", "cy")
 
     with pytest.raises(DatasetError) as error:
-        open_dataset(tmp_path / "seq2", kind="kitti")
+        open_dataset(tmp_path / "seq2", kind="nuscenes")
     assert_one_line_error(error, "data.kind")
 
 

@@ -61,6 +61,13 @@ def files(tmp_path_factory):
         path.write_bytes(b"\x89PNG\r\n\x1a\n\xff\xfe") if text is None else path.write_text(text)
         paths[name.replace(".", "_")] = path
 
+    kitti = root / "kitti_no_calib" / "sequences" / "00"          # times.txt and image_0/, calib.txt missing
+    (kitti / "image_0").mkdir(parents=True)
+    for n, image in enumerate(sorted((scene / "rgb").iterdir())[:2]):
+        shutil.copy(image, kitti / "image_0" / f"{n:06d}.png")
+    (kitti / "times.txt").write_text("0.0\n0.1\n")
+    paths["kitti_no_calib"] = kitti
+
     cfg = load_config(CONFIG_DIR / "synthetic.yaml", [f"data.path={scene}"])
     info = {"status": "complete", "keyframe_frames": [0, 2], "frames_processed": 6, "frames_total": 6,
             "runtime_s": 1.0, "fps": 6.0, "rejected_updates": 0}
@@ -83,6 +90,7 @@ def files(tmp_path_factory):
 
 
 RUN = ["run", "--config", "synthetic", "-q", "viz.rerun=off"]
+DETECTED = ["run", "-q", "viz.rerun=off"]              # data.kind from the layout
 # (argv, what the message must name); {name} is a path from `files`, {out} a fresh run folder
 CASES = [
     (["run", "--config", "nope"], "nope"),
@@ -106,6 +114,7 @@ CASES = [
     ([*RUN, "--data", "{unsorted}", "--out", "{out}"], "rgb.txt:{rgb_line}"),
     ([*RUN, "--data", "{gt_token}", "--out", "{out}"], "groundtruth.txt:{gt_line}"),
     ([*RUN, "--data", "{gt_nan}", "--out", "{out}"], "groundtruth.txt:{gt_line}"),
+    ([*DETECTED, "--data", "{kitti_no_calib}", "--out", "{out}"], "{kitti_no_calib}/calib.txt: no such file"),
     ([*RUN, "--data", "{scene}", "--out", "{scene}"], "inside the dataset folder"),
     ([*RUN, "--data", "{scene}", "--out", "{root}"], "did not write"),
     ([*RUN, "graph.plugins=sparse_depth"], "graph.plugins"),

@@ -8,13 +8,12 @@ from pathlib import Path
 from fgslam.data.base import Camera, Dataset, Frame, Preprocessor, parse_frame_range, read_ahead
 from fgslam.data.errors import DatasetError
 from fgslam.data.folder import IMAGE_SUFFIXES, VIDEO_SUFFIXES, ImageFolderDataset, VideoDataset
+from fgslam.data.kitti import KittiDataset, kitti_layout
 from fgslam.data.replica import ReplicaDataset
 from fgslam.data.rolling_shutter import rectified_dataset
 from fgslam.data.scannet import ScanNetDataset
 from fgslam.data.trajectory import read_tum_trajectory, write_tum_trajectory
 from fgslam.data.tum import SyntheticDataset, TumDataset
-
-KINDS = ("tum", "replica", "scannet", "folder", "synthetic")
 
 __all__ = [
     "KINDS", "Camera", "Dataset", "DatasetError", "Frame", "Preprocessor", "dataset_from_config", "dataset_info",
@@ -34,11 +33,21 @@ def detect_kind(path: Path) -> str:
         return "replica"
     if (path / "color").is_dir() or (path / "frames" / "color").is_dir():
         return "scannet"
+    if kitti_layout(path) is not None:
+        return "kitti"
     if any(p.suffix.lower() in IMAGE_SUFFIXES for p in path.iterdir()):
         return "folder"
     raise DatasetError(
-        f"{path}: unrecognised dataset layout (expected rgb.txt, results/, color/ or images); set data.kind"
+        f"{path}: unrecognised dataset layout (expected rgb.txt, results/, color/, times.txt or images); "
+        "set data.kind"
     )
+
+
+READERS = {"tum": TumDataset, "replica": ReplicaDataset, "scannet": ScanNetDataset, "folder": ImageFolderDataset,
+           "synthetic": SyntheticDataset, "kitti": KittiDataset}
+KINDS = tuple(READERS)
+KIND_OPTIONS = {"groundtruth": ("folder", "kitti")}
+"""The options only some kinds take (the others carry their own or have no use for them)."""
 
 
 def open_dataset(path, kind=None, size=None, frames=None, intrinsics=None, distortion=None,
@@ -46,25 +55,27 @@ def open_dataset(path, kind=None, size=None, frames=None, intrinsics=None, disto
     """Open the dataset at ``path`` (``kind`` auto-detected when None). ``size`` [W, H] after resize +
     centre crop (an int: a pixel budget at the native aspect ratio), ``frames`` "A:B[:S]", ``intrinsics``
     [fx, fy, cx, cy] and ``distortion`` of the native image override the dataset's own, ``depth_scale``
-    overrides its depth PNG scale, ``groundtruth`` is a TUM trajectory of a folder dataset's GT poses (the
-    other kinds carry their own)."""
+    overrides its depth PNG scale, ``groundtruth`` is the GT of a folder (a TUM trajectory) or kitti dataset
+    (a KITTI poses file; the other kinds carry their own)."""
     if path is None:
         raise DatasetError("data.path is not set")
     path = Path(path).expanduser()
     if not path.exists():
         raise DatasetError(f"{path}: no such dataset folder or file")
     kind = kind or detect_kind(path)
-    options = dict(size=size, frames=frames, intrinsics=intrinsics, distortion=distortion, depth_scale=depth_scale)
-    if kind == "folder":
-        return (VideoDataset if path.is_file() else ImageFolderDataset)(path, groundtruth=groundtruth, **options)
-    if groundtruth is not None:
-        raise DatasetError(f"data.groundtruth is for folder datasets; a {kind} dataset carries its own GT")
-    readers = {"tum": TumDataset, "synthetic": SyntheticDataset, "replica": ReplicaDataset, "scannet": ScanNetDataset}
-    if kind not in readers:
+    if kind not in READERS:
         raise DatasetError(f"data.kind={kind!r}: expected one of {', '.join(KINDS)}")
+    options = dict(size=size, frames=frames, intrinsics=intrinsics, distortion=distortion, depth_scale=depth_scale)
+    for key, value in dict(groundtruth=groundtruth).items():
+        if value is not None and kind not in KIND_OPTIONS[key]:
+            raise DatasetError(f"data.{key} is for {' and '.join(KIND_OPTIONS[key])} datasets, not {kind}")
+        if kind in KIND_OPTIONS[key]:
+            options[key] = value
+    if kind == "folder" and path.is_file():
+        return VideoDataset(path, **options)
     if not path.is_dir():
         raise DatasetError(f"{path}: a {kind} dataset must be a folder")
-    return readers[kind](path, **options)
+    return READERS[kind](path, **options)
 
 
 def dataset_from_config(cfg: dict, rectify: bool = True) -> Dataset:
