@@ -107,7 +107,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = add("info", help="print the version, the weights found and (with --data) a dataset summary as JSON")
     p.add_argument("--data", default=None)
-    p.add_argument("--dataset", default=None, choices=["tum", "replica", "scannet", "folder", "kitti"],
+    p.add_argument("--dataset", default=None, choices=["tum", "replica", "scannet", "folder", "kitti", "euroc"],
                    help="dataset kind (auto-detected when omitted)")
     p.add_argument("--config", default=None)
     p.add_argument("overrides", nargs="*")

@@ -67,6 +67,12 @@ def files(tmp_path_factory):
         shutil.copy(image, kitti / "image_0" / f"{n:06d}.png")
     (kitti / "times.txt").write_text("0.0\n0.1\n")
     paths["kitti_no_calib"] = kitti
+    euroc = root / "euroc_truncated" / "mav0"                     # cam0/data.csv cut off inside its last row
+    (euroc / "cam0" / "data").mkdir(parents=True)
+    shutil.copy(sorted((scene / "rgb").iterdir())[0], euroc / "cam0" / "data" / "1403636579763555584.png")
+    (euroc / "cam0" / "data.csv").write_text("#timestamp [ns],filename\n1403636579763555584,1403636579763555584.png\n"
+                                             "14036365798")
+    paths["euroc_truncated"] = euroc
 
     cfg = load_config(CONFIG_DIR / "synthetic.yaml", [f"data.path={scene}"])
     info = {"status": "complete", "keyframe_frames": [0, 2], "frames_processed": 6, "frames_total": 6,
@@ -115,6 +121,8 @@ CASES = [
     ([*RUN, "--data", "{gt_token}", "--out", "{out}"], "groundtruth.txt:{gt_line}"),
     ([*RUN, "--data", "{gt_nan}", "--out", "{out}"], "groundtruth.txt:{gt_line}"),
     ([*DETECTED, "--data", "{kitti_no_calib}", "--out", "{out}"], "{kitti_no_calib}/calib.txt: no such file"),
+    ([*DETECTED, "--data", "{euroc_truncated}", "--out", "{out}"],
+     "{euroc_truncated}/cam0/data.csv:3: expected 'timestamp [ns],filename'"),
     ([*RUN, "--data", "{scene}", "--out", "{scene}"], "inside the dataset folder"),
     ([*RUN, "--data", "{scene}", "--out", "{root}"], "did not write"),
     ([*RUN, "graph.plugins=sparse_depth"], "graph.plugins"),

@@ -5,7 +5,7 @@ device: cpu            # cpu | cuda
 out: null              # run directory; default runs/<dataset>-<time>
 
 data:
-  kind: null           # null: detect from the layout | tum | replica | scannet | folder | synthetic | kitti
+  kind: null           # null: detect from the layout | tum | replica | scannet | folder | synthetic | kitti | euroc
   path: null
   frames: null         # "A:B[:S]" selection (quote it: YAML reads 10:20 as a base-60 number)
   size: [320, 240]     # [W, H] after resize + centre crop; null keeps the native size
@@ -18,6 +18,7 @@ data:
   depth_scale: null    # GT depth PNG scale; null: the dataset's default
   groundtruth: null    # folder datasets: TUM trajectory of GT poses T_wc, timestamps the frames' (frame numbers for images);
                        # kitti: a KITTI poses file (default: poses/NN.txt beside the sequences folder)
+  camera: null         # euroc: cam0 | cam1 (null: cam0)
   rolling_shutter: 0.0 # readout time (s) from the first sensor row to the last; > 0 rectifies every frame to the
                        # global-shutter image of its timestamp (that of the middle row), angular velocities from the
                        # DIS flow between consecutive frames or the given poses (fgslam/data/rolling_shutter.py)

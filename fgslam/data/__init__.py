@@ -7,6 +7,7 @@ from pathlib import Path
 
 from fgslam.data.base import Camera, Dataset, Frame, Preprocessor, parse_frame_range, read_ahead
 from fgslam.data.errors import DatasetError
+from fgslam.data.euroc import EurocDataset, euroc_root
 from fgslam.data.folder import IMAGE_SUFFIXES, VIDEO_SUFFIXES, ImageFolderDataset, VideoDataset
 from fgslam.data.kitti import KittiDataset, kitti_layout
 from fgslam.data.replica import ReplicaDataset
@@ -35,28 +36,31 @@ def detect_kind(path: Path) -> str:
         return "scannet"
     if kitti_layout(path) is not None:
         return "kitti"
+    if euroc_root(path) is not None:
+        return "euroc"
     if any(p.suffix.lower() in IMAGE_SUFFIXES for p in path.iterdir()):
         return "folder"
     raise DatasetError(
-        f"{path}: unrecognised dataset layout (expected rgb.txt, results/, color/, times.txt or images); "
+        f"{path}: unrecognised dataset layout (expected rgb.txt, results/, color/, times.txt, "
+        "mav0/ or images); "
         "set data.kind"
     )
 
 
 READERS = {"tum": TumDataset, "replica": ReplicaDataset, "scannet": ScanNetDataset, "folder": ImageFolderDataset,
-           "synthetic": SyntheticDataset, "kitti": KittiDataset}
+           "synthetic": SyntheticDataset, "kitti": KittiDataset, "euroc": EurocDataset}
 KINDS = tuple(READERS)
-KIND_OPTIONS = {"groundtruth": ("folder", "kitti")}
+KIND_OPTIONS = {"groundtruth": ("folder", "kitti"), "camera": ("euroc",)}
 """The options only some kinds take (the others carry their own or have no use for them)."""
 
 
 def open_dataset(path, kind=None, size=None, frames=None, intrinsics=None, distortion=None,
-                 depth_scale=None, groundtruth=None) -> Dataset:
+                 depth_scale=None, groundtruth=None, camera=None) -> Dataset:
     """Open the dataset at ``path`` (``kind`` auto-detected when None). ``size`` [W, H] after resize +
     centre crop (an int: a pixel budget at the native aspect ratio), ``frames`` "A:B[:S]", ``intrinsics``
     [fx, fy, cx, cy] and ``distortion`` of the native image override the dataset's own, ``depth_scale``
     overrides its depth PNG scale, ``groundtruth`` is the GT of a folder (a TUM trajectory) or kitti dataset
-    (a KITTI poses file; the other kinds carry their own)."""
+    (a KITTI poses file; the other kinds carry their own), ``camera`` the camera of an EuRoC sequence."""
     if path is None:
         raise DatasetError("data.path is not set")
     path = Path(path).expanduser()
@@ -66,7 +70,7 @@ def open_dataset(path, kind=None, size=None, frames=None, intrinsics=None, disto
     if kind not in READERS:
         raise DatasetError(f"data.kind={kind!r}: expected one of {', '.join(KINDS)}")
     options = dict(size=size, frames=frames, intrinsics=intrinsics, distortion=distortion, depth_scale=depth_scale)
-    for key, value in dict(groundtruth=groundtruth).items():
+    for key, value in dict(groundtruth=groundtruth, camera=camera).items():
         if value is not None and kind not in KIND_OPTIONS[key]:
             raise DatasetError(f"data.{key} is for {' and '.join(KIND_OPTIONS[key])} datasets, not {kind}")
         if kind in KIND_OPTIONS[key]:
@@ -87,7 +91,8 @@ def dataset_from_config(cfg: dict, rectify: bool = True) -> Dataset:
     d = cfg["data"]
     size = d.get("pixels") or d["size"]   # run folders written before data.pixels existed lack both keys
     dataset = open_dataset(d["path"], kind=d["kind"], size=size, frames=d["frames"], intrinsics=d["intrinsics"],
-                           distortion=d["distortion"], depth_scale=d["depth_scale"], groundtruth=d.get("groundtruth"))
+                           distortion=d["distortion"], depth_scale=d["depth_scale"], groundtruth=d.get("groundtruth"),
+                           camera=d.get("camera"))
     return rectified_dataset(dataset, cfg) if rectify else dataset
 
 
