@@ -10,6 +10,7 @@ import functools
 from pathlib import Path
 
 from fgslam import package_version
+from fgslam.config import CHOICES
 from fgslam.console import NORMAL, QUIET, VERBOSE, progress_enabled
 
 
@@ -31,7 +32,8 @@ def _verbosity_flags() -> argparse.ArgumentParser:
 def _add_run_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--config", default=None, help="dataset config: a packaged name (tum, replica, scannet, folder, "
                    "synthetic) or a YAML path; base only if omitted")
-    p.add_argument("--data", default=None, help="dataset folder (overrides data.path)")
+    p.add_argument("--data", default=None, help="dataset folder, video or bag (overrides data.path)")
+    p.add_argument("--topic", default=None, help="image topic of a bag (overrides data.topic)")
     p.add_argument("--out", default=None, help="run directory, new or empty (default runs/<dataset>-<time>)")
     p.add_argument("--overwrite", action="store_true", help="--out may hold an earlier run: it is replaced whole")
     p.add_argument("--frames", default=None, help="frame selection A:B[:S]")
@@ -107,7 +109,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = add("info", help="print the version, the weights found and (with --data) a dataset summary as JSON")
     p.add_argument("--data", default=None)
-    p.add_argument("--dataset", default=None, choices=["tum", "replica", "scannet", "folder", "kitti", "euroc"],
+    p.add_argument("--dataset", default=None, choices=[kind for kind in CHOICES["data.kind"] if kind],
                    help="dataset kind (auto-detected when omitted)")
     p.add_argument("--config", default=None)
     p.add_argument("overrides", nargs="*")
@@ -149,7 +151,8 @@ def synth_from_cli(args) -> Path:
 
 
 def config_from_cli(args) -> dict:
-    """The config of `fgslam run`: --config, then the key=value overrides, then --data, --out, --frames, --device."""
+    """The config of `fgslam run`: --config, then the key=value overrides, then --data, --out, --frames, --topic,
+    --device."""
     from fgslam.config import load_config
     overrides = list(args.overrides)
     if args.data is not None:
@@ -158,6 +161,8 @@ def config_from_cli(args) -> dict:
         overrides.append(f"out={args.out}")
     if args.frames is not None:
         overrides.append(f"data.frames='{args.frames}'")
+    if args.topic is not None:
+        overrides.append(f"data.topic='{args.topic}'")
     if args.device is not None:
         overrides.append(f"device={args.device}")
     return load_config(args.config, overrides)

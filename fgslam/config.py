@@ -27,7 +27,7 @@ WEIGHT_KEYS = ("tracking.weights", "mono.weights")
 # so that a typo fails before a run starts, naming the key
 CHOICES = {
     "device": ("cpu", "cuda"),
-    "data.kind": (None, "tum", "replica", "scannet", "folder", "synthetic", "kitti", "euroc"),
+    "data.kind": (None, "tum", "replica", "scannet", "folder", "synthetic", "kitti", "euroc", "rosbag"),
     "data.camera": (None, "cam0", "cam1"),
     "tracking.source": ("slam", "gt", "file"),
     "tracking.flow": ("dis", "spynet", "raft"),

@@ -1,6 +1,7 @@
 """Every user error is one line on stderr naming the file, key or flag, with exit status 2, never a traceback."""
 from __future__ import annotations
 
+import importlib.util
 import json
 import shutil
 
@@ -73,6 +74,15 @@ def files(tmp_path_factory):
     (euroc / "cam0" / "data.csv").write_text("#timestamp [ns],filename\n1403636579763555584,1403636579763555584.png\n"
                                              "14036365798")
     paths["euroc_truncated"] = euroc
+    if HAVE_ROSBAGS:
+        from rosbags.rosbag1 import Writer
+        from rosbags.typesys import Stores, get_typestore
+        store = get_typestore(Stores.ROS1_NOETIC)
+        with Writer(root / "chatter.bag") as writer:                  # a bag without any image topic
+            chatter = writer.add_connection("/chatter", "std_msgs/msg/String", typestore=store)
+            writer.write(chatter, 1, store.serialize_ros1(store.types["std_msgs/msg/String"](data="hi"),
+                                                          "std_msgs/msg/String"))
+        paths["bag"] = root / "chatter.bag"
 
     cfg = load_config(CONFIG_DIR / "synthetic.yaml", [f"data.path={scene}"])
     info = {"status": "complete", "keyframe_frames": [0, 2], "frames_processed": 6, "frames_total": 6,
@@ -95,6 +105,7 @@ def files(tmp_path_factory):
     return paths
 
 
+HAVE_ROSBAGS = importlib.util.find_spec("rosbags") is not None
 RUN = ["run", "--config", "synthetic", "-q", "viz.rerun=off"]
 DETECTED = ["run", "-q", "viz.rerun=off"]              # data.kind from the layout
 # (argv, what the message must name); {name} is a path from `files`, {out} a fresh run folder
@@ -154,6 +165,9 @@ CASES = [
     (["export", "{missing}", "--to", "colmap"], "missing"),
     (["info", "--data", "{missing}"], "missing"),
 ]
+if HAVE_ROSBAGS:
+    CASES += [([*DETECTED, "--data", "{bag}", "--out", "{out}", "--topic", "/camera/image_raw"],
+               "{bag}: no topic /camera/image_raw (data.topic)")]
 if not torch.cuda.is_available():
     CASES += [([*RUN, "--data", "{scene}", "--device", "cuda"], "--device cuda"),
               ([*RUN, "--data", "{scene}", "mapping.backend=gsplat"], "mapping.backend=gsplat")]

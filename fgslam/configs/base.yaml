@@ -6,6 +6,7 @@ out: null              # run directory; default runs/<dataset>-<time>
 
 data:
   kind: null           # null: detect from the layout | tum | replica | scannet | folder | synthetic | kitti | euroc
+                       # | rosbag (a ROS 1 .bag, a ROS 2 bag folder or its .db3 / .mcap)
   path: null
   frames: null         # "A:B[:S]" selection (quote it: YAML reads 10:20 as a base-60 number)
   size: [320, 240]     # [W, H] after resize + centre crop; null keeps the native size
@@ -19,6 +20,9 @@ data:
   groundtruth: null    # folder datasets: TUM trajectory of GT poses T_wc, timestamps the frames' (frame numbers for images);
                        # kitti: a KITTI poses file (default: poses/NN.txt beside the sequences folder)
   camera: null         # euroc: cam0 | cam1 (null: cam0)
+  topic: null          # rosbag: the image topic (sensor_msgs/Image mono8 | rgb8 | bgr8, or CompressedImage); null: the
+                       # bag's only one
+  camera_info_topic: null # rosbag: the CameraInfo topic of the intrinsics; null: camera_info beside the image topic
   rolling_shutter: 0.0 # readout time (s) from the first sensor row to the last; > 0 rectifies every frame to the
                        # global-shutter image of its timestamp (that of the middle row), angular velocities from the
                        # DIS flow between consecutive frames or the given poses (fgslam/data/rolling_shutter.py)

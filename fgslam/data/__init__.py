@@ -12,6 +12,7 @@ from fgslam.data.folder import IMAGE_SUFFIXES, VIDEO_SUFFIXES, ImageFolderDatase
 from fgslam.data.kitti import KittiDataset, kitti_layout
 from fgslam.data.replica import ReplicaDataset
 from fgslam.data.rolling_shutter import rectified_dataset
+from fgslam.data.rosbag import BAG_SUFFIXES, RosbagDataset, is_bag
 from fgslam.data.scannet import ScanNetDataset
 from fgslam.data.trajectory import read_tum_trajectory, write_tum_trajectory
 from fgslam.data.tum import SyntheticDataset, TumDataset
@@ -24,10 +25,13 @@ __all__ = [
 
 def detect_kind(path: Path) -> str:
     """The dataset kind a path holds, from its layout."""
+    if is_bag(path):
+        return "rosbag"
     if path.is_file():
         if path.suffix.lower() in VIDEO_SUFFIXES:
             return "folder"
-        raise DatasetError(f"{path}: not a dataset folder or a video ({', '.join(sorted(VIDEO_SUFFIXES))})")
+        raise DatasetError(f"{path}: not a dataset folder, a video ({', '.join(sorted(VIDEO_SUFFIXES))}) or a bag "
+                           f"({', '.join(sorted(BAG_SUFFIXES))})")
     if (path / "rgb.txt").is_file():
         return "synthetic" if (path / "camera.yaml").is_file() and (path / "mesh.ply").is_file() else "tum"
     if (path / "results").is_dir():
@@ -48,19 +52,22 @@ def detect_kind(path: Path) -> str:
 
 
 READERS = {"tum": TumDataset, "replica": ReplicaDataset, "scannet": ScanNetDataset, "folder": ImageFolderDataset,
-           "synthetic": SyntheticDataset, "kitti": KittiDataset, "euroc": EurocDataset}
+           "synthetic": SyntheticDataset, "kitti": KittiDataset, "euroc": EurocDataset,
+           "rosbag": RosbagDataset}
 KINDS = tuple(READERS)
-KIND_OPTIONS = {"groundtruth": ("folder", "kitti"), "camera": ("euroc",)}
+KIND_OPTIONS = {"groundtruth": ("folder", "kitti"), "camera": ("euroc",), "topic": ("rosbag",),
+                "camera_info_topic": ("rosbag",)}
 """The options only some kinds take (the others carry their own or have no use for them)."""
 
 
 def open_dataset(path, kind=None, size=None, frames=None, intrinsics=None, distortion=None,
-                 depth_scale=None, groundtruth=None, camera=None) -> Dataset:
+                 depth_scale=None, groundtruth=None, camera=None, topic=None, camera_info_topic=None) -> Dataset:
     """Open the dataset at ``path`` (``kind`` auto-detected when None). ``size`` [W, H] after resize +
     centre crop (an int: a pixel budget at the native aspect ratio), ``frames`` "A:B[:S]", ``intrinsics``
     [fx, fy, cx, cy] and ``distortion`` of the native image override the dataset's own, ``depth_scale``
     overrides its depth PNG scale, ``groundtruth`` is the GT of a folder (a TUM trajectory) or kitti dataset
-    (a KITTI poses file; the other kinds carry their own), ``camera`` the camera of an EuRoC sequence."""
+    (a KITTI poses file; the other kinds carry their own), ``camera`` the camera of an EuRoC sequence,
+    ``topic`` and ``camera_info_topic`` the image and CameraInfo topics of a bag."""
     if path is None:
         raise DatasetError("data.path is not set")
     path = Path(path).expanduser()
@@ -70,14 +77,15 @@ def open_dataset(path, kind=None, size=None, frames=None, intrinsics=None, disto
     if kind not in READERS:
         raise DatasetError(f"data.kind={kind!r}: expected one of {', '.join(KINDS)}")
     options = dict(size=size, frames=frames, intrinsics=intrinsics, distortion=distortion, depth_scale=depth_scale)
-    for key, value in dict(groundtruth=groundtruth, camera=camera).items():
+    specific = dict(groundtruth=groundtruth, camera=camera, topic=topic, camera_info_topic=camera_info_topic)
+    for key, value in specific.items():
         if value is not None and kind not in KIND_OPTIONS[key]:
             raise DatasetError(f"data.{key} is for {' and '.join(KIND_OPTIONS[key])} datasets, not {kind}")
         if kind in KIND_OPTIONS[key]:
             options[key] = value
     if kind == "folder" and path.is_file():
         return VideoDataset(path, **options)
-    if not path.is_dir():
+    if not path.is_dir() and kind != "rosbag":
         raise DatasetError(f"{path}: a {kind} dataset must be a folder")
     return READERS[kind](path, **options)
 
@@ -92,7 +100,7 @@ def dataset_from_config(cfg: dict, rectify: bool = True) -> Dataset:
     size = d.get("pixels") or d["size"]   # run folders written before data.pixels existed lack both keys
     dataset = open_dataset(d["path"], kind=d["kind"], size=size, frames=d["frames"], intrinsics=d["intrinsics"],
                            distortion=d["distortion"], depth_scale=d["depth_scale"], groundtruth=d.get("groundtruth"),
-                           camera=d.get("camera"))
+                           camera=d.get("camera"), topic=d.get("topic"), camera_info_topic=d.get("camera_info_topic"))
     return rectified_dataset(dataset, cfg) if rectify else dataset
 
 
