@@ -34,8 +34,8 @@ def write_bag(path: Path, scene: Path, ros2: bool, encoding: str = "rgb8", compr
     store = get_typestore(Stores.ROS2_HUMBLE if ros2 else Stores.ROS1_NOETIC)
     types = store.types
     header_fields = types["std_msgs/msg/Header"].__dataclass_fields__
-    camera = open_dataset(scene, size=None).native_camera
     reference = open_dataset(scene, size=None)
+    camera = reference.native_camera
 
     def header(stamp: int):
         extra = {} if "seq" not in header_fields else {"seq": 0}

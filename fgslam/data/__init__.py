@@ -45,15 +45,13 @@ def detect_kind(path: Path) -> str:
     if any(p.suffix.lower() in IMAGE_SUFFIXES for p in path.iterdir()):
         return "folder"
     raise DatasetError(
-        f"{path}: unrecognised dataset layout (expected rgb.txt, results/, color/, times.txt, "
-        "mav0/ or images); "
-        "set data.kind"
+        f"{path}: unrecognised dataset layout (expected rgb.txt, results/, color/, times.txt, mav0/, "
+        "metadata.yaml or images); set data.kind"
     )
 
 
 READERS = {"tum": TumDataset, "replica": ReplicaDataset, "scannet": ScanNetDataset, "folder": ImageFolderDataset,
-           "synthetic": SyntheticDataset, "kitti": KittiDataset, "euroc": EurocDataset,
-           "rosbag": RosbagDataset}
+           "synthetic": SyntheticDataset, "kitti": KittiDataset, "euroc": EurocDataset, "rosbag": RosbagDataset}
 KINDS = tuple(READERS)
 KIND_OPTIONS = {"groundtruth": ("folder", "kitti"), "camera": ("euroc",), "topic": ("rosbag",),
                 "camera_info_topic": ("rosbag",)}
@@ -91,7 +89,8 @@ def open_dataset(path, kind=None, size=None, frames=None, intrinsics=None, disto
 
 
 def dataset_from_config(cfg: dict, rectify: bool = True) -> Dataset:
-    """The dataset of `cfg["data"]` (path, kind, size or pixels, frames, intrinsics, distortion, depth_scale), rectified
+    """The dataset of `cfg["data"]` (path, kind, size or pixels, frames, intrinsics, distortion, depth_scale and the
+    options of some kinds: groundtruth, camera, topic, camera_info_topic), rectified
     for `data.rolling_shutter` > 0 with rates from the poses `cfg["tracking"]` gives or from flow
     (`rectified_dataset`). A run and its evaluation both open it here, so the map is scored against the
     images it was fitted to. `rectify=False`: the frames as recorded (dataset summaries, the readout's own

@@ -145,7 +145,6 @@ class RosbagDataset(Dataset):
         with open_bag(path) as reader:
             topics = {name: info.msgtype for name, info in reader.topics.items()}
             self._topic = image_topic(path, topics, topic)
-            self._msgtype = topics[self._topic]
             # a frame is found again by its recording time, and by its rank among messages recorded at that time
             stamps, self._recorded, self._rank, at_time, first = [], [], [], {}, None
             for connection, recorded, raw in reader.messages(self._connections(reader)):
