@@ -97,10 +97,17 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--focal", type=float, default=0.8125,
                    help="focal length as a fraction of the width (another camera: 0.55 wide, 1.2 narrow)")
 
-    p = add("export", help="write a run's poses, frames and map as a COLMAP text model or nerfstudio transforms.json")
-    p.add_argument("run_dir")
+    p = add("export", help="write a run's poses, frames and map as a COLMAP model (binary and text) or nerfstudio "
+            "transforms.json", usage="%(prog)s RUN --to {colmap,nerfstudio} [options]")
+    p.add_argument("run_dir", metavar="RUN")
     p.add_argument("--to", required=True, choices=["colmap", "nerfstudio"])
     p.add_argument("--out", default=None, help="output folder (default RUN/export-<format>)")
+    p.add_argument("--data", default=None, help="the dataset's folder, when it is no longer at the run's data.path")
+    p.add_argument("--resolution", choices=["run", "native"], default="run",
+                   help="run: the frames as the run saw them (default) | native: the camera's own image size")
+    p.add_argument("--centre-principal-point", action="store_true",
+                   help="crop the frames so the principal point is the image centre, for readers that ignore "
+                   "cx, cy (the original 3DGS code); the frames lose a strip on one side")
 
     p = add("view", help="open a run's recording.rrd in the rerun viewer")
     p.add_argument("run_dir")

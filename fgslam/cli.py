@@ -84,7 +84,8 @@ def _cmd_refine(args) -> None:
 def _cmd_export(args) -> None:
     from fgslam.console import result
     from fgslam.export import export_run
-    out = export_run(args.run_dir, args.to, args.out, progress=progress_of(args))
+    out = export_run(args.run_dir, args.to, args.out, progress=progress_of(args), data=args.data,
+                     resolution=args.resolution, centre_principal_point=args.centre_principal_point)
     result(f"{args.to} export written to {out}")
 
 

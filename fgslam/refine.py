@@ -50,6 +50,14 @@ def refine_settings(run_cfg: dict, **overrides) -> dict:
     return section
 
 
+def native_size_config(run_cfg: dict) -> dict:
+    """A copy of a run's config whose frames are the camera's own size (no `data.size` / `data.pixels`: the
+    dataset's native intrinsics, undistorted and rectified as the run's were)."""
+    cfg = copy.deepcopy(run_cfg)
+    cfg["data"]["size"], cfg["data"]["pixels"] = None, None
+    return cfg
+
+
 def refine_run(run_dir, out=None, overwrite: bool = False, progress: bool = True, iterations: int | None = None,
                **overrides) -> Path:
     """Refine the map of `run_dir` (see the module docstring); returns the refined run directory.
@@ -62,9 +70,7 @@ def refine_run(run_dir, out=None, overwrite: bool = False, progress: bool = True
     run_cfg = yaml.safe_load((run_dir / "config.yaml").read_text())
     info = json.loads((run_dir / "run_info.json").read_text())
     settings = refine_settings(run_cfg, **overrides)
-    cfg = copy.deepcopy(run_cfg)
-    if settings["resolution"] == "native":
-        cfg["data"]["size"], cfg["data"]["pixels"] = None, None
+    cfg = native_size_config(run_cfg) if settings["resolution"] == "native" else copy.deepcopy(run_cfg)
     out = claim_run_dir(out or run_dir / REFINED, None, overwrite)
     cfg["out"], cfg["refine"] = str(out), settings
     write_text(out / "config.yaml", dump(cfg))

@@ -1,10 +1,14 @@
 """Standard 3DGS PLY export / import (the layout of the original 3DGS, which common viewers open).
 
-Vertex properties, all float32: `x y z nx ny nz f_dc_0..2 f_rest_0.. opacity scale_0..2 rot_0..3`
+Vertex properties, all float32: `x y z nx ny nz f_dc_0..2 f_rest_0..44 opacity scale_0..2 rot_0..3`
 with scales as log-scales, opacity as a logit and rot as an unnormalised wxyz quaternion. `f_rest`
-is channel-major (all R coefficients, then G, then B), as 3DGS writes it. Nothing else: readers that
-take fixed-size records (the original 3DGS viewer) need exactly these. Each Gaussian's keyframe (its
-anchor) goes to the sidecar `<name>.anchor.npy` (int32, vertex order), which `load_ply` reads back.
+is channel-major (all 15 R coefficients, then G, then B), as 3DGS writes it. Nothing else: readers that
+take fixed-size records (the original 3DGS viewer reads 62 floats per Gaussian) and the original
+`load_ply` (which asserts 45 `f_rest`) need exactly these, so a map of a lower SH degree (the mapper's
+default is 0) is written padded with zero coefficients up to degree 3. `load_ply` gives the map back
+at the degree of its highest band holding a nonzero coefficient: a padded file reads back as the map it
+was written from (a band of zeros adds nothing to a colour). Each Gaussian's keyframe (its anchor) goes
+to the sidecar `<name>.anchor.npy` (int32, vertex order), which `load_ply` reads back.
 """
 from __future__ import annotations
 
@@ -17,6 +21,7 @@ from plyfile import PlyData, PlyElement
 
 from mapping.atomic import atomic_path
 from mapping.gaussians import GaussianModel
+from mapping.sh import MAX_DEGREE, num_coefficients
 
 
 def _property_names(num_rest: int) -> list[str]:
@@ -25,13 +30,20 @@ def _property_names(num_rest: int) -> list[str]:
             + [f"scale_{i}" for i in range(3)] + [f"rot_{i}" for i in range(4)])
 
 
-def save_ply(path: str | Path, model: GaussianModel) -> Path:
+def save_ply(path: str | Path, model: GaussianModel, sh_degree: int = MAX_DEGREE) -> Path:
+    """Write `model` with `sh_degree` bands (its own coefficients, zeros above them: the default 3 is what
+    the original 3DGS code and viewer read), and its anchors' sidecar."""
+    if sh_degree < model.sh_degree:
+        raise ValueError(f"save_ply: sh_degree={sh_degree} would drop coefficients of a degree-{model.sh_degree} map")
     p = {k: v.detach().cpu().numpy().astype(np.float32) for k, v in model.params.items()}
     n = len(model)
-    rest = p["sh_rest"].transpose(0, 2, 1).reshape(n, -1)          # (N, 3 * (K - 1)) channel-major
+    num_rest = num_coefficients(sh_degree) - 1
+    padded = np.zeros((n, num_rest, 3), np.float32)
+    padded[:, :p["sh_rest"].shape[1]] = p["sh_rest"]
+    rest = padded.transpose(0, 2, 1).reshape(n, -1)                 # (N, 3 * num_rest) channel-major
     columns = np.concatenate([p["means"], np.zeros((n, 3), np.float32), p["sh_dc"], rest,
                               p["opacity_logits"][:, None], p["log_scales"], p["quats"]], axis=1)
-    names = _property_names(p["sh_rest"].shape[1])
+    names = _property_names(num_rest)
     vertices = np.empty(n, dtype=[(name, "f4") for name in names])
     for i, name in enumerate(names):
         vertices[name] = columns[:, i]
@@ -64,7 +76,8 @@ def _anchors(path: Path, vertex, n: int) -> torch.Tensor:
 
 
 def load_ply(path: str | Path) -> GaussianModel:
-    """Read a 3DGS PLY (ours or another tool's: anchors are -1 without a sidecar)."""
+    """Read a 3DGS PLY (ours or another tool's: anchors are -1 without a sidecar) at the degree of its
+    highest nonzero SH band."""
     path = Path(path)
     try:
         vertex = PlyData.read(str(path))["vertex"]
@@ -89,6 +102,9 @@ def load_ply(path: str | Path) -> GaussianModel:
     n = len(vertex.data)
     rest = (stack([f"f_rest_{i}" for i in range(3 * num_rest)]) if num_rest
             else torch.zeros(n, 0)).reshape(n, 3, num_rest)
+    while degree > 0 and not rest[:, :, num_coefficients(degree - 1) - 1:].any():   # zero padding
+        degree -= 1
+    rest = rest[:, :, :num_coefficients(degree) - 1]
     model = GaussianModel(sh_degree=degree)
     params = {"means": stack(["x", "y", "z"]),
               "log_scales": stack([f"scale_{i}" for i in range(3)]),

@@ -21,10 +21,12 @@ def random_model(n, degree):
     return model
 
 
-@pytest.mark.parametrize("degree", [0, 3])
+@pytest.mark.parametrize("degree", [0, 1, 3])
 def test_ply_round_trip_is_exact(tmp_path, degree):
+    """Every map is written at degree 3 (zeros above its own bands) and read back at its own degree."""
     model = random_model(50, degree)
     path = save_ply(tmp_path / "gaussians.ply", model)
+    assert sum(p.name.startswith("f_rest_") for p in PlyData.read(str(path))["vertex"].properties) == 45
     loaded = load_ply(path)
     assert loaded.sh_degree == degree
     for name in PARAM_NAMES:
@@ -33,14 +35,19 @@ def test_ply_round_trip_is_exact(tmp_path, degree):
     assert sorted(p.name for p in tmp_path.iterdir()) == ["gaussians.anchor.npy", "gaussians.ply"]  # no temporary
 
 
-def test_ply_records_have_the_original_3dgs_fixed_size(tmp_path):
-    """Read as the original 3DGS viewer does: header, then N records of exactly its float32 properties."""
-    model = random_model(1500, 3)
+@pytest.mark.parametrize("degree", [0, 3])
+def test_ply_records_have_the_original_3dgs_fixed_size(tmp_path, degree):
+    """Read as the original 3DGS viewer does: header (vertex count on its third line), then N records of
+    exactly its float32 properties, whatever the map's own SH degree."""
+    model = random_model(1500, degree)
     path = save_ply(tmp_path / "gaussians.ply", model)
     raw = path.read_bytes()
+    assert raw.split(b"\n")[2] == b"element vertex 1500"
     body = raw[raw.index(b"end_header\n") + len(b"end_header\n"):]
     records = np.frombuffer(body, dtype="<f4").reshape(1500, 62)          # 3 + 3 + 48 SH + 1 + 3 + 4
     p = {k: v.detach().numpy() for k, v in model.params.items()}
+    assert np.array_equal(records[7, 6:9], p["sh_dc"][7])
+    assert records[:, 9:54].any() == (degree > 0)                          # degree 0: 45 zeros
     assert np.array_equal(records[1000, :3], p["means"][1000])
     assert np.array_equal(records[1000, 54], p["opacity_logits"][1000])
     assert np.array_equal(records[1000, 58:], p["quats"][1000])
@@ -62,15 +69,23 @@ def test_ply_uses_the_standard_3dgs_property_names(tmp_path):
     vertex = PlyData.read(str(save_ply(tmp_path / "g.ply", model)))["vertex"]
     names = [p.name for p in vertex.properties]
     expected = (["x", "y", "z", "nx", "ny", "nz", "f_dc_0", "f_dc_1", "f_dc_2"]
-                + [f"f_rest_{i}" for i in range(9)] + ["opacity", "scale_0", "scale_1", "scale_2"]
+                + [f"f_rest_{i}" for i in range(45)] + ["opacity", "scale_0", "scale_1", "scale_2"]
                 + ["rot_0", "rot_1", "rot_2", "rot_3"])
     assert names == expected
     p = model.params
     assert np.array_equal(vertex["scale_1"], p["log_scales"][:, 1].detach().numpy())    # log-scales
     assert np.array_equal(vertex["opacity"], p["opacity_logits"].detach().numpy())      # logits
     assert np.array_equal(vertex["rot_0"], p["quats"][:, 0].detach().numpy())           # w first
-    # f_rest is channel-major: all coefficients of R, then G, then B
-    assert np.array_equal(vertex["f_rest_4"], p["sh_rest"][:, 1, 1].detach().numpy())
+    # f_rest is channel-major: all 15 coefficients of R, then G, then B (degree 1's 3, then 12 zeros)
+    assert np.array_equal(vertex["f_rest_16"], p["sh_rest"][:, 1, 1].detach().numpy())
+    assert np.array_equal(vertex["f_rest_32"], p["sh_rest"][:, 2, 2].detach().numpy())
+    assert not any(vertex[f"f_rest_{15 * c + k}"].any() for c in range(3) for k in range(3, 15))
+
+
+def test_save_ply_never_drops_coefficients(tmp_path):
+    with pytest.raises(ValueError, match="sh_degree=1 would drop coefficients of a degree-3 map"):
+        save_ply(tmp_path / "g.ply", random_model(3, 3), sh_degree=1)
+    assert load_ply(save_ply(tmp_path / "g.ply", random_model(3, 1), sh_degree=1)).sh_degree == 1
 
 
 def test_load_ply_rejects_a_non_gaussian_file(tmp_path):

@@ -11,6 +11,8 @@ import yaml
 from fgslam.cli import main
 from fgslam.config import CONFIG_DIR, dump, load_config
 from fgslam.synth import generate
+from mapping.gaussians import GaussianModel
+from mapping.ply import save_ply
 
 GT_LINE = "1.000000 0 0 0 0 0 0 1\n2.000000 1 0 0 0 0 0 1\n3.000000 1 1 0 0 0 0 1\n4.000000 0 1 1 0 0 0 1\n"
 
@@ -48,6 +50,10 @@ def files(tmp_path_factory):
     paths["gt_line"] = gt_first + 2
     scene_with("gt_token", lambda d: replace_token(d / "groundtruth.txt", gt_first + 1, "1.2x"))
     scene_with("gt_nan", lambda d: replace_token(d / "groundtruth.txt", gt_first + 1, "nan"))
+    lines = (scene / "rgb.txt").read_text().splitlines(keepends=True)
+    scene_with("few_frames", lambda d: (d / "rgb.txt").write_text("".join(lines[:first_data_line + 3])))
+    paths["lost_png"] = root / "lost_frame" / lines[first_data_line + 3].split()[1]
+    scene_with("lost_frame", lambda d: (d / lines[first_data_line + 3].split()[1]).unlink())
 
     for name, text in {"gt.txt": GT_LINE, "est_bad.txt": GT_LINE.replace("2.000000 1 0", "2.000000 one 0"),
                        "est_empty.txt": "# x\n",
@@ -73,16 +79,24 @@ def files(tmp_path_factory):
                                "trajectory.txt": GT_LINE.replace("2.000000 1 0", "2.000000 1 x"),
                                "keyframes.txt": GT_LINE},
         "run_no_info": {"config.yaml": dump(cfg)},
+        "run_no_map": {"config.yaml": dump(cfg), "trajectory.txt": (scene / "groundtruth.txt").read_text()},
+        "run_mapped": {"config.yaml": dump(cfg), "trajectory.txt": (scene / "groundtruth.txt").read_text()},
     }.items():
         folder = root / name
         folder.mkdir()
         for filename, text in files_.items():
             (folder / filename).write_text(text)
         paths[name] = folder
+    model = GaussianModel()
+    model.replace({"means": torch.rand(20, 3) + torch.tensor([0.0, 0.0, 2.0]), "log_scales": torch.full((20, 3), -3.0),
+                   "quats": torch.tensor([[1.0, 0, 0, 0]]).repeat(20, 1), "opacity_logits": torch.zeros(20),
+                   "sh_dc": torch.zeros(20, 3), "sh_rest": torch.zeros(20, 0, 3)}, torch.zeros(20, dtype=torch.int64))
+    save_ply(paths["run_mapped"] / "gaussians.ply", model)
     return paths
 
 
 RUN = ["run", "--config", "synthetic", "-q", "viz.rerun=off"]
+EXPORT = ["export", "{run_mapped}", "--to", "colmap", "--out", "{out}", "-q"]
 # (argv, what the message must name); {name} is a path from `files`, {out} a fresh run folder
 CASES = [
     (["run", "--config", "nope"], "nope"),
@@ -135,6 +149,11 @@ CASES = [
     (["ate", "{missing}", "{gt_txt}"], "missing"),
     (["ate", "{gt_txt}", "{gt_txt}", "--align", "affine"], "--align"),
     (["export", "{missing}", "--to", "colmap"], "missing"),
+    (["export", "{run_no_map}", "--to", "colmap"], "run_no_map/gaussians.ply: missing"),
+    ([*EXPORT, "--data", "{few_frames}"], "few_frames: 3 frames, but {run_mapped}/trajectory.txt has 6 poses"),
+    ([*EXPORT, "--data", "{lost_frame}"], "{lost_png}: cannot read image"),
+    ([*EXPORT, "--data", "{gt_token}"], "groundtruth.txt:"),
+    ([*EXPORT, "--resolution", "full"], "--resolution"),
     (["info", "--data", "{missing}"], "missing"),
 ]
 if not torch.cuda.is_available():
