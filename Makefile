@@ -5,7 +5,7 @@ PIP     := $(PY) -m pip
 STAMP   := $(VENV)/.installed
 PYTHON  ?= $(shell command -v python3.11 || command -v python3)
 SUDO    := $(shell [ "$$(id -u)" = 0 ] || echo sudo)
-EXTRAS  ?= dev,models,bench,batch
+EXTRAS  ?= dev,models,bench,batch,viewer
 
 .PHONY: install lint test test-slow demo bench clean
 
@@ -16,6 +16,7 @@ install: $(STAMP)
 # compiled ops do not load beside it: fgslam/flow/torchvision_raft.py explains the import shim).
 $(STAMP): pyproject.toml Makefile
 	@ldconfig -p | grep -q 'libusb-1.0.so.0' || { $(SUDO) apt-get update -qq && $(SUDO) apt-get install -y -qq libusb-1.0-0; }
+	@test -x /usr/bin/chromium || { $(SUDO) apt-get update -qq && $(SUDO) apt-get install -y -qq chromium; }
 	@test -x $(PY) || $(PYTHON) -m venv $(VENV)
 	$(PIP) install -q torch==2.13.0
 	$(PIP) install -q --no-deps torchvision==0.28.0

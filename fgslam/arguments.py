@@ -12,6 +12,8 @@ from pathlib import Path
 from fgslam import package_version
 from fgslam.console import NORMAL, QUIET, VERBOSE, progress_enabled
 
+WEB_HOST, WEB_PORT = "127.0.0.1", 8080
+
 
 class UsageError(ValueError):
     """A flag or value the command cannot use (one line, exit status 2)."""
@@ -102,8 +104,14 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--to", required=True, choices=["colmap", "nerfstudio"])
     p.add_argument("--out", default=None, help="output folder (default RUN/export-<format>)")
 
-    p = add("view", help="open a run's recording.rrd in the rerun viewer")
+    p = add("view", help="look at a run: its recording.rrd in rerun's viewer, or (--web) the run in a browser")
     p.add_argument("run_dir")
+    p.add_argument("--web", action="store_true", help="serve the map as Gaussian splats, the trajectory and the "
+                   "keyframes' frustums with their frames to a browser (viser), until Ctrl-C")
+    p.add_argument("--host", default=None, help=f"--web: the address to serve on (default {WEB_HOST}: this machine "
+                   "only; 0.0.0.0: every network interface)")
+    p.add_argument("--port", type=int, default=None, help=f"--web: the port (default {WEB_PORT}; the next free one "
+                   "if it is taken; 0: any free one)")
 
     p = add("info", help="print the version, the weights found and (with --data) a dataset summary as JSON")
     p.add_argument("--data", default=None)
@@ -146,6 +154,18 @@ def synth_from_cli(args) -> Path:
         out = generate_forward(args.out, args.path, frames=args.frames, speed=args.speed, size=_parse_size(args.size),
                                seed=args.seed, progress=progress_of(args), focal=args.focal)
     return out
+
+
+def web_address(args) -> tuple[str, int] | None:
+    """`fgslam view`'s (host, port) to serve on with --web; None without it."""
+    if not args.web:
+        if args.host is not None or args.port is not None:
+            raise UsageError("--host and --port are for --web")
+        return None
+    port = WEB_PORT if args.port is None else args.port
+    if not 0 <= port <= 65535:
+        raise UsageError(f"--port expects 0..65535, got {port}")
+    return args.host or WEB_HOST, port
 
 
 def config_from_cli(args) -> dict:

@@ -11,7 +11,7 @@ import sys
 from pathlib import Path
 
 from fgslam import package_version
-from fgslam.arguments import UsageError, parse_args, progress_of, run_from_cli, synth_from_cli
+from fgslam.arguments import UsageError, parse_args, progress_of, run_from_cli, synth_from_cli, web_address
 from fgslam.console import configure_console
 
 __all__ = ["main", "parse_args"]
@@ -89,8 +89,13 @@ def _cmd_export(args) -> None:
 
 
 def _cmd_view(args) -> None:
-    from fgslam.viz import view
-    view(Path(args.run_dir))
+    address = web_address(args)
+    if address is None:
+        from fgslam.viz.desktop import view_recording
+        view_recording(Path(args.run_dir))
+    else:
+        from fgslam.viz.web import serve
+        serve(Path(args.run_dir), *address)
 
 
 COMMANDS = {"synth": _cmd_synth, "info": _cmd_info, "ate": _cmd_ate, "run": _cmd_run, "batch": _cmd_batch,

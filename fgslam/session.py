@@ -397,11 +397,12 @@ class Session:
         self.viz.timings(index, self._timings_now())
 
     def _log_map(self, frame_index: int, pose: np.ndarray) -> None:
-        """The Gaussian centres after a mapping step (called from the thread that owns the mapper)."""
+        """The Gaussians after a mapping step (called from the thread that owns the mapper)."""
         with torch.no_grad():
-            means = self.mapper.model.activated().means.numpy()
+            g = self.mapper.model.activated()
+            gaussians = [t.numpy() for t in (g.means, g.scales, g.quats, g.opacities)]
             colors = self.mapper.model.colors(torch.from_numpy(pose[:3, 3]).float()).numpy()
-        self.viz.map(frame_index, means, colors)
+        self.viz.map(frame_index, *gaussians, colors)
 
     def _num_gaussians(self) -> int:
         return 0 if self.mapper is None else self.mapper.num_gaussians

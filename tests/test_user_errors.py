@@ -135,6 +135,13 @@ CASES = [
     (["ate", "{missing}", "{gt_txt}"], "missing"),
     (["ate", "{gt_txt}", "{gt_txt}", "--align", "affine"], "--align"),
     (["export", "{missing}", "--to", "colmap"], "missing"),
+    (["view", "{missing}"], "missing: no such run directory"),
+    (["view", "{run_no_info}"], "recording.rrd: no recording"),
+    (["view", "{missing}", "--port", "8081"], "--port are for --web"),
+    (["view", "{missing}", "--web", "--port", "70000"], "--port expects 0..65535"),
+    (["view", "{missing}", "--web"], "missing: no such run directory"),
+    (["view", "{run_killed}", "--web"], "never finished"),
+    (["view", "{run_bad_trajectory}", "--web"], "trajectory.txt:2"),
     (["info", "--data", "{missing}"], "missing"),
 ]
 if not torch.cuda.is_available():

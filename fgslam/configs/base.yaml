@@ -233,7 +233,7 @@ refine:                # `fgslam refine RUN` (and pipeline.refine): the finished
 viz:
   rerun: save          # off | save | spawn | connect ADDR
   image_stride: 2      # images logged at 1/stride resolution
-  max_points: 20000    # Gaussian centres logged per map update, at most
+  max_points: 20000    # Gaussians logged per map update, at most: the most opaque, as ellipsoids (45 bytes each)
 
 eval:
   align: sim3          # sim3 | se3 | none: trajectory alignment before ATE

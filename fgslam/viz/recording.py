@@ -1,26 +1,52 @@
-"""Rerun logging of a SLAM session (config `viz.rerun: off|save|spawn|connect ADDR`) and `fgslam view`.
+"""Rerun logging of a SLAM session (config `viz.rerun: off|save|spawn|connect ADDR`).
 
 Entity paths (the `frame` timeline is the input frame index):
   world/trajectory/estimate, world/trajectory/gt   line strips (GT Sim(3)-aligned to the estimate)
   world/camera (+ /image)                          current camera frustum and downsampled image
-  world/map                                        Gaussian centres as coloured points (downsampled)
+  world/map                                        the Gaussians as solid ellipsoids (see `map`)
   world/graph/edges, world/graph/loops             keyframe graph edges between camera centres
   keyframes/{image,mono,mv_depth,proxy_depth,count,w_mv}   per-keyframe maps
   timings/<stage>                                  seconds per stage (scalars)
-Images are downsampled by `viz.image_stride`, the map to at most `viz.max_points` points, so the
-logging cost stays bounded; rerun's SDK batches and writes from its own thread. With `off` no
-logger exists and nothing is paid.
+Images are downsampled by `viz.image_stride`, the map to the `viz.max_points` most opaque Gaussians, so
+the logging cost stays bounded; rerun's SDK batches and writes from its own thread. With `off` no
+logger exists and nothing is paid. The recording carries its blueprint (`blueprint()`): the viewer opens
+on the 3D scene beside the frame and keyframe images, not on rerun's guess of a layout.
 """
 from __future__ import annotations
 
-import shutil
 from pathlib import Path
 
 import numpy as np
 
-ENTITY_PATHS = ("world/trajectory/estimate", "world/camera", "world/camera/image", "world/map",
-                "world/graph/edges", "keyframes/image", "keyframes/proxy_depth", "keyframes/count",
-                "keyframes/w_mv", "keyframes/mv_depth")
+from fgslam.export import MIN_OPACITY
+
+# an ellipsoid's half axes in standard deviations: where a Gaussian's weight falls to exp(-2) = 0.14 of its
+# peak, about the extent a splat renderer shows of it
+ELLIPSOID_SIGMAS = 2.0
+
+
+def blueprint():
+    """The viewer's layout: the 3D scene (map, trajectories, graph, the camera's frustum with its image)
+    beside the current frame, the keyframe maps in tabs and the stage timings."""
+    import rerun.blueprint as rrb
+
+    keyframe_maps = [rrb.Spatial2DView(name=name, origin=f"keyframes/{entity}") for name, entity in (
+        ("keyframe", "image"), ("proxy depth", "proxy_depth"), ("multi-view depth", "mv_depth"),
+        ("mono depth", "mono"), ("views per pixel", "count"), ("multi-view weight", "w_mv"))]
+    return rrb.Blueprint(rrb.Horizontal(
+        rrb.Spatial3DView(name="map", origin="world"),
+        rrb.Vertical(rrb.Spatial2DView(name="frame", origin="world/camera/image"), rrb.Tabs(*keyframe_maps),
+                     rrb.TimeSeriesView(name="timings", origin="timings")),
+        column_shares=[3, 2]), collapse_panels=True)
+
+
+def most_opaque(opacities: np.ndarray, cap: int) -> np.ndarray:
+    """Indices of the at most `cap` most opaque Gaussians with opacity >= MIN_OPACITY, in map order
+    (the nearly transparent ones show nothing and would take the place of ones that do)."""
+    visible = np.flatnonzero(opacities >= MIN_OPACITY)
+    if len(visible) > cap:
+        visible = np.sort(visible[np.argpartition(-opacities[visible], cap - 1)[:cap]])
+    return visible
 
 
 class RerunLogger:
@@ -34,14 +60,14 @@ class RerunLogger:
         if mode == "save":
             self.path = run_dir / "recording.rrd"
             self.tmp = run_dir / ".recording.rrd.partial"
-            self.rec.save(str(self.tmp))
+            self.rec.save(str(self.tmp), default_blueprint=blueprint())
         elif mode == "spawn":
             self.path = self.tmp = None
-            self.rec.spawn()
+            self.rec.spawn(default_blueprint=blueprint())
         elif mode.startswith("connect"):
             address = mode.split(maxsplit=1)[1] if " " in mode else "rerun+http://127.0.0.1:9876/proxy"
             self.path = self.tmp = None
-            self.rec.connect_grpc(address)
+            self.rec.connect_grpc(address, default_blueprint=blueprint())
         else:
             raise ValueError(f"viz.rerun must be off, save, spawn or 'connect ADDR', got {mode!r}")
         self.rec.log("world", rr.ViewCoordinates.RDF, static=True)
@@ -80,12 +106,15 @@ class RerunLogger:
         if mono_depth is not None:
             self.rec.log("keyframes/mono", rr.DepthImage(self._small(mono_depth).astype(np.float32)))
 
-    def map(self, index: int, means: np.ndarray, colors: np.ndarray) -> None:
+    def map(self, index: int, means: np.ndarray, scales: np.ndarray, quats: np.ndarray, opacities: np.ndarray,
+            colors: np.ndarray) -> None:
+        """The map's Gaussians (centres, scales as standard deviations, unit wxyz quaternions, opacities, RGB
+        in [0, 1]) as solid ellipsoids of ELLIPSOID_SIGMAS standard deviations, the `max_points` most opaque."""
         self._time(index)
-        if len(means) > self.max_points:
-            pick = np.random.default_rng(0).choice(len(means), self.max_points, replace=False)
-            means, colors = means[pick], colors[pick]
-        self.rec.log("world/map", self.rr.Points3D(means, colors=np.clip(colors, 0, 1)))
+        keep = most_opaque(opacities, self.max_points)
+        self.rec.log("world/map", self.rr.Ellipsoids3D(
+            centers=means[keep], half_sizes=ELLIPSOID_SIGMAS * scales[keep], quaternions=quats[keep][:, [1, 2, 3, 0]],
+            colors=np.clip(colors[keep], 0, 1), fill_mode="solid"))
 
     def graph(self, index: int, centres: np.ndarray, edges, loops=()) -> None:
         rr = self.rr
@@ -127,18 +156,3 @@ def entity_row_counts(path: Path) -> dict[str, int]:
             path = chunk.entity_path.lstrip("/")
             counts[path] = counts.get(path, 0) + chunk.num_rows
     return counts
-
-
-def view(run_dir: Path) -> None:
-    """Open the run's recording in the rerun viewer, or say how to open it elsewhere."""
-    import os
-    import subprocess
-
-    recording = Path(run_dir) / "recording.rrd"
-    if not recording.exists():
-        raise FileNotFoundError(f"{recording}: no recording (was the run made with viz.rerun=off?)")
-    viewer = shutil.which("rerun")
-    if viewer and (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
-        subprocess.run([viewer, str(recording)], check=False)
-    else:
-        print(f"no display here; open it on a machine with one:\n  rerun {recording.resolve()}")
