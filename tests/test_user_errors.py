@@ -180,6 +180,13 @@ CASES = [
     ([*EXPORT, "--data", "{lost_frame}"], "{lost_png}: cannot read image"),
     ([*EXPORT, "--data", "{gt_token}"], "groundtruth.txt:"),
     ([*EXPORT, "--resolution", "full"], "--resolution"),
+    (["view", "{missing}"], "missing: no such run directory"),
+    (["view", "{run_no_info}"], "recording.rrd: no recording"),
+    (["view", "{missing}", "--port", "8081"], "--port are for --web"),
+    (["view", "{missing}", "--web", "--port", "70000"], "--port expects 0..65535"),
+    (["view", "{missing}", "--web"], "missing: no such run directory"),
+    (["view", "{run_killed}", "--web"], "never finished"),
+    (["view", "{run_bad_trajectory}", "--web"], "trajectory.txt:2"),
     (["info", "--data", "{missing}"], "missing"),
 ]
 if HAVE_ROSBAGS:
