@@ -161,6 +161,25 @@ def test_forward_backward_check_catches_what_photometry_alone_misses():
     assert with_fb < photo_only
 
 
+def test_a_pair_is_each_directions_consistency_check_at_half_the_cost():
+    img1, img2, flow = affine_pair(translation(6.0, 0.0))
+    img2[40:80, 60:100] = texture(seed=7)[:40, :40]
+    dis = make_flow("dis")
+    forward, backward = dis.pair(img1, img2)
+    one_way = dis(img1, img2)
+    np.testing.assert_array_equal(forward.flow, one_way.flow)      # same flow; its check is the other direction
+    occluded, clear = (slice(44, 76), slice(58, 90)), (slice(10, 30), slice(10, 140))
+    photo_only = make_flow("dis", fb_check=False)(img1, img2).confidence[occluded].mean()
+    assert forward.confidence[occluded].mean() < 0.5 * photo_only
+    assert abs(forward.confidence[clear].mean() - one_way.confidence[clear].mean()) < 0.02
+    assert np.median(np.abs(backward.flow[20:100, 20:120] + [6.0, 0.0])) < 0.2   # img2 -> img1: 6 px left
+    calls = []
+    estimate = dis._estimate
+    dis._estimate = lambda *a: calls.append(1) or estimate(*a)
+    dis.pair(img1, img2)
+    assert len(calls) == 2
+
+
 def test_dis_rejects_unknown_preset_and_weights():
     with pytest.raises(ValueError, match="flow_preset"):
         make_flow("dis", preset="slow")

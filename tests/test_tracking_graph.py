@@ -8,7 +8,7 @@ import numpy as np
 from fgslam.flow.dis import DISFlow
 from fgslam.geometry import pixel_grid
 from fgslam.tracking.geometry import grid_intrinsics, pool_flow, predict_targets, targets_to_image_flow
-from fgslam.tracking.graph import Edge, KeyframeGraph
+from fgslam.tracking.graph import Edge, KeyframeGraph, measure_edge, measure_edges
 from fgslam.tracking.motion_filter import MotionFilter
 from fgslam.tracking.motion_only import refine_pose
 
@@ -78,6 +78,28 @@ def test_predicted_targets_match_a_translation_over_a_plane_and_seed_image_flow(
     flow = targets_to_image_flow(targets, 8, (320, 240))
     assert flow.shape == (240, 320, 2)
     np.testing.assert_allclose(flow, np.broadcast_to([-16.0, 0.0], (240, 320, 2)), atol=1e-5)
+
+
+def test_edges_wanted_both_ways_are_measured_as_pairs_and_match_one_way_measurements():
+    graph = KeyframeGraph(K_GRID)
+    world = _texture(0, (480, 640))
+    for k, x in enumerate((0.0, 0.05, 0.1)):        # a fronto-parallel textured plane at depth 2, camera sliding
+        shift = int(round(x / 2.0 * K_IMAGE[0]))
+        graph.add_keyframe(frame=k, timestamp=float(k), image=world[100:340, 100 + shift:420 + shift],
+                           pose=_pose(t=(x, 0.0, 0.0)), disparity=np.full((30, 40), 0.5))
+    dis = DISFlow()
+    calls = []
+    estimate = dis._estimate
+    dis._estimate = lambda *a: calls.append(1) or estimate(*a)
+    pairs = [(0, 1), (1, 0), (1, 2), (2, 1), (0, 2)]
+    edges = measure_edges(graph, dis, pairs)
+    assert [(e.i, e.j) for e in edges] == pairs
+    assert len(calls) == 2 + 2 + 2          # two pairs at two estimates each, the lone edge with its own check
+    for edge in edges:
+        alone = measure_edge(graph, dis, edge.i, edge.j)
+        inside = alone.weight > 0.5
+        assert inside.mean() > 0.5
+        np.testing.assert_allclose(edge.target[inside], alone.target[inside], atol=0.05)
 
 
 def test_motion_filter_selects_keyframes_by_grid_flow_and_skips_black_frames():

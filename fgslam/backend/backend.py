@@ -43,7 +43,7 @@ from fgslam.backend.problem import build_problem, check_solution, choose_gauge, 
 from fgslam.backend.settings import BackendSettings
 from fgslam.backend.update import BackendUpdate, GraphState, diff_update
 from fgslam.plugins import PluginSet
-from fgslam.tracking.graph import KeyframeGraph, measure_edge
+from fgslam.tracking.graph import KeyframeGraph, measure_edges
 
 
 @dataclass
@@ -136,8 +136,7 @@ class Backend:
         added = []
         for i, j in pairs:
             self.counters.loops_detected += 1
-            edges = given_edges or [measure_edge(self.graph, self.flow, a, b, self.border)
-                                     for a, b in ((i, j), (j, i))]
+            edges = given_edges or measure_edges(self.graph, self.flow, ((i, j), (j, i)), self.border)
             if min(float(e.weight.mean()) for e in edges) < self.s.loop_min_confidence:
                 self._reject(i, j)
                 continue
@@ -168,8 +167,8 @@ class Backend:
                 return
             keys = [p for i, j in pairs for p in ((i, j), (j, i))]
             state, edges = GraphState.of(self.graph), {p: self.graph.edges[p] for p in keys}
-            for i, j in keys:
-                self.graph.set_edge(measure_edge(self.graph, self.flow, i, j, self.border))
+            for edge in measure_edges(self.graph, self.flow, keys, self.border):
+                self.graph.set_edge(edge)
             if self._global_ba(iterations) and not self._failing_loops(pairs):
                 self.counters.loop_rounds += 1
                 continue

@@ -43,6 +43,19 @@ class FlowEstimator(ABC):
             backward = self._estimate(img2, img1, init_back)
         return FlowResult(forward, flow_confidence(img1, img2, forward, backward))
 
+    def pair(self, img1: np.ndarray, img2: np.ndarray, init_forward: np.ndarray | None = None,
+             init_backward: np.ndarray | None = None) -> tuple[FlowResult, FlowResult]:
+        """Both directions of a pair, ``(img1 -> img2, img2 -> img1)``, each seeded with its own initial flow.
+        With ``fb_check`` each direction is the other's consistency check, so the pair costs two flow
+        estimates where two calls cost four: the graph measures most edges in both directions."""
+        img1, img2, init_forward = self._check_inputs(img1, img2, init_forward)
+        _, _, init_backward = self._check_inputs(img2, img1, init_backward)
+        forward = self._estimate(img1, img2, init_forward)
+        backward = self._estimate(img2, img1, init_backward)
+        check_forward, check_backward = (backward, forward) if self.fb_check else (None, None)
+        return (FlowResult(forward, flow_confidence(img1, img2, forward, check_forward)),
+                FlowResult(backward, flow_confidence(img2, img1, backward, check_backward)))
+
     @abstractmethod
     def _estimate(self, img1: np.ndarray, img2: np.ndarray,
                   init_flow: np.ndarray | None) -> np.ndarray:

@@ -23,7 +23,7 @@ from fgslam.consistency import consistency_count, neighbour_indices
 from fgslam.geometry import interpolate_pose
 from fgslam.plugins import PluginSet
 from fgslam.tracking.geometry import grid_intrinsics
-from fgslam.tracking.graph import Edge, KeyframeGraph, measure_edge
+from fgslam.tracking.graph import Edge, KeyframeGraph, measure_edges
 from fgslam.tracking.motion_filter import FlowMeasurement, MotionFilter
 from fgslam.tracking.motion_only import refine_pose
 from fgslam.tracking.settings import TrackerSettings
@@ -232,8 +232,8 @@ class Tracker:
 
     def _flow_edges(self, pairs) -> None:
         """(Re-)estimate the flow of edges (i, j), seeded with the flow the current geometry predicts."""
-        for i, j in pairs:
-            self.graph.set_edge(measure_edge(self.graph, self.flow, i, j, self.s.flow_border))
+        for edge in measure_edges(self.graph, self.flow, pairs, self.s.flow_border):
+            self.graph.set_edge(edge)
 
     def _init_scale_shift(self, window) -> None:
         for i in window:
