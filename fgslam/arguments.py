@@ -37,6 +37,8 @@ def _add_run_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--frames", default=None, help="frame selection A:B[:S]")
     p.add_argument("--device", choices=["cpu", "cuda"], default=None)
     p.add_argument("--tracking-only", action="store_true", help="disable mapping: trajectory and metrics only")
+    p.add_argument("--realtime", action="store_true", help="frames at their timestamps' pace; those tracking falls "
+                   "behind are dropped and listed in run_info.json (pipeline.realtime=true)")
     p.add_argument("overrides", nargs="*", help="config overrides key=value (e.g. tracking.flow=spynet), before or "
                    "after the flags")
 
@@ -149,7 +151,8 @@ def synth_from_cli(args) -> Path:
 
 
 def config_from_cli(args) -> dict:
-    """The config of `fgslam run`: --config, then the key=value overrides, then --data, --out, --frames, --device."""
+    """The config of `fgslam run`: --config, then the key=value overrides, then --data, --out, --frames, --device,
+    --realtime."""
     from fgslam.config import load_config
     overrides = list(args.overrides)
     if args.data is not None:
@@ -160,6 +163,8 @@ def config_from_cli(args) -> dict:
         overrides.append(f"data.frames='{args.frames}'")
     if args.device is not None:
         overrides.append(f"device={args.device}")
+    if args.realtime:
+        overrides.append("pipeline.realtime=true")
     return load_config(args.config, overrides)
 
 

@@ -42,6 +42,7 @@ CHOICES = {
     "fusion.prior_align": ("global", "local"),
     "mapping.backend": ("torch", "cpu", "gsplat"),
     "pipeline.mode": ("sequential", "async"),
+    "pipeline.realtime": (False, True),
     "refine.resolution": ("native", "run"),
     "refine.poses": ("fixed", "refine"),
     "refine.views": ("keyframes", "all"),

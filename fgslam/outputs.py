@@ -160,6 +160,8 @@ def run_info(session) -> dict:
         "interrupted": False,
         "frames_processed": session.frames_done,
         "frames_total": len(session.dataset),
+        "frames_dropped": len(session.dropped),        # pipeline.realtime: tracking fell behind them
+        "dropped_frames": list(session.dropped),
         "keyframe_frames": [kf.frame for kf in session.tracker.graph.keyframes],
         "runtime_s": runtime,
         "fps": session.frames_done / runtime if runtime > 0 else None,

@@ -21,6 +21,7 @@ from fgslam import package_version
 from fgslam.config import CONFIG_DIR, absolute_paths, dump, load_config
 from fgslam.console import LOG, progress_enabled, result, run_log
 from fgslam.evaluate import evaluate_run_dir
+from fgslam.realtime import dataset_frames
 from fgslam.report import metrics_table, summary_line
 from fgslam.rundir import FAILED, INTERRUPTED, RunFailed, claim_run_dir, one_line, unique_dir
 from fgslam.runio import write_json, write_text
@@ -48,13 +49,16 @@ def resolve_config(cfg: dict, tracking_only: bool = False) -> dict:
 
 
 def run(cfg: dict, tracking_only: bool = False, progress: bool = True, overwrite: bool = False,
-        plugins=()) -> Path:
+        plugins=(), clock=None) -> Path:
     """Run the configured pipeline; returns the run directory (see DESIGN "CLI and outputs").
 
     `plugins`: graph plug-ins besides the config's `graph.plugins`, as names (`sparse_depth`,
     `package.module:factory`) or factories (callables taking a `fgslam.plugins.RunView` and returning a
     `fgslam.plugins.GraphPlugin`): their factors join every problem the run solves (README "Extending
     the graph").
+
+    `pipeline.realtime`: the frames play at their timestamps' pace on `clock` (a `fgslam.realtime.Clock`, default
+    the wall clock) and those tracking falls behind are dropped (run_info.json `frames_dropped`, `dropped_frames`).
 
     `cfg["out"]` must be new or empty, or hold an earlier run that `overwrite` replaces (fgslam/rundir.py).
     SIGINT or SIGTERM (fgslam/stop.py) stops the run between two steps; what is finished is written, marked
@@ -79,7 +83,7 @@ def run(cfg: dict, tracking_only: bool = False, progress: bool = True, overwrite
             try:
                 STOP.at("set-up")
                 session = Session(cfg, dataset, run_dir, progress=progress, plugins=plugins, intrinsics=intrinsics)
-                session.process_frames()
+                session.process_frames(*dataset_frames(cfg, dataset, session.dropped, clock))
                 LOG.info("frame loop: %d frames, %d keyframes, %d Gaussians, %.1f s", session.frames_done,
                          len(session.tracker.graph.keyframes), session._num_gaussians(),
                          time.perf_counter() - session.start)

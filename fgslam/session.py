@@ -1,9 +1,12 @@
 """One SLAM session: the streaming loop, and the state shared by tracking, backend, fusion and mapping.
 
-There is one loop: `fgslam run` (`pipeline.run`: `Session(...)`, `process_frames()`, `finish()`) and
-the library form `stream(cfg, dataset)` (benchmarks, tests: no run directory) both run it.
+There is one loop: `fgslam run` (`pipeline.run`: `Session(...)`, `process_frames()`, `finish()`), the
+per-frame library form `fgslam.stream(cfg, source)` (fgslam/live.py: a pose as soon as each frame is tracked,
+from a dataset, a camera or any iterator) and `stream(cfg, dataset)` here (the same run to its end: benchmarks,
+tests; no run directory) all run it.
 
-`Session.process_frames()` feeds every frame to the tracker (`PosedTracker`, and no backend, when
+`Session.track_frames()` feeds each frame it is given (a dataset's in order, or what a realtime source
+delivers: fgslam/realtime.py) to the tracker (`PosedTracker`, and no backend, when
 `tracking.source` gives the poses: fgslam/data/pose_source.py). A keyframe is mapped once the
 keyframes its fusion neighbours need (the largest positive offset in `fusion.neighbours`) exist,
 or at the end. Before each mapping step, every mapped keyframe that the frontend window or the
@@ -20,6 +23,7 @@ import copy
 import queue
 import threading
 import time
+from collections.abc import Iterable, Iterator
 from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -35,6 +39,7 @@ from fgslam.fusion import FusedDepth, proxy_depths
 from fgslam.geometry import rotation_angle_deg
 from fgslam.heap import limit_heaps, release_freed
 from fgslam.profiling import FrameLog
+from fgslam.realtime import dataset_frames, report_dropped
 from fgslam.rundir import COMPLETE, one_line
 from fgslam.stop import STOP, Interrupted
 from fgslam.tracking.posed import PosedTracker
@@ -44,6 +49,7 @@ from fgslam.viz import make_logger
 
 if TYPE_CHECKING:
     from fgslam.backend import BackendUpdate
+    from fgslam.data.base import Frame
 
 
 @dataclass
@@ -148,12 +154,13 @@ def frontend_only(cfg: dict) -> dict:
 def stream(cfg: dict, dataset, progress: bool = False, flow=None, prior=None, plugins=()) -> Session:
     """`dataset` through the whole streaming loop as `cfg` configures it (tracking, backend and, with
     `mapping.enabled`, the map), closed with the final stages but without writing a run directory:
-    the library form of `fgslam run`, for benchmarks and tests. `session.result` is the trajectory."""
+    the library form of `fgslam run`, for benchmarks and tests. `session.result` is the trajectory.
+    `fgslam.stream` (fgslam/live.py) is the same run giving each frame's pose as soon as it is tracked."""
     from fgslam.self_calibration import calibrate
     dataset, intrinsics = calibrate(cfg, dataset, flow=flow, progress=progress)
     session = Session(cfg, dataset, None, progress=progress, flow=flow, prior=prior, plugins=plugins,
                       intrinsics=intrinsics)
-    session.process_frames()
+    session.process_frames(*dataset_frames(cfg, dataset, session.dropped))
     session.complete()
     return session
 
@@ -207,7 +214,8 @@ class Session:
         self.last_update: BackendUpdate | None = None      # the newest backend update
         self.result = None                                 # TrackingResult, once complete() has run
         self.info: dict | None = None                      # run_info.json, once finish() has written it
-        self.frames_done = 0
+        self.frames_done = 0                               # frames tracked
+        self.dropped: list[int] = []                       # frames a realtime source had to drop (fgslam/realtime.py)
         self.uninformative: list[int] = []                 # frames whose image is a single value
         self.frame_log = FrameLog()
         self.start = time.perf_counter()
@@ -252,34 +260,52 @@ class Session:
             return dict(self.timings)
 
     # -------------------------------------------------------------------------------- streaming
-    def process_frames(self) -> None:
-        total = len(self.dataset)
-        bar = tqdm(range(total), unit="frame", desc="slam", disable=not self.progress)
-        for index in bar:
-            STOP.at(f"{'frame loop' if self.tracker.initialised else 'warm-up'}, frame {index + 1} of {total}")
-            since, stages = time.perf_counter(), self._timings_now()
-            self._process_frame(index)
-            self.frame_log.record(time.perf_counter() - since, stages, self._timings_now(),
-                                  len(self.tracker.graph.keyframes), self._num_gaussians())
-            bar.set_postfix(kf=len(self.tracker.graph.keyframes), gauss=self._num_gaussians(), refresh=False)
+    def process_frames(self, frames: Iterable[Frame] | None = None, total: int | None = None) -> None:
+        """Track every frame of `frames` (default: the dataset's, in order); see `track_frames`."""
+        for _ in self.track_frames(frames, total):
+            pass
 
-    def _process_frame(self, index: int) -> None:
-        """Track frame `index`; a new keyframe runs the backend and the mapping it makes due."""
-        frame = self._timed("loading", self.dataset.__getitem__, index)
+    def track_frames(self, frames: Iterable[Frame] | None = None, total: int | None = None) -> Iterator[Frame]:
+        """Track each frame of `frames` in turn and yield it once it is tracked. `frames`: the dataset's `Frame`s
+        (each `index` its dataset index; fewer when a realtime source drops some: fgslam/realtime.py), default all
+        in order; `total` how many the source holds, None when it cannot know (a live source: fgslam/live.py)."""
+        if frames is None:
+            frames, total = (self.dataset[i] for i in range(len(self.dataset))), len(self.dataset)
+        frames = iter(frames)
+        with tqdm(total=total, unit="frame", desc="slam", disable=not self.progress) as bar:
+            while True:
+                following = self.frames_done + len(self.dropped) + 1     # 1-based: the frame read next
+                if total is None or following <= total:     # after the last frame, the next stage checks
+                    STOP.at(f"{'frame loop' if self.tracker.initialised else 'warm-up'}, frame {following}"
+                            + ("" if total is None else f" of {total}"))
+                since, stages = time.perf_counter(), self._timings_now()
+                frame = self._timed("loading", next, frames, None)
+                if frame is None:
+                    return
+                self._process_frame(frame)
+                self.frame_log.record(time.perf_counter() - since, stages, self._timings_now(),
+                                      len(self.tracker.graph.keyframes), self._num_gaussians())
+                bar.update()
+                bar.set_postfix(kf=len(self.tracker.graph.keyframes), gauss=self._num_gaussians(), refresh=False)
+                yield frame
+
+    def _process_frame(self, frame: Frame) -> None:
+        """Track `frame`; a new keyframe runs the backend and the mapping it makes due."""
         if not np.ptp(frame.image):
-            self.uninformative.append(index)
+            self.uninformative.append(frame.index)
             LOG.warning("frame %d (timestamp %.6f) is one value everywhere (a black or dropped frame): it carries no "
-                        "information, and it is counted in metrics.json (uninformative_frames)", index, frame.timestamp)
+                        "information, and it is counted in metrics.json (uninformative_frames)", frame.index,
+                        frame.timestamp)
         before = len(self.tracker.graph.keyframes)
         # Tracking's linear algebra is many tiny problems: one BLAS thread is faster (run.py).
         with self.lock, threadpool_limits(limits=1, user_api="blas"):
             self._timed("tracking", self.tracker.track, frame)
-        self.frames_done = index + 1
+        self.frames_done += 1
         if len(self.tracker.graph.keyframes) > before:
-            LOG.debug("keyframe %d: frame %d", before, index, extra={"console": False})
+            LOG.debug("keyframe %d: frame %d", before, frame.index, extra={"console": False})
             self._on_new_keyframe()
             if self.viz is not None:
-                self._timed("viz", self._log_keyframe_state, index, frame)
+                self._timed("viz", self._log_keyframe_state, frame.index, frame)
 
     def _on_new_keyframe(self) -> None:
         release_freed()                  # the transients of the frames since the last keyframe
@@ -447,6 +473,8 @@ class Session:
         `self.result`)."""
         if self.frames_done == 0:
             raise RuntimeError("no frame was processed; nothing to write")
+        if self.cfg["pipeline"]["realtime"]:
+            report_dropped(self.dropped, self.frames_done + len(self.dropped))
         remaining = [] if self.mapper is None else \
             [k for k in range(len(self.tracker.graph.keyframes)) if k not in self.submitted]
         if self.worker is not None:         # mapped while the final BA runs, deformed after it
@@ -491,16 +519,15 @@ class Session:
 
     def _log_final(self, result) -> None:
         """The whole trajectory (and GT, Sim(3)-aligned onto the estimate) at the last frame."""
-        last = self.frames_done - 1
+        last = len(self.dataset) - 1
         gt = self.dataset.gt_poses()
         gt_positions = None
         if gt is not None:
             from fgslam.eval.trajectory import align_trajectories
-            known = np.isfinite(gt[: self.frames_done]).all(axis=(1, 2))
+            known = np.isfinite(gt).all(axis=(1, 2))    # associated by timestamp: frames dropped find no pair
             if known.sum() >= 3:
                 try:
-                    stamps = self.dataset.timestamps[: self.frames_done][known]
-                    aligned = align_trajectories((stamps, gt[: self.frames_done][known]),
+                    aligned = align_trajectories((self.dataset.timestamps[known], gt[known]),
                                                  (result.timestamps, result.poses))
                     gt_positions = aligned.est_poses[:, :3, 3]
                 except ValueError:

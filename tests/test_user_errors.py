@@ -91,6 +91,7 @@ CASES = [
     ([*RUN, "tracking.warmup=abc"], "tracking.warmup"),
     ([*RUN, "data.rolling_shutter=-0.01"], "data.rolling_shutter"),
     ([*RUN, "pipeline.mode=fast"], "pipeline.mode"),
+    ([*RUN, "pipeline.realtime=maybe"], "pipeline.realtime"),
     ([*RUN, "fusion.mode=best"], "fusion.mode"),
     ([*RUN, "mono.kind=midas"], "mono.kind"),
     ([*RUN, "viz.rerun=maybe"], "viz.rerun"),

@@ -219,6 +219,9 @@ pipeline:
   mode: async          # async: mapping on its own thread while tracking goes on (the trajectory is the sequential
                        # one; the map depends on thread timing). sequential: every run identical, and what
                        # Session(on_backend=...) needs. TUM frames 0-39: 246 s against 391 s wall, same trajectory.
+  realtime: false      # frames at their timestamps' pace (a live source: as it delivers); tracking takes the newest
+                       # and drops those it fell behind, counted and listed in run_info.json (`fgslam run --realtime`,
+                       # fgslam/realtime.py). false: every frame, as fast as tracking goes
 
 refine:                # `fgslam refine RUN` (and pipeline.refine): the finished map trained again (fgslam/refine.py)
   resolution: native   # native: the camera's own images | run: the run's resolution

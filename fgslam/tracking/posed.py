@@ -50,5 +50,8 @@ class PosedTracker(Tracker):
     def _normalise_scale(self) -> None:
         """Nothing to normalise: the given poses fix the scale (and rescaling them would break them)."""
 
+    def latest_pose(self) -> np.ndarray:
+        return self._given(self.frames[-1].index)
+
     def _frame_poses(self) -> np.ndarray:
         return np.stack([self._given(f.index) for f in self.frames])

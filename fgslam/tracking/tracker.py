@@ -287,6 +287,13 @@ class Tracker:
             keyframe_poses=self.graph.poses, keyframe_disparities=self.graph.disparities,
             scale_shift=scale_shift, rejected=self.rejected, graph=self.graph)
 
+    def latest_pose(self) -> np.ndarray:
+        """The pose of the frame tracked last, as it is known now: a keyframe's own, a non-keyframe's refined on
+        its flow from its reference keyframe (`result()` later re-solves it between the keyframes around it)."""
+        if not self.frames:
+            raise RuntimeError("Tracker.latest_pose(): no frame was tracked")
+        return self._measured_pose(self.frames[-1])[0]
+
     def _frame_poses(self) -> np.ndarray:
         """Every frame's pose: keyframes as the graph has them, non-keyframes refined on their own flow
         (`refine`); with `smooth`, all of them then solved together under a constant-velocity prior
