@@ -5,7 +5,7 @@ PIP     := $(PY) -m pip
 STAMP   := $(VENV)/.installed
 PYTHON  ?= $(shell command -v python3.11 || command -v python3)
 SUDO    := $(shell [ "$$(id -u)" = 0 ] || echo sudo)
-EXTRAS  ?= dev,models,bench,batch,bags
+EXTRAS  ?= dev,models,bench,batch,bags,video
 
 .PHONY: install lint test test-slow demo bench clean
 

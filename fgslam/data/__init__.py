@@ -8,7 +8,7 @@ from pathlib import Path
 from fgslam.data.base import Camera, Dataset, Frame, Preprocessor, parse_frame_range, read_ahead
 from fgslam.data.errors import DatasetError
 from fgslam.data.euroc import EurocDataset, euroc_root
-from fgslam.data.folder import IMAGE_SUFFIXES, VIDEO_SUFFIXES, ImageFolderDataset, VideoDataset
+from fgslam.data.folder import IMAGE_SUFFIXES, ImageFolderDataset
 from fgslam.data.kitti import KittiDataset, kitti_layout
 from fgslam.data.replica import ReplicaDataset
 from fgslam.data.rolling_shutter import rectified_dataset
@@ -16,6 +16,7 @@ from fgslam.data.rosbag import BAG_SUFFIXES, RosbagDataset, is_bag
 from fgslam.data.scannet import ScanNetDataset
 from fgslam.data.trajectory import read_tum_trajectory, write_tum_trajectory
 from fgslam.data.tum import SyntheticDataset, TumDataset
+from fgslam.data.video import VIDEO_SUFFIXES, VideoDataset
 
 __all__ = [
     "KINDS", "Camera", "Dataset", "DatasetError", "Frame", "Preprocessor", "dataset_from_config", "dataset_info",

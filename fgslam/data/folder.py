@@ -1,13 +1,12 @@
-"""The user's own footage: a folder of images or a video file. Intrinsics come from ``data.intrinsics``
-or a ``camera.yaml`` in the folder (beside the video for a video file); GT poses, where they exist, from
-a TUM trajectory file ``data.groundtruth`` whose timestamps are the frames' (frame numbers for a folder)."""
+"""The user's own footage: a folder of images (or a video file, fgslam/data/video.py). Intrinsics come from
+``data.intrinsics`` or a ``camera.yaml`` in the folder (beside the video for a video file); GT poses, where they
+exist, from a TUM trajectory file ``data.groundtruth`` whose timestamps are the frames' (frame numbers for a folder)."""
 
 from __future__ import annotations
 
 import re
 from pathlib import Path
 
-import cv2
 import numpy as np
 
 from fgslam.data.base import Dataset, read_camera_yaml, read_rgb, resolve_camera
@@ -16,7 +15,6 @@ from fgslam.data.trajectory import read_tum_trajectory
 from fgslam.data.tum import lookup_poses
 
 IMAGE_SUFFIXES = {".png", ".jpg", ".jpeg", ".bmp", ".tif", ".tiff", ".webp", ".ppm", ".pgm"}
-VIDEO_SUFFIXES = {".mp4", ".avi", ".mov", ".mkv", ".webm", ".m4v", ".mpg", ".mpeg"}
 
 
 def natural_key(path: Path) -> list:
@@ -64,35 +62,3 @@ class ImageFolderDataset(Dataset):
 
     def _read_image(self, source: int) -> np.ndarray:
         return read_rgb(self._paths[source])
-
-
-class VideoDataset(Dataset):
-    """Frames of a video file (cv2.VideoCapture, sequential reads stay cheap); timestamps in seconds
-    from the container's frame rate (frame numbers if it reports none)."""
-
-    kind = "folder"
-
-    def __init__(self, path: Path, size=None, frames=None, intrinsics=None, distortion=None, depth_scale=None,
-                 groundtruth=None):
-        path = Path(path)
-        self._capture = cv2.VideoCapture(str(path))
-        count = int(self._capture.get(cv2.CAP_PROP_FRAME_COUNT)) if self._capture.isOpened() else 0
-        width = int(self._capture.get(cv2.CAP_PROP_FRAME_WIDTH))
-        height = int(self._capture.get(cv2.CAP_PROP_FRAME_HEIGHT))
-        if count <= 0 or width <= 0 or height <= 0:
-            raise DatasetError(f"{path}: cannot read video (no frames or unsupported codec)")
-        fps = self._capture.get(cv2.CAP_PROP_FPS)
-        self._next = 0
-        camera, coefficients = resolve_camera(path, width, height, default_camera(path.parent), intrinsics, distortion)
-        timestamps = np.arange(count, dtype=np.float64) / (fps if fps > 0 else 1.0)
-        super().__init__(path, camera, timestamps, groundtruth_poses(groundtruth, timestamps), np.zeros(count, bool),
-                         coefficients, size, frames)
-
-    def _read_image(self, source: int) -> np.ndarray:
-        if source != self._next:
-            self._capture.set(cv2.CAP_PROP_POS_FRAMES, source)
-        ok, bgr = self._capture.read()
-        if not ok:
-            raise DatasetError(f"{self.path}: cannot decode video frame {source}")
-        self._next = source + 1
-        return cv2.cvtColor(bgr, cv2.COLOR_BGR2RGB)
