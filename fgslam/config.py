@@ -29,6 +29,7 @@ CHOICES = {
     "device": ("cpu", "cuda"),
     "data.kind": (None, "tum", "replica", "scannet", "folder", "synthetic", "kitti", "euroc", "rosbag"),
     "data.camera": (None, "cam0", "cam1"),
+    "data.camera_model": ("pinhole", "fisheye"),
     "tracking.source": ("slam", "gt", "file"),
     "tracking.flow": ("dis", "spynet", "raft"),
     "tracking.flow_preset": ("ultrafast", "fast", "medium", "fine"),

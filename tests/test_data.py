@@ -1,3 +1,4 @@
+import dataclasses
 from pathlib import Path
 
 import cv2
@@ -10,6 +11,7 @@ from fgslam.config import load_config
 from fgslam.data import (
     Camera,
     DatasetError,
+    Distortion,
     Preprocessor,
     dataset_from_config,
     dataset_info,
@@ -25,6 +27,7 @@ from fgslam.pixels import from_pixels, to_pixels
 
 FR1 = Camera(517.3, 516.5, 318.6, 255.3, 640, 480)
 FR1_DISTORTION = np.array([0.2624, -0.9531, -0.0054, 0.0026, 1.1633])
+FR1_LENS = Distortion("pinhole", FR1_DISTORTION)
 
 
 def reprojection_agreement(ds, i, j):
@@ -178,7 +181,7 @@ def test_preprocessing_keeps_projection_consistent(size):
     points = np.c_[grid, np.ones(len(grid))] * 2.0
     distorted, _ = cv2.projectPoints(points, np.zeros(3), np.zeros(3), FR1.K, FR1_DISTORTION)
     native = blob_image(distorted.reshape(-1, 2), 640, 480)
-    pre = Preprocessor(FR1, FR1_DISTORTION, size)
+    pre = Preprocessor(FR1, FR1_LENS, size)
     out = pre.image(native)[..., 0]
     assert out.shape == (size[1], size[0]) and (pre.camera.width, pre.camera.height) == size
     expected, _ = project(points, pre.camera.intrinsics)
@@ -198,7 +201,7 @@ def test_preprocessed_frames_are_8_bit_values_that_to_pixels_keeps_exactly():
     undistorted ones included); a resampled float image comes back within half a grey level."""
     native = np.random.default_rng(0).integers(0, 256, (480, 640, 3), dtype=np.uint8)
     for size in ((320, 240), (300, 120)):
-        out = Preprocessor(FR1, FR1_DISTORTION, size).image(native)
+        out = Preprocessor(FR1, FR1_LENS, size).image(native)
         np.testing.assert_array_equal(from_pixels(to_pixels(out)), out)
     resampled = np.random.default_rng(1).random((24, 32, 3), dtype=np.float32)
     assert np.abs(from_pixels(to_pixels(resampled)) - resampled).max() <= 0.5 / 255 + 1e-7
@@ -206,15 +209,90 @@ def test_preprocessed_frames_are_8_bit_values_that_to_pixels_keeps_exactly():
 
 
 def test_undistortion_leaves_no_black_border():
-    out = Preprocessor(FR1, FR1_DISTORTION, None).image(np.full((480, 640, 3), 200, np.uint8))
+    out = Preprocessor(FR1, FR1_LENS, None).image(np.full((480, 640, 3), 200, np.uint8))
     assert out.min() > 0.7
 
 
 def test_depth_preprocessing_never_blends():
     depth = np.zeros((480, 640), np.float32)
     depth[:, 320:] = 2.0
-    out = Preprocessor(FR1, FR1_DISTORTION, (320, 240)).depth(depth)
+    out = Preprocessor(FR1, FR1_LENS, (320, 240)).depth(depth)
     assert set(np.unique(out)) <= {0.0, 2.0}
+
+
+FISHEYE = Camera(140.0, 138.0, 161.3, 118.2, 320, 240)        # 65 degrees to the left and right border
+FISHEYE_K = [0.03, -0.01, 0.004, -0.001]
+
+
+def texture(x: np.ndarray, y: np.ndarray) -> np.ndarray:
+    """A smooth scene on the plane z = 1: the grey level of the ray through (x, y, 1)."""
+    return 0.5 + 0.25 * np.sin(4 * x + 1) * np.cos(3.5 * y) + 0.15 * np.sin(2.5 * (x - y))
+
+
+def pinhole_view(camera: Camera) -> np.ndarray:
+    v, u = np.mgrid[0 : camera.height, 0 : camera.width].astype(np.float64)
+    return texture((u - camera.cx) / camera.fx, (v - camera.cy) / camera.fy)
+
+
+def fisheye_frame() -> np.ndarray:
+    """The texture as the fisheye sees it: each pixel's ray through cv2.fisheye's own model, 8-bit RGB."""
+    v, u = np.mgrid[0:240, 0:320].astype(np.float64)
+    rays = cv2.fisheye.undistortPoints(np.stack([u, v], -1).reshape(-1, 1, 2), FISHEYE.K, np.array(FISHEYE_K))
+    grey = np.round(texture(*rays.reshape(240, 320, 2).transpose(2, 0, 1)) * 255).astype(np.uint8)
+    return np.repeat(grey[..., None], 3, axis=2)
+
+
+def test_a_fisheye_frame_is_undistorted_to_the_pinhole_view_of_its_scene():
+    native = fisheye_frame()
+    pre = Preprocessor(FISHEYE, Distortion("fisheye", np.array(FISHEYE_K)), None)
+    assert (pre.camera.cx, pre.camera.cy) == (FISHEYE.cx, FISHEYE.cy) and pre.camera.fx < FISHEYE.fx
+    undistorted = pre.image(native)[..., 0]
+    assert np.abs(undistorted - pinhole_view(pre.camera)).mean() < 0.004          # 1 grey level
+    raw = Preprocessor(FISHEYE, None, None).image(native)[..., 0]                   # read as if it were a pinhole
+    assert np.abs(raw - pinhole_view(FISHEYE)).mean() > 0.05
+    # every pixel sees the native image, and the view is the widest that does: its border touches the native's
+    assert pre.image(np.full((240, 320, 3), 200, np.uint8)).min() > 0.78
+    wider = dataclasses.replace(pre.camera, fx=pre.camera.fx * 0.98, fy=pre.camera.fy * 0.98)
+    corners = np.array([[0.0, 0.0], [319, 0], [0, 239], [319, 239], [0, 118.2], [319, 118.2], [161.3, 0],
+                        [161.3, 239]])
+    rays = (corners - [wider.cx, wider.cy]) / [wider.fx, wider.fy]
+    seen = cv2.fisheye.distortPoints(rays.reshape(-1, 1, 2), FISHEYE.K, np.array(FISHEYE_K)).reshape(-1, 2)
+    assert not np.all((seen >= 0) & (seen <= [319, 239]))
+
+
+def test_a_fisheye_from_camera_yaml_or_the_config_and_wrong_coefficient_counts(tmp_path):
+    folder = tmp_path / "fisheye"
+    write_image(folder / "000000.png", fisheye_frame())
+    (folder / "camera.yaml").write_text(f"fx: 140\nfy: 138\ncx: 161.3\ncy: 118.2\nwidth: 320\nheight: 240\n"
+                                        f"model: fisheye\ndistortion: {FISHEYE_K}\n")
+    from_yaml = open_dataset(folder, size=None)
+    assert from_yaml.distortion.model == "fisheye" and from_yaml.distortion.coefficients.tolist() == FISHEYE_K
+    assert np.abs(from_yaml[0].image[..., 0] - pinhole_view(from_yaml.camera)).mean() < 0.004
+    (folder / "camera.yaml").unlink()
+    cfg = load_config("folder", [f"data.path={folder}", "data.intrinsics=[140, 138, 161.3, 118.2]", "data.size=null",
+                                 "data.pixels=null", "data.camera_model=fisheye", f"data.distortion={FISHEYE_K}"])
+    from_config = dataset_from_config(cfg)
+    assert from_config.camera == from_yaml.camera
+    np.testing.assert_array_equal(from_config[0].image, from_yaml[0].image)
+    zero = open_dataset(folder, intrinsics=[140, 138, 161.3, 118.2], camera_model="fisheye", distortion=[0, 0, 0, 0])
+    assert zero.distortion is not None                       # the equidistant projection is no pinhole
+
+    with pytest.raises(DatasetError) as error:
+        open_dataset(folder, intrinsics=[140, 138, 161.3, 118.2], camera_model="fisheye", distortion=FISHEYE_K + [0])
+    assert_one_line_error(error, "data.distortion", "expected 4 fisheye coefficients [k1, k2, k3, k4], got 5")
+    with pytest.raises(DatasetError) as error:
+        open_dataset(folder, intrinsics=[140, 138, 161.3, 118.2], camera_model="fisheye")
+    assert_one_line_error(error, "data.distortion is not set", "[k1, k2, k3, k4]")
+    (folder / "camera.yaml").write_text("fx: 140\nfy: 138\ncx: 161.3\ncy: 118.2\nwidth: 320\nheight: 240\n"
+                                        "model: fisheye\ndistortion: [0.03, -0.01, 0.004]\n")
+    with pytest.raises(DatasetError) as error:
+        open_dataset(folder)
+    assert_one_line_error(error, f"{folder / 'camera.yaml'}: distortion", "expected 4 fisheye coefficients")
+    (folder / "camera.yaml").write_text("fx: 140\nfy: 138\ncx: 161.3\ncy: 118.2\nwidth: 320\nheight: 240\n"
+                                        "model: omni\n")
+    with pytest.raises(DatasetError) as error:
+        open_dataset(folder)
+    assert_one_line_error(error, f"{folder / 'camera.yaml'}: model", "pinhole or fisheye")
 
 
 def test_frame_ranges():

@@ -112,7 +112,7 @@ def test_undistorted_euroc_frames_are_the_generators_pinhole_frames(euroc):
     scene = mav0.parent.parent / "scene"
     pinhole_K = [yaml.safe_load((scene / "camera.yaml").read_text())[k] for k in ("fx", "fy", "cx", "cy")]
     ds = open_dataset(mav0, size=None)
-    np.testing.assert_allclose(ds.distortion, EUROC_DISTORTION)
+    np.testing.assert_allclose(ds.distortion.coefficients, EUROC_DISTORTION)
     raw = open_dataset(mav0, size=None, distortion=[0, 0, 0, 0])            # the frames as recorded
     assert raw.camera.intrinsics == EUROC_K
     for index in (1, 4):

@@ -83,7 +83,7 @@ def assert_reads_as_the_scene(ds, scene: Path, grey: bool = False) -> None:
     reference = open_dataset(scene, size=None, distortion=DISTORTION)
     assert ds.kind == "rosbag" and len(ds) == len(reference)
     assert ds.native_camera == reference.native_camera and ds.camera == reference.camera
-    np.testing.assert_allclose(ds.distortion, DISTORTION)
+    np.testing.assert_allclose(ds.distortion.coefficients, DISTORTION)
     np.testing.assert_allclose(ds.timestamps - START_NS * 1e-9, reference.timestamps, atol=1e-6)
     assert np.all(np.diff(ds.timestamps) > 0)
     for frame, expected in zip(read_ahead(ds, [3, 1, 4, 0, 2]), [reference[i] for i in (3, 1, 4, 0, 2)]):

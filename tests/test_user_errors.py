@@ -74,6 +74,13 @@ def files(tmp_path_factory):
     (euroc / "cam0" / "data.csv").write_text("#timestamp [ns],filename\n1403636579763555584,1403636579763555584.png\n"
                                              "14036365798")
     paths["euroc_truncated"] = euroc
+    fisheye = root / "fisheye_5"                                  # a fisheye camera.yaml with 5 coefficients
+    fisheye.mkdir()
+    for image in sorted((scene / "rgb").iterdir())[:2]:
+        shutil.copy(image, fisheye / image.name)
+    (fisheye / "camera.yaml").write_text("fx: 40\nfy: 40\ncx: 31.5\ncy: 23.5\nwidth: 64\nheight: 48\n"
+                                         "model: fisheye\ndistortion: [0.1, 0.01, 0.0, 0.0, 0.001]\n")
+    paths["fisheye_5"] = fisheye
     if HAVE_ROSBAGS:
         from rosbags.rosbag1 import Writer
         from rosbags.typesys import Stores, get_typestore
@@ -134,6 +141,11 @@ CASES = [
     ([*DETECTED, "--data", "{kitti_no_calib}", "--out", "{out}"], "{kitti_no_calib}/calib.txt: no such file"),
     ([*DETECTED, "--data", "{euroc_truncated}", "--out", "{out}"],
      "{euroc_truncated}/cam0/data.csv:3: expected 'timestamp [ns],filename'"),
+    ([*DETECTED, "--data", "{fisheye_5}", "--out", "{out}"],
+     "{fisheye_5}/camera.yaml: distortion=[0.1, 0.01, 0.0, 0.0, 0.001]: expected 4 fisheye coefficients"),
+    ([*RUN, "--data", "{scene}", "--out", "{out}", "data.camera_model=fisheye", "data.distortion=[0.1, 0.2]"],
+     "data.distortion=[0.1, 0.2]: expected 4 fisheye coefficients"),
+    ([*RUN, "data.camera_model=kannala"], "data.camera_model"),
     ([*RUN, "--data", "{scene}", "--out", "{scene}"], "inside the dataset folder"),
     ([*RUN, "--data", "{scene}", "--out", "{root}"], "did not write"),
     ([*RUN, "graph.plugins=sparse_depth"], "graph.plugins"),

@@ -15,7 +15,10 @@ data:
   intrinsics: null     # [fx, fy, cx, cy] of the native image (folder datasets, or to override) | auto: the focal length
                        # estimated from the opening frames' flow, principal point at the centre, no distortion
                        # (fgslam/self_calibration.py); a folder or video without camera.yaml and without this is auto
-  distortion: null     # [k1, k2, p1, p2, k3]; null: per-sequence table or none
+  distortion: null     # [k1, k2, p1, p2, k3] (camera_model pinhole) | [k1, k2, k3, k4] (fisheye); null: the
+                       # dataset's own (camera.yaml, its calibration file, the TUM table) or none
+  camera_model: pinhole  # the lens model of data.distortion: pinhole (OpenCV's radial-tangential) | fisheye
+                       # (Kannala-Brandt, cv2.fisheye); frames are undistorted to a pinhole that sees valid input everywhere
   depth_scale: null    # GT depth PNG scale; null: the dataset's default
   groundtruth: null    # folder datasets: TUM trajectory of GT poses T_wc, timestamps the frames' (frame numbers for images);
                        # kitti: a KITTI poses file (default: poses/NN.txt beside the sequences folder)

@@ -121,11 +121,12 @@ def read_depth_png(path: Path, scale: float) -> np.ndarray:
     return raw.astype(np.float32) / np.float32(scale)
 
 
-CAMERA_YAML_KEYS = {"fx", "fy", "cx", "cy", "width", "height", "distortion"}
+CAMERA_YAML_KEYS = {"fx", "fy", "cx", "cy", "width", "height", "model", "distortion"}
 
 
-def read_camera_yaml(path: Path) -> tuple[Camera, np.ndarray | None]:
-    """Camera and distortion from ``camera.yaml`` (keys fx fy cx cy width height [distortion])."""
+def read_camera_yaml(path: Path) -> tuple[Camera, Distortion | None]:
+    """Camera and distortion from ``camera.yaml`` (keys fx fy cx cy width height [model] [distortion]: ``model``
+    pinhole, the default, or fisheye, how ``distortion`` reads)."""
     try:
         spec = yaml.safe_load(path.read_text())
     except (OSError, yaml.YAMLError) as error:
@@ -133,14 +134,15 @@ def read_camera_yaml(path: Path) -> tuple[Camera, np.ndarray | None]:
     if not isinstance(spec, dict):
         raise DatasetError(f"{path}: expected a mapping with keys {sorted(CAMERA_YAML_KEYS)}")
     unknown = sorted(set(spec) - CAMERA_YAML_KEYS)
-    missing = sorted(CAMERA_YAML_KEYS - {"distortion"} - set(spec))
+    missing = sorted(CAMERA_YAML_KEYS - {"model", "distortion"} - set(spec))
     if unknown or missing:
         raise DatasetError(f"{path}: unknown keys {unknown} / missing keys {missing}")
     try:
         camera = Camera(*(float(spec[k]) for k in ("fx", "fy", "cx", "cy")), int(spec["width"]), int(spec["height"]))
     except (TypeError, ValueError):
         raise DatasetError(f"{path}: fx fy cx cy must be numbers and width height integers") from None
-    return camera, check_distortion(spec.get("distortion"), f"{path}: distortion")
+    model = check_model(spec.get("model", "pinhole"), f"{path}: model", spec.get("distortion"), f"{path}: distortion")
+    return camera, check_distortion(spec.get("distortion"), f"{path}: distortion", model)
 
 
 AUTO = "auto"
@@ -168,17 +170,58 @@ def check_intrinsics(values, width: int, height: int, key: str = "data.intrinsic
     return Camera(fx, fy, cx, cy, width, height)
 
 
-def check_distortion(values, key: str = "data.distortion") -> np.ndarray | None:
-    """OpenCV distortion coefficients (k1 k2 p1 p2 [k3 ...]); None when absent or all zero."""
-    if values is None:
-        return None
+CAMERA_MODELS = {"pinhole": (4, 5, 8, 12, 14), "fisheye": (4,)}
+"""Lens models and how many coefficients each takes: ``pinhole`` OpenCV's radial-tangential k1 k2 p1 p2 [k3 [k4 k5
+k6 [s1 s2 s3 s4 [tx ty]]]], ``fisheye`` Kannala-Brandt k1 k2 k3 k4 (cv2.fisheye: Kalibr's equidistant, COLMAP's
+OPENCV_FISHEYE)."""
+COEFFICIENTS = {"pinhole": "[k1, k2, p1, p2, k3]", "fisheye": "[k1, k2, k3, k4]"}
+
+
+@dataclass(frozen=True, eq=False)
+class Distortion:
+    """A native camera's lens model (a ``CAMERA_MODELS`` name) and its coefficients. A fisheye is never a pinhole,
+    even with all coefficients zero (the equidistant projection, r = f theta)."""
+
+    model: str
+    coefficients: np.ndarray
+
+    @property
+    def is_none(self) -> bool:
+        return self.model == "pinhole" and not np.any(self.coefficients)
+
+
+def check_model(model, key: str, distortion, distortion_key: str) -> str:
+    """A lens model name; a fisheye needs its coefficients (``distortion``, given under ``distortion_key``)."""
+    if model not in CAMERA_MODELS:
+        raise DatasetError(f"{key}={model!r}: expected {' or '.join(CAMERA_MODELS)}")
+    if model == "fisheye" and distortion is None:
+        raise DatasetError(f"{distortion_key} is not set: a fisheye camera needs its {COEFFICIENTS[model]}")
+    return model
+
+
+def distortion_of(values, key: str = "data.distortion", model: str = "pinhole") -> Distortion | None:
+    """The ``model`` distortion of coefficients given in a config or a file (None: none given), or a
+    ``Distortion`` checked before."""
+    if values is None or isinstance(values, Distortion):
+        return values
     try:
         coefficients = np.asarray([float(v) for v in values], dtype=np.float64)
+        if not np.all(np.isfinite(coefficients)):
+            raise ValueError
     except (TypeError, ValueError):
-        raise DatasetError(f"{key}={values!r}: expected a list of numbers [k1, k2, p1, p2, k3]") from None
-    if len(coefficients) not in (4, 5, 8, 12, 14):
-        raise DatasetError(f"{key}={values!r}: expected 4, 5, 8, 12 or 14 OpenCV coefficients")
-    return coefficients if np.any(coefficients) else None
+        raise DatasetError(f"{key}={values!r}: expected a list of numbers {COEFFICIENTS[model]}") from None
+    counts = CAMERA_MODELS[model]
+    if len(coefficients) not in counts:
+        expected = ", ".join(map(str, counts[:-1])) + f" or {counts[-1]}" if len(counts) > 1 else str(counts[0])
+        raise DatasetError(f"{key}={values!r}: expected {expected} {model} coefficients {COEFFICIENTS[model]}, "
+                           f"got {len(coefficients)}")
+    return Distortion(model, coefficients)
+
+
+def check_distortion(values, key: str = "data.distortion", model: str = "pinhole") -> Distortion | None:
+    """``distortion_of``, and None where there is nothing to undistort (a pinhole's coefficients all zero)."""
+    distortion = distortion_of(values, key, model)
+    return None if distortion is None or distortion.is_none else distortion
 
 
 def check_size(size) -> tuple[int, int] | int | None:
@@ -208,20 +251,55 @@ def budget_size(width: int, height: int, pixels: int) -> tuple[int, int]:
     return max(1, round(width * scale)), max(1, round(height * scale))
 
 
+def fisheye_pinhole(native: Camera, coefficients: np.ndarray) -> np.ndarray:
+    """K of the widest pinhole view of a fisheye about its principal point (focal lengths in its ratio) whose border
+    pixels, and so all pixels inside them, project inside the native image: bisection on the focal scale, each
+    trial projecting the border through the lens (cv2.fisheye.distortPoints, which never has to invert it)."""
+    w, h = native.width, native.height
+    u, v = np.arange(w, dtype=np.float64), np.arange(h, dtype=np.float64)
+    border = np.concatenate([np.c_[u, np.zeros(w)], np.c_[u, np.full(w, h - 1.0)], np.c_[np.zeros(h), v],
+                             np.c_[np.full(h, w - 1.0), v]])
+    principal, focal = np.array([native.cx, native.cy]), np.array([native.fx, native.fy])
+
+    def sees_inside(scale: float) -> bool:
+        rays = ((border - principal) / (focal * scale)).reshape(-1, 1, 2)
+        pixels = cv2.fisheye.distortPoints(rays, native.K, coefficients).reshape(-1, 2)
+        return bool(np.all((pixels >= -1e-3) & (pixels <= np.array([w - 1, h - 1]) + 1e-3)))
+
+    low, high = 0.05, 20.0          # the focal scale: far wider and far narrower than any lens
+    if not sees_inside(high):
+        raise DatasetError(f"principal point ({native.cx}, {native.cy}) lies outside the {w}x{h} fisheye image")
+    for _ in range(40):
+        middle = (low * high) ** 0.5
+        low, high = (low, middle) if sees_inside(middle) else (middle, high)
+    return np.array([[native.fx * high, 0.0, native.cx], [0.0, native.fy * high, native.cy], [0.0, 0.0, 1.0]])
+
+
+def undistortion(native: Camera, distortion: Distortion) -> tuple[Camera, tuple[np.ndarray, np.ndarray]]:
+    """The distortion-free pinhole camera of the native size whose every pixel sees valid input, and the remap
+    maps into the native image: OpenCV's inner rectangle for the pinhole model, ``fisheye_pinhole`` for a fisheye."""
+    w, h = native.width, native.height
+    if distortion.model == "fisheye":
+        K_new = fisheye_pinhole(native, distortion.coefficients)
+        maps = cv2.fisheye.initUndistortRectifyMap(native.K, distortion.coefficients, np.eye(3), K_new, (w, h),
+                                                   cv2.CV_32FC1)
+    else:
+        K_new, _ = cv2.getOptimalNewCameraMatrix(native.K, distortion.coefficients, (w, h), 0.0, (w, h))
+        maps = cv2.initUndistortRectifyMap(native.K, distortion.coefficients, None, K_new, (w, h), cv2.CV_32FC1)
+    return Camera(K_new[0, 0], K_new[1, 1], K_new[0, 2], K_new[1, 2], w, h), maps
+
+
 class Preprocessor:
     """Undistort (distortion-free pinhole whose every pixel sees valid input), then resize so the image
     covers ``size`` while keeping its aspect, then centre-crop (a warning says how much, when it is more
     than a sliver); an int ``size`` is a pixel budget at the native aspect. ``camera`` is the result's."""
 
-    def __init__(self, native: Camera, distortion: np.ndarray | None = None, size: tuple[int, int] | None = None):
+    def __init__(self, native: Camera, distortion: Distortion | None = None, size: tuple[int, int] | None = None):
         self.native = native
         camera = native
         self._maps = None
         if distortion is not None:
-            w, h = native.width, native.height
-            K_new, _ = cv2.getOptimalNewCameraMatrix(native.K, distortion, (w, h), 0.0, (w, h))
-            self._maps = cv2.initUndistortRectifyMap(native.K, distortion, None, K_new, (w, h), cv2.CV_32FC1)
-            camera = Camera(K_new[0, 0], K_new[1, 1], K_new[0, 2], K_new[1, 2], w, h)
+            camera, self._maps = undistortion(native, distortion)
         self._resized = None
         self._crop = (0, 0)
         if isinstance(size, int):
@@ -279,7 +357,7 @@ class Dataset:
         timestamps: np.ndarray,
         poses: list[np.ndarray | None],
         depth_available: np.ndarray,
-        distortion: np.ndarray | None = None,
+        distortion: Distortion | None = None,
         size=None,
         frames: str | None = None,
         name: str | None = None,
@@ -397,10 +475,10 @@ def resolve_camera(
     source: Path,
     width: int,
     height: int,
-    default: tuple[Camera, np.ndarray | None] | None,
+    default: tuple[Camera, Distortion | None] | None,
     intrinsics=None,
     distortion=None,
-) -> tuple[Camera, np.ndarray | None]:
+) -> tuple[Camera, Distortion | None]:
     """The native camera: ``data.intrinsics`` / ``data.distortion`` override ``default`` (a reader's
     file or table). ``data.intrinsics: auto``, or neither given: a guess the run estimates (no distortion
     unless ``data.distortion`` gives it)."""

@@ -9,7 +9,7 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from fgslam.data.base import Camera, Dataset, check_distortion, read_rgb, resolve_camera
+from fgslam.data.base import Camera, Dataset, Distortion, check_distortion, read_rgb, resolve_camera
 from fgslam.data.errors import DatasetError
 from fgslam.data.trajectory import check_increasing, read_lines
 from fgslam.data.tum import MAX_TIME_DIFF, lookup_poses
@@ -52,7 +52,7 @@ def read_csv(path: Path, columns: int, what: str) -> tuple[np.ndarray, list[list
     return np.asarray(stamps, dtype=np.int64), fields, numbers
 
 
-def read_sensor(path: Path) -> tuple[Camera, np.ndarray | None, np.ndarray]:
+def read_sensor(path: Path) -> tuple[Camera, Distortion | None, np.ndarray]:
     """Camera, distortion and ``T_BS`` (camera to body) of a camera's sensor.yaml."""
     try:
         spec = yaml.safe_load(path.read_text())

@@ -8,7 +8,15 @@ from pathlib import Path
 
 import numpy as np
 
-from fgslam.data.base import Camera, FileDataset, read_camera_yaml, read_rgb, resolve_camera
+from fgslam.data.base import (
+    Camera,
+    Distortion,
+    FileDataset,
+    check_distortion,
+    read_camera_yaml,
+    read_rgb,
+    resolve_camera,
+)
 from fgslam.data.errors import DatasetError
 from fgslam.data.trajectory import check_increasing, read_lines
 from fgslam.geometry import interpolate_pose, tum_to_matrix
@@ -95,7 +103,7 @@ def lookup_poses(times: np.ndarray, gt_times: np.ndarray, gt_poses: np.ndarray, 
     return poses
 
 
-def table_camera(path: Path, width: int, height: int) -> tuple[Camera, np.ndarray | None] | None:
+def table_camera(path: Path, width: int, height: int) -> tuple[Camera, Distortion | None] | None:
     """The benchmark's calibration for the Kinect named in the folder (``freiburg1``/``fr1`` ...)."""
     found = re.search(r"(?:freiburg|fr)([123])", path.resolve().name.lower())
     if found is None:
@@ -103,7 +111,7 @@ def table_camera(path: Path, width: int, height: int) -> tuple[Camera, np.ndarra
     (fx, fy, cx, cy), distortion = TUM_CAMERAS[found.group(1)]
     # The table is calibrated at 640x480; other sizes are the same sensor resized.
     camera = Camera(fx, fy, cx, cy, 640, 480).scaled(width / 640, height / 480)
-    return camera, None if distortion is None else np.asarray(distortion)
+    return camera, check_distortion(distortion)
 
 
 class TumDataset(FileDataset):
