@@ -20,8 +20,8 @@ import yaml
 CONFIG_DIR = Path(str(files("fgslam") / "configs"))
 # keys holding file or folder paths: the saved config.yaml has them absolute (weights only when they exist
 # locally: otherwise they may be a hub id)
-PATH_KEYS = ("out", "data.path", "tracking.trajectory_file", "mono.path", "graph.sparse_depth.folder",
-             "graph.position_prior.file")
+PATH_KEYS = ("out", "data.path", "data.camera_file", "tracking.trajectory_file", "mono.path",
+             "graph.sparse_depth.folder", "graph.position_prior.file")
 WEIGHT_KEYS = ("tracking.weights", "mono.weights")
 # keys with a closed set of values (base.yaml's comments say what each means), checked when a config is loaded
 # so that a typo fails before a run starts, naming the key

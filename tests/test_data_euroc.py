@@ -141,6 +141,15 @@ def test_bad_euroc_input_names_the_file_and_field(euroc, tmp_path, edit, message
     assert message in str(error.value) and "\n" not in str(error.value)
 
 
+def test_an_equidistant_sensor_is_a_fisheye(euroc, tmp_path):
+    """TUM-VI's ASL exports describe their fisheye lenses as Kalibr does."""
+    mav0 = shutil.copytree(euroc[0], tmp_path / "mav0")
+    sensor = mav0 / "cam0" / "sensor.yaml"
+    sensor.write_text(sensor.read_text().replace("radial-tangential", "equidistant"))
+    ds = open_dataset(mav0, size=None)
+    assert ds.distortion.model == "fisheye" and ds.distortion.coefficients.tolist() == EUROC_DISTORTION
+
+
 def test_data_camera_is_for_euroc_only(tmp_path):
     with pytest.raises(DatasetError, match="data.camera is for euroc datasets, not synthetic"):
         open_dataset(generate(tmp_path / "scene", frames=2, size=(16, 12)), camera="cam1")

@@ -57,7 +57,10 @@ def files(tmp_path_factory):
                        "binary.txt": None, "bad.yaml": "tracking: [unclosed\n",
                        "fixes_bad.txt": GT_LINE.replace("3.000000 1 1 0", "3.000000 1 1 z"),
                        "fixes_late.txt": GT_LINE.replace("1.000000", "91.000000").replace("2.000000", "92.000000")
-                       .replace("3.000000", "93.000000").replace("4.000000", "94.000000")}.items():
+                       .replace("3.000000", "93.000000").replace("4.000000", "94.000000"),
+                       "cameras_fov.txt": "# CAMERA_ID, MODEL, WIDTH, HEIGHT, PARAMS[]\n1 FOV 64 48 50 50 32 24 0.9\n",
+                       "camchain_no_cam0.yaml": f"cam1:\n{CAM0}",
+                       "camchain_752.yaml": f"cam0:\n{CAM0}".replace("[64, 48]", "[752, 480]")}.items():
         path = root / name
         path.write_bytes(b"\x89PNG\r\n\x1a\n\xff\xfe") if text is None else path.write_text(text)
         paths[name.replace(".", "_")] = path
@@ -112,6 +115,8 @@ def files(tmp_path_factory):
     return paths
 
 
+CAM0 = ("  camera_model: pinhole\n  intrinsics: [40, 40, 31.5, 23.5]\n  distortion_model: radtan\n"
+        "  distortion_coeffs: [0.01, 0.0, 0.0, 0.0]\n  resolution: [64, 48]\n")    # a Kalibr camchain's camera
 HAVE_ROSBAGS = importlib.util.find_spec("rosbags") is not None
 RUN = ["run", "--config", "synthetic", "-q", "viz.rerun=off"]
 DETECTED = ["run", "-q", "viz.rerun=off"]              # data.kind from the layout
@@ -146,6 +151,13 @@ CASES = [
     ([*RUN, "--data", "{scene}", "--out", "{out}", "data.camera_model=fisheye", "data.distortion=[0.1, 0.2]"],
      "data.distortion=[0.1, 0.2]: expected 4 fisheye coefficients"),
     ([*RUN, "data.camera_model=kannala"], "data.camera_model"),
+    ([*RUN, "--data", "{scene}", "--out", "{out}", "data.camera_file={cameras_fov_txt}"],
+     "cameras_fov.txt:2: camera model 'FOV' is not supported"),
+    ([*RUN, "--data", "{scene}", "--out", "{out}", "data.camera_file={camchain_no_cam0_yaml}"],
+     "camchain_no_cam0.yaml: no cam0"),
+    ([*RUN, "--data", "{scene}", "--out", "{out}", "data.camera_file={camchain_752_yaml}"],
+     "camchain_752.yaml: cam0.resolution: camera is 752x480 but images are 64x48"),
+    ([*RUN, "--data", "{scene}", "--out", "{out}", "data.camera_file={missing}"], "{missing}: no such file"),
     ([*RUN, "--data", "{scene}", "--out", "{scene}"], "inside the dataset folder"),
     ([*RUN, "--data", "{scene}", "--out", "{root}"], "did not write"),
     ([*RUN, "graph.plugins=sparse_depth"], "graph.plugins"),

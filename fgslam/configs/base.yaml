@@ -19,6 +19,10 @@ data:
                        # dataset's own (camera.yaml, its calibration file, the TUM table) or none
   camera_model: pinhole  # the lens model of data.distortion: pinhole (OpenCV's radial-tangential) | fisheye
                        # (Kannala-Brandt, cv2.fisheye); frames are undistorted to a pinhole that sees valid input everywhere
+  camera_file: null    # a calibration in place of the dataset's own (data.intrinsics / data.distortion still override
+                       # it): a COLMAP cameras.txt (PINHOLE, SIMPLE_PINHOLE, SIMPLE_RADIAL, RADIAL, OPENCV,
+                       # OPENCV_FISHEYE; one camera) | a Kalibr camchain .yaml (cam0: pinhole, radtan | equidistant)
+                       # | a camera.yaml
   depth_scale: null    # GT depth PNG scale; null: the dataset's default
   groundtruth: null    # folder datasets: TUM trajectory of GT poses T_wc, timestamps the frames' (frame numbers for images);
                        # kitti: a KITTI poses file (default: poses/NN.txt beside the sequences folder)

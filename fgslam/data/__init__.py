@@ -16,6 +16,7 @@ from fgslam.data.base import (
     parse_frame_range,
     read_ahead,
 )
+from fgslam.data.camera_file import read_camera_file
 from fgslam.data.errors import DatasetError
 from fgslam.data.euroc import EurocDataset, euroc_root
 from fgslam.data.folder import IMAGE_SUFFIXES, ImageFolderDataset
@@ -71,12 +72,14 @@ KIND_OPTIONS = {"groundtruth": ("folder", "kitti"), "camera": ("euroc",), "topic
 
 
 def open_dataset(path, kind=None, size=None, frames=None, intrinsics=None, distortion=None, camera_model=None,
-                 depth_scale=None, groundtruth=None, camera=None, topic=None, camera_info_topic=None) -> Dataset:
+                 camera_file=None, depth_scale=None, groundtruth=None, camera=None, topic=None,
+                 camera_info_topic=None) -> Dataset:
     """Open the dataset at ``path`` (``kind`` auto-detected when None). ``size`` [W, H] after resize +
     centre crop (an int: a pixel budget at the native aspect ratio), ``frames`` "A:B[:S]", ``intrinsics``
     [fx, fy, cx, cy] and ``distortion`` of the native image override the dataset's own (``camera_model``, pinhole
-    when None, says which model's coefficients ``distortion`` holds), ``depth_scale``
-    overrides its depth PNG scale, ``groundtruth`` is the GT of a folder (a TUM trajectory) or kitti dataset
+    when None, says which model's coefficients ``distortion`` holds), ``camera_file`` (a COLMAP cameras.txt, a
+    Kalibr camchain, a camera.yaml) replaces the dataset's own calibration, ``depth_scale`` overrides its depth PNG
+    scale, ``groundtruth`` is the GT of a folder (a TUM trajectory) or kitti dataset
     (a KITTI poses file; the other kinds carry their own), ``camera`` the camera of an EuRoC sequence,
     ``topic`` and ``camera_info_topic`` the image and CameraInfo topics of a bag."""
     if path is None:
@@ -89,6 +92,9 @@ def open_dataset(path, kind=None, size=None, frames=None, intrinsics=None, disto
         raise DatasetError(f"data.kind={kind!r}: expected one of {', '.join(KINDS)}")
     model = check_model(camera_model or "pinhole", "data.camera_model", distortion, "data.distortion")
     distortion = distortion_of(distortion, "data.distortion", model)
+    if camera_file is not None:
+        calibration = read_camera_file(camera_file)
+        intrinsics = calibration if intrinsics is None else intrinsics      # data.intrinsics overrides it
     options = dict(size=size, frames=frames, intrinsics=intrinsics, distortion=distortion, depth_scale=depth_scale)
     specific = dict(groundtruth=groundtruth, camera=camera, topic=topic, camera_info_topic=camera_info_topic)
     for key, value in specific.items():
@@ -105,7 +111,7 @@ def open_dataset(path, kind=None, size=None, frames=None, intrinsics=None, disto
 
 def dataset_from_config(cfg: dict, rectify: bool = True) -> Dataset:
     """The dataset of `cfg["data"]` (path, kind, size or pixels, frames, intrinsics, distortion, camera_model,
-    depth_scale and the options of some kinds: groundtruth, camera, topic, camera_info_topic), rectified
+    camera_file, depth_scale and the options of some kinds: groundtruth, camera, topic, camera_info_topic), rectified
     for `data.rolling_shutter` > 0 with rates from the poses `cfg["tracking"]` gives or from flow
     (`rectified_dataset`). A run and its evaluation both open it here, so the map is scored against the
     images it was fitted to. `rectify=False`: the frames as recorded (dataset summaries, the readout's own
@@ -114,8 +120,9 @@ def dataset_from_config(cfg: dict, rectify: bool = True) -> Dataset:
     size = d.get("pixels") or d["size"]   # run folders written before data.pixels existed lack both keys
     dataset = open_dataset(d["path"], kind=d["kind"], size=size, frames=d["frames"], intrinsics=d["intrinsics"],
                            distortion=d["distortion"], camera_model=d.get("camera_model"),
-                           depth_scale=d["depth_scale"], groundtruth=d.get("groundtruth"),
-                           camera=d.get("camera"), topic=d.get("topic"), camera_info_topic=d.get("camera_info_topic"))
+                           camera_file=d.get("camera_file"), depth_scale=d["depth_scale"],
+                           groundtruth=d.get("groundtruth"), camera=d.get("camera"), topic=d.get("topic"),
+                           camera_info_topic=d.get("camera_info_topic"))
     return rectified_dataset(dataset, cfg) if rectify else dataset
 
 

@@ -471,6 +471,16 @@ def read_ahead(dataset, indices):
         yield pending.result()
 
 
+@dataclass(frozen=True)
+class Calibration:
+    """A camera and its distortion from ``data.camera_file``, which a dataset takes in place of its own calibration;
+    ``source`` names the file and entry it came from (``cameras.txt:4``, ``camchain.yaml: cam0.resolution``)."""
+
+    camera: Camera
+    distortion: Distortion | None
+    source: str
+
+
 def resolve_camera(
     source: Path,
     width: int,
@@ -480,8 +490,10 @@ def resolve_camera(
     distortion=None,
 ) -> tuple[Camera, Distortion | None]:
     """The native camera: ``data.intrinsics`` / ``data.distortion`` override ``default`` (a reader's
-    file or table). ``data.intrinsics: auto``, or neither given: a guess the run estimates (no distortion
-    unless ``data.distortion`` gives it)."""
+    file or table; a ``Calibration`` from ``data.camera_file`` in ``intrinsics`` replaces it). ``data.intrinsics:
+    auto``, or neither given: a guess the run estimates (no distortion unless ``data.distortion`` gives it)."""
+    if isinstance(intrinsics, Calibration):
+        source, default, intrinsics = intrinsics.source, (intrinsics.camera, intrinsics.distortion), None
     if intrinsics is not None:
         camera = check_intrinsics(intrinsics, width, height)
         coefficients = check_distortion(distortion)

@@ -9,7 +9,8 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from fgslam.data.base import Camera, Dataset, Distortion, check_distortion, read_rgb, resolve_camera
+from fgslam.data.base import Camera, Dataset, Distortion, read_rgb, resolve_camera
+from fgslam.data.camera_file import kalibr_camera, yaml_numbers
 from fgslam.data.errors import DatasetError
 from fgslam.data.trajectory import check_increasing, read_lines
 from fgslam.data.tum import MAX_TIME_DIFF, lookup_poses
@@ -62,33 +63,13 @@ def read_sensor(path: Path) -> tuple[Camera, Distortion | None, np.ndarray]:
         raise DatasetError(f"{path}: cannot parse sensor file ({type(error).__name__})") from None
     if not isinstance(spec, dict):
         raise DatasetError(f"{path}: expected a mapping with T_BS, resolution, intrinsics, distortion_coefficients")
-
-    def numbers(key: str, count: int, value=None) -> list[float]:
-        value = spec.get(key) if value is None else value
-        try:
-            values = [float(v) for v in value]
-            if len(values) != count or not np.all(np.isfinite(values)):
-                raise ValueError
-        except (TypeError, ValueError):
-            raise DatasetError(f"{path}: {key}: expected {count} numbers, got {value!r}") from None
-        return values
-
-    if spec.get("camera_model", "pinhole") != "pinhole":
-        raise DatasetError(f"{path}: camera_model: {spec['camera_model']!r} is not supported (expected pinhole)")
-    model = spec.get("distortion_model", "radial-tangential")
-    if model not in ("radial-tangential", "radtan", "plumb_bob"):
-        raise DatasetError(f"{path}: distortion_model: {model!r} is not supported (expected radial-tangential)")
-    fx, fy, cx, cy = numbers("intrinsics", 4)
-    width, height = numbers("resolution", 2)
-    if fx <= 0 or fy <= 0:
-        raise DatasetError(f"{path}: intrinsics: focal lengths must be positive, got {fx}, {fy}")
-    coefficients = spec.get("distortion_coefficients")
-    distortion = check_distortion(coefficients, f"{path}: distortion_coefficients")
+    camera, distortion = kalibr_camera(spec, f"{path}: ", "distortion_coefficients")
     T_BS = spec.get("T_BS")
-    T_BS = np.asarray(numbers("T_BS.data", 16, T_BS.get("data") if isinstance(T_BS, dict) else T_BS)).reshape(4, 4)
+    T_BS = np.asarray(yaml_numbers(T_BS.get("data") if isinstance(T_BS, dict) else T_BS, 16, f"{path}: T_BS.data"))
+    T_BS = T_BS.reshape(4, 4)
     if not np.allclose(T_BS[3], [0, 0, 0, 1]) or not np.allclose(T_BS[:3, :3] @ T_BS[:3, :3].T, np.eye(3), atol=1e-6):
         raise DatasetError(f"{path}: T_BS: expected a rigid 4x4 transform (orthonormal rotation, last row 0 0 0 1)")
-    return Camera(fx, fy, cx, cy, int(width), int(height)), distortion, T_BS
+    return camera, distortion, T_BS
 
 
 def body_poses(path: Path) -> tuple[np.ndarray, np.ndarray]:
