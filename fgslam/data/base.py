@@ -186,7 +186,7 @@ class Distortion:
     coefficients: np.ndarray
 
     @property
-    def is_none(self) -> bool:
+    def is_identity(self) -> bool:
         return self.model == "pinhole" and not np.any(self.coefficients)
 
 
@@ -221,7 +221,7 @@ def distortion_of(values, key: str = "data.distortion", model: str = "pinhole") 
 def check_distortion(values, key: str = "data.distortion", model: str = "pinhole") -> Distortion | None:
     """``distortion_of``, and None where there is nothing to undistort (a pinhole's coefficients all zero)."""
     distortion = distortion_of(values, key, model)
-    return None if distortion is None or distortion.is_none else distortion
+    return None if distortion is None or distortion.is_identity else distortion
 
 
 def check_size(size) -> tuple[int, int] | int | None:
