@@ -20,8 +20,8 @@ import yaml
 CONFIG_DIR = Path(str(files("fgslam") / "configs"))
 # keys holding file or folder paths: the saved config.yaml has them absolute (weights only when they exist
 # locally: otherwise they may be a hub id)
-PATH_KEYS = ("out", "data.path", "tracking.trajectory_file", "mono.path", "graph.sparse_depth.folder",
-             "graph.position_prior.file")
+PATH_KEYS = ("out", "data.path", "data.camera_file", "tracking.trajectory_file", "mono.path",
+             "graph.sparse_depth.folder", "graph.position_prior.file")
 WEIGHT_KEYS = ("tracking.weights", "mono.weights")
 # keys with a closed set of values (base.yaml's comments say what each means), checked when a config is loaded
 # so that a typo fails before a run starts, naming the key
@@ -29,6 +29,7 @@ CHOICES = {
     "device": ("cpu", "cuda"),
     "data.kind": (None, "tum", "replica", "scannet", "folder", "synthetic", "kitti", "euroc", "rosbag"),
     "data.camera": (None, "cam0", "cam1"),
+    "data.camera_model": ("pinhole", "fisheye"),
     "tracking.source": ("slam", "gt", "file"),
     "tracking.flow": ("dis", "spynet", "raft"),
     "tracking.flow_preset": ("ultrafast", "fast", "medium", "fine"),

@@ -112,7 +112,7 @@ def test_undistorted_euroc_frames_are_the_generators_pinhole_frames(euroc):
     scene = mav0.parent.parent / "scene"
     pinhole_K = [yaml.safe_load((scene / "camera.yaml").read_text())[k] for k in ("fx", "fy", "cx", "cy")]
     ds = open_dataset(mav0, size=None)
-    np.testing.assert_allclose(ds.distortion, EUROC_DISTORTION)
+    np.testing.assert_allclose(ds.distortion.coefficients, EUROC_DISTORTION)
     raw = open_dataset(mav0, size=None, distortion=[0, 0, 0, 0])            # the frames as recorded
     assert raw.camera.intrinsics == EUROC_K
     for index in (1, 4):
@@ -139,6 +139,15 @@ def test_bad_euroc_input_names_the_file_and_field(euroc, tmp_path, edit, message
     with pytest.raises(DatasetError) as error:
         open_dataset(mav0)
     assert message in str(error.value) and "\n" not in str(error.value)
+
+
+def test_an_equidistant_sensor_is_a_fisheye(euroc, tmp_path):
+    """TUM-VI's ASL exports describe their fisheye lenses as Kalibr does."""
+    mav0 = shutil.copytree(euroc[0], tmp_path / "mav0")
+    sensor = mav0 / "cam0" / "sensor.yaml"
+    sensor.write_text(sensor.read_text().replace("radial-tangential", "equidistant"))
+    ds = open_dataset(mav0, size=None)
+    assert ds.distortion.model == "fisheye" and ds.distortion.coefficients.tolist() == EUROC_DISTORTION
 
 
 def test_data_camera_is_for_euroc_only(tmp_path):
