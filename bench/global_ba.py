@@ -19,10 +19,10 @@ import gtsam
 import numpy as np
 
 from factors.synthetic import make_window, perturb_pose
-from fgslam.backend.problem import build_problem, choose_gauge
+from fgslam.backend.problem import build_problem
 from fgslam.eval.trajectory import ate
-from fgslam.tracking.graph import Edge, KeyframeGraph
-from fgslam.tracking.window import pose_key
+from fgslam.graph import Edge, KeyframeGraph, pose_key
+from fgslam.graph.gauge import choose_gauge
 
 
 def synthetic_graph(keyframes: int, grid, edges: int, seed: int = 0):

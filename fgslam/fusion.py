@@ -60,7 +60,7 @@ def upsample_disparity(disparity: np.ndarray, stride: int, height: int, width: i
     """Bilinear upsampling of a 1/stride grid disparity to (height, width).
 
     The tracker's grid pixel u is the block of image pixels [stride*u, stride*u + stride), centred at
-    image x = stride*u + (stride-1)/2 (`fgslam.tracking.geometry.grid_intrinsics`), so image pixel x
+    image x = stride*u + (stride-1)/2 (`fgslam.graph.grid.grid_intrinsics`), so image pixel x
     sits at grid coordinate (x - (stride-1)/2) / stride; disparity (not depth) is interpolated because
     it is linear in the image along planar surfaces and stays finite at far points.
     """

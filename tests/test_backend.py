@@ -11,15 +11,16 @@ import pytest
 
 from fgslam.backend import Backend, BackendSettings, BackendUpdate
 from fgslam.backend.loops import loop_candidates
-from fgslam.backend.problem import build_problem, choose_gauge
-from fgslam.backend.update import GraphState, diff_update
+from fgslam.backend.problem import build_problem
+from fgslam.backend.update import diff_update
 from fgslam.config import load_config
 from fgslam.eval.trajectory import ate
 from fgslam.flow.dis import DISFlow
 from fgslam.geometry import pixel_grid
+from fgslam.graph import Edge, KeyframeGraph, measure_edge
+from fgslam.graph.gauge import choose_gauge
+from fgslam.graph.grid import grid_intrinsics, predict_targets
 from fgslam.synth import Renderer, build_scene, camera_path, default_intrinsics
-from fgslam.tracking.geometry import grid_intrinsics, predict_targets
-from fgslam.tracking.graph import Edge, KeyframeGraph, measure_edge
 
 NUM_KF, SIZE, STRIDE = 32, (320, 240), 8
 
@@ -164,7 +165,7 @@ def test_a_ba_that_buys_next_to_nothing_leaves_the_graph_as_it_was(scene):
     BA can only fit that noise. Below `min_gain` it is not applied, and the graph is not rescaled either; with the
     gate off it moves every keyframe."""
     graph = _drifted_graph(scene)
-    before = GraphState.of(graph)
+    before = graph.snapshot()
     backend = Backend(graph, DISFlow(), _settings(loop=False))
     backend.maybe_run(NUM_KF)
     assert backend.counters.ba_runs == 1 and backend.counters.insignificant_updates == 1
@@ -177,14 +178,29 @@ def test_a_ba_that_buys_next_to_nothing_leaves_the_graph_as_it_was(scene):
     assert min(turned) > 0                  # rotations: not just the scale normalisation
 
 
+def _force_loop(backend: Backend, i: int, j: int, edges=None) -> BackendUpdate:
+    """The loop pair (i, j) through the backend's loop path whatever the geometry says: measured by its flow
+    method (the appearance check applies) or given as its two `edges` (i->j, j->i), then optimised and
+    residual-tested as a detected loop would be. The wrong-loop tests: those checks must keep a bad pair out."""
+    before = backend.graph.snapshot()
+    if edges is None:
+        loops = backend._measure_pairs([(i, j)])
+    else:
+        for edge in edges:
+            backend.graph.set_edge(edge)
+        loops = [(i, j)]
+    kept = backend._optimise(loops, backend._loop_solver(), backend.s.iterations, scheduled=False) if loops else []
+    return diff_update("loop", before, backend.graph, kept, 0.0)
+
+
 def test_a_wrong_loop_is_rejected_and_the_estimate_restored(scene):
     graph = _drifted_graph(scene)
-    before = GraphState.of(graph)
+    before = graph.snapshot()
     backend = Backend(graph, DISFlow(), _settings(loop_min_confidence=0.0))
     # Keyframes 6 and 18 are on opposite sides of the room; claim they see the same thing (zero flow).
     identity = pixel_grid(*graph.keyframes[0].disparity.shape)
     ones = np.ones(identity.shape[:2])
-    update = backend.force_loop(18, 6, edges=[Edge(18, 6, identity, ones), Edge(6, 18, identity, ones)])
+    update = _force_loop(backend, 18, 6, edges=[Edge(18, 6, identity, ones), Edge(6, 18, identity, ones)])
     assert update.loops == [] and update.keyframes == []
     assert backend.counters.loops_rejected == 1 and backend.counters.loops_accepted == 0
     assert (18, 6) not in graph.edges and (6, 18) not in graph.edges
@@ -212,15 +228,19 @@ def test_loop_edges_are_measured_with_the_trackers_flow_border(scene):
 def test_appearance_check_refuses_a_pair_of_different_places(scene):
     graph = _drifted_graph(scene)
     backend = Backend(graph, DISFlow(), _settings())
-    update = backend.force_loop(18, 6)
+    update = _force_loop(backend, 18, 6)
     assert update.loops == [] and backend.counters.loops_rejected == 1
 
 
 def test_diff_update_reports_changed_keyframes_with_depth_ratio_new_over_old(scene):
     graph = _drifted_graph(scene)
-    before = GraphState.of(graph)
-    graph.keyframes[3].disparity = graph.keyframes[3].disparity / 2.0     # depth doubles
-    graph.keyframes[5].pose = graph.keyframes[5].pose @ np.diag([1.0, 1.0, 1.0, 1.0])
+    before = graph.snapshot()
+    graph.write(3, disparity=graph.keyframes[3].disparity / 2.0)     # depth doubles
+    graph.write(5, pose=graph.keyframes[5].pose @ np.diag([1.0, 1.0, 1.0, 1.0]))
+    graph.write(7, pose=graph.keyframes[7].pose + 1e-3)
+    graph.restore(before)                                             # written twice, back where it was
+    graph.write(3, disparity=graph.keyframes[3].disparity / 2.0)
+    assert graph.changed(dict(enumerate(before.revisions))) == [3, 7]
     update = diff_update("loop", before, graph, [], 0.0)
     assert isinstance(update, BackendUpdate) and update.keyframes == [3]
     assert update.depth_ratios[3] == pytest.approx(2.0)

@@ -17,7 +17,7 @@ from fgslam.data import open_dataset
 from fgslam.flow import FlowResult, make_flow, make_flow_from_config, warp
 from fgslam.flow.dis import DISFlow
 from fgslam.flow.spynet import pyramid_depth
-from fgslam.tracking.geometry import pool_flow
+from fgslam.graph.grid import pool_flow
 
 needs_torchvision = pytest.mark.skipif(importlib.util.find_spec("torchvision") is None, reason="no torchvision")
 

@@ -7,9 +7,9 @@ import pytest
 
 from factors.synthetic import project
 from fgslam.geometry import matrix_to_pose3
+from fgslam.graph import Edge, KeyframeGraph
 from fgslam.self_calibration import NARROW, WIDE
 from fgslam.tracking.focal import FocalProfile, estimate_focal, rotation_only_focal
-from fgslam.tracking.graph import Edge, KeyframeGraph
 from fgslam.tracking.window import WindowOptimizer, WindowSettings
 
 SHAPE = (30, 40)                                       # a 320x240 image's stride-8 grid

@@ -239,8 +239,8 @@ def test_prior_stability_counts_neighbours_whose_prior_agrees():
     prior is wrong on its left half, so keyframe 0 sees full agreement on the right half only."""
     from fgslam.data.base import Camera
     from fgslam.fusion import prior_stability
-    from fgslam.tracking.geometry import grid_intrinsics
-    from fgslam.tracking.graph import KeyframeGraph
+    from fgslam.graph import KeyframeGraph
+    from fgslam.graph.grid import grid_intrinsics
 
     camera = Camera(40.0, 40.0, 31.5, 23.5, 64, 48)
     stride = 8

@@ -14,17 +14,17 @@ from test_factors import relative_error, tangent_fd
 from factors import DepthTerms
 from factors.synthetic import make_window
 from fgslam.backend.incremental import IncrementalSolver
-from fgslam.backend.problem import build_problem, choose_gauge
+from fgslam.backend.problem import build_problem
 from fgslam.config import load_config
 from fgslam.data import dataset_from_config
 from fgslam.data.errors import DatasetError
 from fgslam.geometry import Sim3
-from fgslam.keys import pose_key
+from fgslam.graph import Edge, KeyframeGraph, pose_key
+from fgslam.graph.gauge import choose_gauge
 from fgslam.plugins import GraphPlugin, PluginError, PluginSet, RunView, load_plugins
 from fgslam.plugins.position_prior import PositionPrior
 from fgslam.plugins.sparse_depth import SparseDepth
 from fgslam.synth import generate
-from fgslam.tracking.graph import Edge, KeyframeGraph
 from fgslam.tracking.window import WindowOptimizer, WindowSettings
 
 SHAPE, STRIDE, NUM_KF = (6, 8), 8, 6

@@ -12,9 +12,9 @@ from fgslam.config import CONFIG_DIR, ConfigError, load_config
 from fgslam.data import DatasetError, dataset_from_config
 from fgslam.data.pose_source import given_poses
 from fgslam.data.trajectory import read_tum_trajectory, write_tum_trajectory
+from fgslam.graph import Edge, KeyframeGraph
 from fgslam.session import Session
 from fgslam.synth import generate
-from fgslam.tracking.graph import Edge, KeyframeGraph
 from fgslam.tracking.window import WindowOptimizer, WindowSettings
 
 FRAMES = 20
@@ -112,7 +112,7 @@ def test_depths_stage_solves_each_keyframe_exactly_and_rejects_only_the_unobserv
 def test_posed_depth_prior_keeps_depths_that_the_parallax_cannot_measure(weight):
     """Two keyframes 0.1% of the depth apart with 0.3 px of flow noise: the flow says almost nothing
     about depth, so without a prior the solved depths follow the noise far off; the prior keeps them."""
-    from fgslam.tracking.geometry import predict_targets
+    from fgslam.graph.grid import predict_targets
     rng = np.random.default_rng(0)
     intrinsics, shape, truth = (40.0, 40.0, 15.5, 11.5), (24, 32), np.full((24, 32), 0.5)
     poses = [np.eye(4), np.eye(4)]

@@ -188,8 +188,8 @@ def test_settings_name_missing_and_bad_keys():
 
 
 def _two_keyframe_graph(weight):
-    from fgslam.tracking.geometry import grid_intrinsics, predict_targets
-    from fgslam.tracking.graph import Edge, KeyframeGraph
+    from fgslam.graph import Edge, KeyframeGraph
+    from fgslam.graph.grid import grid_intrinsics, predict_targets
     graph = KeyframeGraph(grid_intrinsics(K, 8))
     disparity = np.full((H // 8, W // 8), 0.5)
     truth = _pose(3)
@@ -234,8 +234,8 @@ def _zero_baseline_graph(scale: float):
     depths both scaled by `scale`, which every edge among 2-4 accepts."""
     from factors.synthetic import make_window
     from fgslam.geometry import pose3_to_matrix
-    from fgslam.tracking.geometry import predict_targets
-    from fgslam.tracking.graph import Edge, KeyframeGraph
+    from fgslam.graph import Edge, KeyframeGraph
+    from fgslam.graph.grid import predict_targets
     window = make_window(5, out_edges=2, shape=(24, 32))
     poses = [pose3_to_matrix(p) for p in window.poses]
     poses[1][:3, 3] = poses[0][:3, 3]

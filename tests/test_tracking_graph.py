@@ -7,8 +7,8 @@ import numpy as np
 
 from fgslam.flow.dis import DISFlow
 from fgslam.geometry import pixel_grid
-from fgslam.tracking.geometry import grid_intrinsics, pool_flow, predict_targets, targets_to_image_flow
-from fgslam.tracking.graph import Edge, KeyframeGraph, measure_edge, measure_edges
+from fgslam.graph import Edge, KeyframeGraph, measure_edge, measure_edges
+from fgslam.graph.grid import grid_intrinsics, pool_flow, predict_targets, targets_to_image_flow
 from fgslam.tracking.motion_filter import MotionFilter
 from fgslam.tracking.motion_only import refine_pose
 

@@ -39,11 +39,13 @@ from dataclasses import asdict, dataclass
 
 from fgslam.backend.incremental import IncrementalSolver
 from fgslam.backend.loops import loop_candidates, reprojection_inliers
-from fgslam.backend.problem import build_problem, check_solution, choose_gauge, solve_lm, write_back
+from fgslam.backend.problem import GlobalProblem, build_problem
 from fgslam.backend.settings import BackendSettings
-from fgslam.backend.update import BackendUpdate, GraphState, diff_update
+from fgslam.backend.update import BackendUpdate, diff_update
+from fgslam.graph import GraphState, KeyframeGraph, measure_edges
+from fgslam.graph.gauge import choose_gauge
+from fgslam.graph.problem import UpdateChecks, solve_lm
 from fgslam.plugins import PluginSet
-from fgslam.tracking.graph import KeyframeGraph, measure_edges
 
 
 @dataclass
@@ -67,6 +69,7 @@ class Backend:
         self.graph, self.flow, self.s, self.border = graph, flow, settings, int(border)
         self.plugins = plugins if plugins is not None else PluginSet()
         self.lock = nullcontext() if lock is None else lock
+        self.checks = UpdateChecks(settings.max_cost_ratio, settings.min_valid_fraction)
         self.counters = BackendCounters()
         self.loop_pairs: list[tuple[int, int]] = []       # accepted (recent, old) pairs
         self._rejected_pairs: set[tuple[int, int]] = set()
@@ -81,7 +84,7 @@ class Backend:
         n = len(self.graph.keyframes) if num_keyframes is None else int(num_keyframes)
         if n < 2:
             return None
-        start, before = time.perf_counter(), GraphState.of(self.graph)
+        start, before = time.perf_counter(), self.graph.snapshot()
         loops = self._measure_loops(range(max(0, n - self.s.loop_recent), n)) if self.s.loop else []
         if self.s.global_ba and n - self._last_ba >= self.s.every:
             self._last_ba = n
@@ -99,7 +102,7 @@ class Backend:
 
     def finish(self) -> BackendUpdate:
         """Final global BA over every keyframe (loops first, when enabled); an empty update if disabled."""
-        start, before = time.perf_counter(), GraphState.of(self.graph)
+        start, before = time.perf_counter(), self.graph.snapshot()
         n = len(self.graph.keyframes)
         loops = self._measure_loops(range(max(0, n - self.s.loop_recent), n)) if self.s.loop and n >= 2 else []
         kept = []
@@ -109,15 +112,6 @@ class Backend:
         elif loops:
             kept = self._optimise(loops, self._loop_solver(), self.s.iterations, scheduled=False)
         return self._finish_update("final", before, kept, start)
-
-    def force_loop(self, i: int, j: int, edges=None) -> BackendUpdate:
-        """Add the loop pair (i, j) whatever the geometry says, measured by the flow method or given as
-        its two `edges` (i->j, j->i), then optimise as for a detected loop. For diagnostics and the
-        wrong-loop test: the appearance check and the residual test must still keep a bad pair out."""
-        start, before = time.perf_counter(), GraphState.of(self.graph)
-        loops = self._measure_pairs([(i, j)], edges)
-        kept = self._optimise(loops, self._loop_solver(), self.s.iterations, scheduled=False) if loops else []
-        return self._finish_update("loop", before, kept, start)
 
     def metrics(self) -> dict:
         """Counters, accepted loop pairs and the settings used, for metrics.json."""
@@ -131,12 +125,12 @@ class Backend:
                                 self.s.max_loops, exclude=self._rejected_pairs)
         return self._measure_pairs(pairs)
 
-    def _measure_pairs(self, pairs, given_edges=None) -> list[tuple[int, int]]:
+    def _measure_pairs(self, pairs) -> list[tuple[int, int]]:
         """Flow edges both ways for each pair; pairs failing the appearance check are not added."""
         added = []
         for i, j in pairs:
             self.counters.loops_detected += 1
-            edges = given_edges or measure_edges(self.graph, self.flow, ((i, j), (j, i)), self.border)
+            edges = measure_edges(self.graph, self.flow, ((i, j), (j, i)), self.border)
             if min(float(e.weight.mean()) for e in edges) < self.s.loop_min_confidence:
                 self._reject(i, j)
                 continue
@@ -166,7 +160,7 @@ class Backend:
             if not pairs:
                 return
             keys = [p for i, j in pairs for p in ((i, j), (j, i))]
-            state, edges = GraphState.of(self.graph), {p: self.graph.edges[p] for p in keys}
+            state, edges = self.graph.snapshot(), {p: self.graph.edges[p] for p in keys}
             for edge in measure_edges(self.graph, self.flow, keys, self.border):
                 self.graph.set_edge(edge)
             if self._global_ba(iterations) and not self._failing_loops(pairs):
@@ -183,7 +177,7 @@ class Backend:
         """`solve` with the new `loops` in, then the residual test; returns the loops kept. Failing loops
         are removed, the previous estimate restored and `solve` re-run with the survivors (also with none
         when the run is `scheduled`: the global BA is due anyway)."""
-        state = GraphState.of(self.graph)
+        state = self.graph.snapshot()
         while True:
             if not solve(iterations):           # the solver left the graph as it was (in its gauge, see _lm_ba)
                 for i, j in loops:
@@ -239,32 +233,26 @@ class Backend:
         in its new gauge) if the result is not sound. A sound result that gains less than `min_gain` leaves the graph
         as the BA found it, not rescaled either (the frontend goes on as it would alone), unless a plug-in set the
         gauge."""
-        entered = GraphState.of(self.graph)
-        state = entered
+        entered = self.graph.snapshot()
         if active is None:
             with self.lock:
                 self.plugins.fix_gauge(self.graph)  # kept when the BA is not: a plug-in's frame stays the world's
-            state = GraphState.of(self.graph)
             problem = build_problem(self.graph, choose_gauge(self.graph), self.s.robust, plugins=self.plugins)
         else:
             active = set(active)
             problem = build_problem(self.graph, None, self.s.robust, active=active, plugins=self.plugins)
-        result, cost_before, cost_after, done = solve_lm(problem, iterations)
+        solution = solve_lm(problem.graph(), problem.values, iterations)
         self.counters.ba_runs += 1
-        self.counters.lm_iterations += done
+        self.counters.lm_iterations += solution.iterations
         self._isam.reset()                 # its linearisation points belong to the old state
-        if check_solution(problem.factors, cost_before, cost_after, self.s.max_cost_ratio,
-                          self.s.min_valid_fraction):
-            self.counters.rejected_updates += 1
-            self._restore(state)
+        if not self._sound(problem, solution.cost_before, solution.cost_after):
             return False
-        if cost_before - cost_after < self.s.min_gain * cost_before:
+        if solution.cost_before - solution.cost_after < self.s.min_gain * solution.cost_before:
             self.counters.insignificant_updates += 1     # sound, but nothing the graph did not know
             if not self.plugins:
                 self._restore(entered)
             return True
-        with self.lock:
-            write_back(self.graph, problem.factors, result, active)
+        self._write_back(problem, solution.values, active)
         return True
 
     def _incremental(self, _iterations: int) -> bool:
@@ -279,23 +267,36 @@ class Backend:
         try:
             result = self._isam.update(problem, self.s.isam_iterations)
         except RuntimeError:                  # e.g. an indeterminate linear system
-            self._isam.reset()
-            self.counters.rejected_updates += 1
-            return False
+            return self._rejected()
         self.counters.isam_updates += 1
-        cost_after = problem.graph().error(result)
-        if check_solution(problem.factors, cost_before, cost_after, self.s.max_cost_ratio,
-                          self.s.min_valid_fraction):
-            self._isam.reset()
-            self.counters.rejected_updates += 1
+        if not self._sound(problem, cost_before, problem.graph().error(result)):
             return False
-        with self.lock:
-            write_back(self.graph, problem.factors, result)
+        self._write_back(problem, result)
         return True
+
+    def _sound(self, problem: GlobalProblem, cost_before: float, cost_after: float) -> bool:
+        """Whether the solution passes the graph's update checks (its factors' depths are those solved at it);
+        an unsound one is `_rejected`."""
+        if self.checks.reason(problem.factors, cost_before, cost_after):
+            return self._rejected()
+        return True
+
+    def _rejected(self) -> bool:
+        """A solution the graph does not take: counted, and iSAM2 (which may hold it) starts again. False."""
+        self._isam.reset()
+        self.counters.rejected_updates += 1
+        return False
+
+    def _write_back(self, problem: GlobalProblem, values, active=None) -> None:
+        """The solution into the graph: the `active` keyframes (default all; a local BA's held keyframes keep
+        their state)."""
+        keyframes = range(len(self.graph.keyframes)) if active is None else sorted(active)
+        with self.lock:
+            self.graph.write_back(values, problem.factors, keyframes)
 
     def _restore(self, state: GraphState) -> None:
         with self.lock:
-            state.restore(self.graph)
+            self.graph.restore(state)
 
     def _finish_update(self, kind: str, before: GraphState, loops, start: float) -> BackendUpdate:
         seconds = time.perf_counter() - start

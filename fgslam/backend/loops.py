@@ -11,8 +11,8 @@ from __future__ import annotations
 
 import numpy as np
 
-from fgslam.tracking.geometry import predict_targets
-from fgslam.tracking.graph import Edge, KeyframeGraph
+from fgslam.graph import Edge, KeyframeGraph
+from fgslam.graph.grid import predict_targets
 
 
 def loop_candidates(graph: KeyframeGraph, sources, min_gap: int, max_flow: float, nms: int, max_loops: int,

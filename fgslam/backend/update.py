@@ -5,24 +5,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from fgslam.tracking.graph import KeyframeGraph
-
-
-@dataclass
-class GraphState:
-    """Poses, inverse depths and mono scale/shift of every keyframe: to diff against, or to restore."""
-    poses: list[np.ndarray]
-    disparities: list[np.ndarray]
-    scale_shifts: list[np.ndarray | None]
-
-    @classmethod
-    def of(cls, graph: KeyframeGraph) -> GraphState:
-        return cls([kf.pose.copy() for kf in graph.keyframes], [kf.disparity.copy() for kf in graph.keyframes],
-                   [None if kf.scale_shift is None else kf.scale_shift.copy() for kf in graph.keyframes])
-
-    def restore(self, graph: KeyframeGraph) -> None:
-        for kf, pose, disparity, scale_shift in zip(graph.keyframes, self.poses, self.disparities, self.scale_shifts):
-            kf.pose, kf.disparity, kf.scale_shift = pose.copy(), disparity.copy(), scale_shift
+from fgslam.graph import GraphState, KeyframeGraph
 
 
 @dataclass
@@ -47,9 +30,11 @@ class BackendUpdate:
 
 
 def diff_update(kind: str, before: GraphState, graph: KeyframeGraph, loops, seconds: float) -> BackendUpdate:
-    """The update that takes `before` to the graph's current state."""
+    """The update that takes `before` to the graph's current state: the keyframes written since (their
+    revisions) whose pose or inverse depths differ from `before`'s."""
     update = BackendUpdate(kind, loops=list(loops), seconds=seconds)
-    for kf, pose, disparity in zip(graph.keyframes, before.poses, before.disparities):
+    for k in graph.changed(dict(enumerate(before.revisions))):
+        kf, pose, disparity = graph.keyframes[k], before.poses[k], before.disparities[k]
         pose_changed = not np.allclose(kf.pose, pose, rtol=0.0, atol=1e-12)
         depth_changed = not np.allclose(kf.disparity, disparity, rtol=1e-12, atol=0.0)
         if pose_changed or depth_changed:

@@ -16,7 +16,7 @@ PRESETS = {
 }
 # "fine" matches patches at full resolution (OpenCV's presets stop at 1/2 or 1/4 of the image), every 4th pixel,
 # and leaves out the variational refinement: the tracker averages the flow over each grid block anyway
-# (tracking.geometry.pool_flow), and the refinement's smoothness term drags the flow across depth edges,
+# (fgslam.graph.grid.pool_flow), and the refinement's smoothness term drags the flow across depth edges,
 # where the parallax is measured. Synthetic 120 frames: ATE 1.05 -> 0.56 cm; TUM fr1/rpy: 1.63 -> 1.29 cm,
 # rotation 1.61 -> 1.40 deg; the synthetic run takes 46 s against medium's 42 s (docs/RESULTS.md).
 PRESET_CHANGES = {"fine": {"setFinestScale": 0, "setPatchStride": 4, "setVariationalRefinementIterations": 0}}

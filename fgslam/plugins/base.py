@@ -26,7 +26,7 @@ import numpy as np
 
 from factors import DepthTerms
 from fgslam.geometry import Sim3
-from fgslam.keys import pose_key
+from fgslam.graph.keys import pose_key
 
 GAUGE_DIRECTIONS = frozenset({"scale", "position"})
 

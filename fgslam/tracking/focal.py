@@ -21,8 +21,7 @@ from dataclasses import dataclass
 import gtsam
 import numpy as np
 
-from fgslam.keys import pose_key
-from fgslam.tracking.graph import KeyframeGraph
+from fgslam.graph import KeyframeGraph, pose_key
 from fgslam.tracking.window import WindowOptimizer, WindowSettings
 
 COST_BAND = 0.01
@@ -147,10 +146,7 @@ class FocalProfile:
         `poses`; `flat`: every inverse depth at 1, as the tracker's warm-up starts, instead of the graph's."""
         found = []
         for optimizer in optimizers or self.optimizers:
-            trial = self._trial_graph(log_scale, poses)
-            if flat:
-                for kf in trial.keyframes:
-                    kf.disparity = np.ones_like(kf.disparity)
+            trial = self._trial_graph(log_scale, poses, flat)
             report = optimizer.optimize(trial, list(range(len(trial.keyframes))), {0}, "poses", self.iterations)
             found.append((report.cost_after, report.informative, [kf.pose for kf in trial.keyframes])
                          if report.accepted else (math.inf, 0, None))
@@ -164,10 +160,12 @@ class FocalProfile:
         fx, fy, cx, cy = self.graph.intrinsics
         return fx * math.exp(log_scale), fy * math.exp(log_scale), cx, cy
 
-    def _trial_graph(self, log_scale: float, poses: list[np.ndarray]) -> KeyframeGraph:
-        """A graph sharing the edges, with the scaled focal length and `poses`; copies of the keyframes: the
-        optimiser assigns new arrays to their fields, so the original's stay as they are."""
-        keyframes = [dataclasses.replace(kf, pose=poses[k]) for k, kf in enumerate(self.graph.keyframes)]
+    def _trial_graph(self, log_scale: float, poses: list[np.ndarray], flat: bool = False) -> KeyframeGraph:
+        """A graph sharing the edges, with the scaled focal length and `poses` (`flat`: every inverse depth 1);
+        copies of the keyframes: the optimiser assigns new arrays to their fields, so the original's stay as
+        they are."""
+        keyframes = [dataclasses.replace(kf, pose=poses[k], disparity=np.ones_like(kf.disparity) if flat
+                                         else kf.disparity) for k, kf in enumerate(self.graph.keyframes)]
         return KeyframeGraph(self._intrinsics(log_scale), keyframes, dict(self.graph.edges))
 
     @property

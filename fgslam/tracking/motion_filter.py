@@ -6,7 +6,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from fgslam.geometry import pixel_grid
-from fgslam.tracking.geometry import pool_flow
+from fgslam.graph.grid import pool_flow
 
 
 @dataclass

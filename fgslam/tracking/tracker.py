@@ -21,9 +21,9 @@ import torch
 from factors import init_scale_shift
 from fgslam.consistency import consistency_count, neighbour_indices
 from fgslam.geometry import interpolate_pose
+from fgslam.graph import Edge, KeyframeGraph, measure_edges
+from fgslam.graph.grid import grid_intrinsics
 from fgslam.plugins import PluginSet
-from fgslam.tracking.geometry import grid_intrinsics
-from fgslam.tracking.graph import Edge, KeyframeGraph, measure_edges
 from fgslam.tracking.motion_filter import FlowMeasurement, MotionFilter
 from fgslam.tracking.motion_only import refine_pose
 from fgslam.tracking.settings import TrackerSettings
@@ -240,7 +240,8 @@ class Tracker:
             kf = self.graph.keyframes[i]
             if kf.mono is not None and kf.scale_shift is None:
                 valid = np.isfinite(kf.mono) & (kf.mono > 0)
-                kf.scale_shift = np.asarray(init_scale_shift(kf.disparity, kf.mono, valid), dtype=np.float64)
+                fit = init_scale_shift(kf.disparity, kf.mono, valid)
+                self.graph.write(i, scale_shift=np.asarray(fit, dtype=np.float64))
 
     def _low_error(self, window) -> dict[int, np.ndarray]:
         """Multi-view consistent pixels (n_i >= consistency_min) of each window keyframe."""

@@ -7,8 +7,8 @@ depth terms inside it and their pose factors on the window's free poses (fgslam/
   "scales" - stage 2: depths + mono scale/shift, every pose held;
   "joint"  - poses + depths + scale/shift with the mono prior in one problem;
   "depths" - depths from flow alone, every pose held (poses given: `tracking.source` gt | file).
-An update that diverges (non-finite cost, cost explosion, too few pixels with information) is
-rejected: the graph keeps its previous state and the caller counts the event.
+The flow factors, the LM solve and the update checks are the graph's (fgslam/graph/problem.py): an update
+that diverges is rejected, the graph keeps its previous state and the caller counts the event.
 """
 from __future__ import annotations
 
@@ -17,11 +17,11 @@ from dataclasses import dataclass
 import gtsam
 import numpy as np
 
-from factors import DenseFlowFactor, FlowEdge, MonoPrior, RobustKernel
-from fgslam.geometry import matrix_to_pose3, pose3_to_matrix
-from fgslam.keys import pose_key, scale_key
+from factors import DenseFlowFactor, MonoPrior
+from fgslam.geometry import matrix_to_pose3
+from fgslam.graph import KeyframeGraph, pose_key, scale_key
+from fgslam.graph.problem import UpdateChecks, flow_factor, solve_lm
 from fgslam.plugins import PluginSet
-from fgslam.tracking.graph import KeyframeGraph
 
 STAGES = ("poses", "scales", "joint", "depths")
 
@@ -56,6 +56,7 @@ class WindowOptimizer:
     def __init__(self, settings: WindowSettings, plugins: PluginSet | None = None):
         self.settings = settings
         self.plugins = plugins if plugins is not None else PluginSet()
+        self.checks = UpdateChecks(settings.max_cost_ratio, settings.min_valid_fraction)
 
     def optimize(self, graph: KeyframeGraph, window: list[int], fixed: set[int], stage: str, iterations: int,
                  low_error: dict[int, np.ndarray] | None = None, depth_anchor: float = 0.0,
@@ -77,25 +78,15 @@ class WindowOptimizer:
         problem = self.problem(graph, window, fixed, stage, low_error, depth_anchor, depth_damping)
         if not problem.factors:
             return StageReport(False, "no edges", 0.0, 0.0)
-        factors, values, nonlinear = problem.factors, problem.values, problem.graph
-        cost_before = nonlinear.error(values)
-        params = gtsam.LevenbergMarquardtParams()
-        params.setMaxIterations(iterations)
-        result = gtsam.LevenbergMarquardtOptimizer(nonlinear, values, params).optimize()
-        cost_after = nonlinear.error(result)    # also leaves every factor's depths solved at `result`
-        reason = self._check(factors, cost_before, cost_after)
+        factors = problem.factors
+        solution = solve_lm(problem.graph, problem.values, iterations)
+        cost_before, cost_after = solution.cost_before, solution.cost_after
+        reason = self.checks.reason(factors, cost_before, cost_after)
         informative = sum(int((np.asarray(f.information) > 0).sum()) for f in factors.values())
         if reason:
             return StageReport(False, reason, cost_before, cost_after, informative)
-        for i, f in factors.items():
-            kf = graph.keyframes[i]
-            if i in problem.anchored:
-                continue                      # held: pose and depths stay as they were
-            kf.disparity = np.asarray(f.disparity, dtype=np.float64).copy()
-            if result.exists(pose_key(i)):
-                kf.pose = pose3_to_matrix(result.atPose3(pose_key(i)))
-            if result.exists(scale_key(i)):
-                kf.scale_shift = np.asarray(result.atVector(scale_key(i)), dtype=np.float64).copy()
+        held = problem.anchored           # their poses and depths stay as they were
+        graph.write_back(solution.values, factors, [i for i in factors if i not in held])
         return StageReport(True, "", cost_before, cost_after, informative)
 
     def problem(self, graph: KeyframeGraph, window: list[int], fixed: set[int], stage: str,
@@ -136,11 +127,11 @@ class WindowOptimizer:
         cost, reasons = 0.0, []
         for i, f in factors.items():
             cost += f.cost(values)            # solves the keyframe's depths
-            reason = self._depth_problem(i, f)
+            reason = self.checks.depth_problem(i, f)
             if reason:
                 reasons.append(reason)
             else:
-                graph.keyframes[i].disparity = np.asarray(f.disparity, dtype=np.float64).copy()
+                graph.write(i, disparity=f.disparity)
         return StageReport(not reasons, reasons[0] if reasons else "", cost, cost)
 
     @staticmethod
@@ -182,33 +173,6 @@ class WindowOptimizer:
                 prior = self._anchor_prior(kf, depth_damping)
             if not involved & free_poses and (prior is None or prior.scale_key is None):
                 continue    # every pose it sees is held (tracking.radius 1, held keyframes): a constant here
-            flow_edges = [FlowEdge(pose_key(e.j), e.target, e.weight) for e in edges]
-            factors[i] = DenseFlowFactor(pose_key(i), flow_edges, graph.intrinsics, kf.disparity, prior=prior,
-                                         robust=RobustKernel("huber", s.robust), fixed_poses=fixed_poses or None,
-                                         depth_terms=self.plugins.depth_terms(graph, i))
+            factors[i] = flow_factor(graph, i, edges, s.robust, prior=prior, fixed_poses=fixed_poses,
+                                     depth_terms=self.plugins.depth_terms(graph, i))
         return factors, values
-
-    def _check(self, factors, cost_before: float, cost_after: float) -> str:
-        """Why an update must be rejected ('' if it is sound)."""
-        if not (np.isfinite(cost_before) and np.isfinite(cost_after)):
-            return "non-finite cost"
-        if cost_after > self.settings.max_cost_ratio * max(cost_before, 1e-12):
-            return f"cost exploded ({cost_before:.3g} -> {cost_after:.3g})"
-        return self._check_depths(factors)
-
-    def _check_depths(self, factors) -> str:
-        """Why the solved depths must be rejected ('' if they are sound)."""
-        for i, f in factors.items():
-            reason = self._depth_problem(i, f)
-            if reason:
-                return reason
-        return ""
-
-    def _depth_problem(self, i: int, f: DenseFlowFactor) -> str:
-        """Why keyframe i's solved depths are unsound ('' if they are sound)."""
-        disparity, information = np.asarray(f.disparity), np.asarray(f.information)
-        if not np.all(np.isfinite(disparity)):
-            return f"non-finite depths in keyframe {i}"
-        if (information > 0).mean() < self.settings.min_valid_fraction:
-            return f"too few valid pixels in keyframe {i}"
-        return ""

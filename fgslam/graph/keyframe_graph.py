@@ -1,24 +1,27 @@
-"""Keyframe graph: keyframes with their geometry and flow edges, kept whole for the backend.
+"""Keyframe graph: keyframes with their geometry and flow edges, kept whole for the whole run.
 
-The frontend optimises a sliding window of it; loop closure / global BA consume all of it. An edge
-(i, j) says where keyframe i's grid pixels land in keyframe j (`target`, grid coords of j) and how
-much to trust that (`weight`). Edges stay when their keyframes leave the window.
+The frontend optimises a sliding window of it; loop closure / global BA consume all of it; the fusion
+and the graph plug-ins read it. An edge (i, j) says where keyframe i's grid pixels land in keyframe j
+(`target`, grid coords of j) and how much to trust that (`weight`). Edges stay when their keyframes
+leave the window.
+
+A keyframe's geometry (pose, inverse depths, the mono prior's scale/shift) changes only through the
+graph (`write`, `write_back`, `transform_world`, `restore`), which counts each change in the keyframe's
+`revision`: whoever keeps something derived from a keyframe (the map, a backend update) asks which
+keyframes changed since it looked (`changed`) instead of comparing every keyframe's arrays.
 """
 from __future__ import annotations
 
+from collections.abc import Iterable, Mapping
 from dataclasses import dataclass, field
 
+import gtsam
 import numpy as np
 
-from fgslam.geometry import Sim3
+from fgslam.geometry import Sim3, pose3_to_matrix
+from fgslam.graph.grid import mean_flow_magnitude, predict_rotation_targets, predict_targets
+from fgslam.graph.keys import pose_key, scale_key
 from fgslam.pixels import from_pixels, to_pixels
-from fgslam.tracking.geometry import (
-    mean_flow_magnitude,
-    pool_flow,
-    predict_rotation_targets,
-    predict_targets,
-    targets_to_image_flow,
-)
 
 NEAREST_VIEWS = 64     # keyframes a candidate search tests per source keyframe (KeyframeGraph.nearest_views)
 
@@ -34,6 +37,7 @@ class Keyframe:
     disparity: np.ndarray         # (h, w) inverse depth on the grid
     mono: np.ndarray | None = None          # (h, w) mono-prior depth on the grid
     scale_shift: np.ndarray | None = None   # [theta, gamma] of the mono prior
+    revision: int = 0             # changes of pose, disparity or scale_shift so far (KeyframeGraph counts them)
 
     @property
     def image(self) -> np.ndarray | None:
@@ -48,6 +52,16 @@ class Edge:
     j: int
     target: np.ndarray            # (h, w, 2) grid coords in keyframe j
     weight: np.ndarray            # (h, w) in [0, 1]
+
+
+@dataclass
+class GraphState:
+    """Every keyframe's pose, inverse depths, mono scale/shift and revision (`KeyframeGraph.snapshot`): to
+    diff against, or to restore."""
+    poses: list[np.ndarray]
+    disparities: list[np.ndarray]
+    scale_shifts: list[np.ndarray | None]
+    revisions: list[int]
 
 
 @dataclass
@@ -100,11 +114,48 @@ class KeyframeGraph:
         """Map the world by `similarity` (x -> s R x + t): every pose moves with it, inverse depths and the
         mono prior's scale/shift are divided by s, so the flow cost is unchanged."""
         for kf in self.keyframes:
-            kf.pose = similarity.apply_poses(kf.pose)
-            kf.disparity = kf.disparity / similarity.scale
-            if kf.scale_shift is not None:
-                kf.scale_shift = kf.scale_shift / similarity.scale
+            _assign(kf, pose=similarity.apply_poses(kf.pose), disparity=kf.disparity / similarity.scale,
+                    **({} if kf.scale_shift is None else {"scale_shift": kf.scale_shift / similarity.scale}))
 
+    # -------------------------------------------------------------------- writes and revisions
+    def write(self, k: int, pose: np.ndarray | None = None, disparity: np.ndarray | None = None,
+              scale_shift: np.ndarray | None = None) -> None:
+        """Set what is given of keyframe k's geometry (None: kept as it is)."""
+        given = {"pose": pose, "disparity": disparity, "scale_shift": scale_shift}
+        _assign(self.keyframes[k], **{name: value for name, value in given.items() if value is not None})
+
+    def write_back(self, values: gtsam.Values, factors: Mapping, keyframes: Iterable[int]) -> None:
+        """A solver's result into `keyframes`: each pose and mono scale/shift that `values` holds, and the
+        inverse depths that each one's flow factor (`factors`: keyframe id -> DenseFlowFactor) solves at
+        `values`."""
+        for k in keyframes:
+            fields = {}
+            if values.exists(pose_key(k)):
+                fields["pose"] = pose3_to_matrix(values.atPose3(pose_key(k)))
+            if k in factors:
+                fields["disparity"] = np.asarray(factors[k].depths_at(values)[0], dtype=np.float64)
+            if values.exists(scale_key(k)):
+                fields["scale_shift"] = np.asarray(values.atVector(scale_key(k)), dtype=np.float64).copy()
+            _assign(self.keyframes[k], **fields)
+
+    def snapshot(self) -> GraphState:
+        kfs = self.keyframes
+        return GraphState([kf.pose.copy() for kf in kfs], [kf.disparity.copy() for kf in kfs],
+                          [None if kf.scale_shift is None else kf.scale_shift.copy() for kf in kfs],
+                          [kf.revision for kf in kfs])
+
+    def restore(self, state: GraphState) -> None:
+        """The geometry of `state` back (revisions still count up: what was seen meanwhile has changed)."""
+        for kf, pose, disparity, scale_shift in zip(self.keyframes, state.poses, state.disparities,
+                                                    state.scale_shifts):
+            _assign(kf, pose=pose.copy(), disparity=disparity.copy(), scale_shift=scale_shift)
+
+    def changed(self, seen: Mapping[int, int]) -> list[int]:
+        """The keyframes of `seen` (id -> its revision when last looked at) that have changed since, in
+        `seen`'s order."""
+        return [k for k, revision in seen.items() if self.keyframes[k].revision != revision]
+
+    # ------------------------------------------------------------------------------- queries
     def out_edges(self, i: int) -> list[Edge]:
         """Keyframe i's edges, by target id (an index: the graph's whole edge list is never scanned)."""
         return [edge for _, edge in sorted(self._out.get(i, {}).items())]
@@ -211,46 +262,14 @@ class KeyframeGraph:
         return [pair for k in sorted(chosen) for pair in ((k, new), (new, k))]
 
 
-def measure_edge(graph: KeyframeGraph, flow, i: int, j: int, border: int = 0) -> Edge:
-    """Flow edge (i, j) from the flow method seeded with the flow the current geometry predicts: the
-    tracker's edges and the backend's loop edges alike, so that both mean the same. Pass the tracker's
-    `border` (`tracking.flow_border`), else the flow that DIS shortens near the image border
-    (`border_mask`) enters with full weight."""
-    a, b = graph.keyframes[i], graph.keyframes[j]
-    result = flow(a.image, b.image, init_flow=_predicted_flow(graph, i, j))
-    return _pooled_edge(graph, i, j, result, border)
+def _assign(kf: Keyframe, **fields) -> None:
+    """Set `fields` of `kf` (the one place a keyframe's geometry is assigned), counting a revision when any
+    value differs from the one it replaces."""
+    if any(not _same(getattr(kf, name), value) for name, value in fields.items()):
+        kf.revision += 1
+    for name, value in fields.items():
+        setattr(kf, name, value)
 
 
-def measure_edges(graph: KeyframeGraph, flow, pairs, border: int = 0) -> list[Edge]:
-    """`measure_edge` for every pair; a pair wanted in both directions is measured once as a pair
-    (`FlowEstimator.pair`), each direction the other's consistency check: half the flow estimates."""
-    wanted = list(dict.fromkeys(pairs))
-    done: dict[tuple[int, int], Edge] = {}
-    for i, j in wanted:
-        if (i, j) in done:
-            continue
-        if (j, i) in wanted and i != j:
-            a, b = graph.keyframes[i], graph.keyframes[j]
-            forward, backward = flow.pair(a.image, b.image, _predicted_flow(graph, i, j), _predicted_flow(graph, j, i))
-            done[(i, j)] = _pooled_edge(graph, i, j, forward, border)
-            done[(j, i)] = _pooled_edge(graph, j, i, backward, border)
-        else:
-            done[(i, j)] = measure_edge(graph, flow, i, j, border)
-    return [done[pair] for pair in wanted]
-
-
-def _stride(graph: KeyframeGraph, i: int) -> int:
-    kf = graph.keyframes[i]
-    return kf.pixels.shape[0] // kf.disparity.shape[0]
-
-
-def _predicted_flow(graph: KeyframeGraph, i: int, j: int) -> np.ndarray:
-    """The image-resolution flow i -> j the current poses and i's depths predict (a flow method's seed)."""
-    a, b = graph.keyframes[i], graph.keyframes[j]
-    predicted, _ = predict_targets(a.pose, b.pose, a.disparity, graph.intrinsics)
-    return targets_to_image_flow(predicted, _stride(graph, i), (a.pixels.shape[1], a.pixels.shape[0]))
-
-
-def _pooled_edge(graph: KeyframeGraph, i: int, j: int, result, border: int) -> Edge:
-    target, weight = pool_flow(result.flow, result.confidence, _stride(graph, i), border)
-    return Edge(i, j, target, weight)
+def _same(a: np.ndarray | None, b: np.ndarray | None) -> bool:
+    return a is b if a is None or b is None else np.array_equal(a, b)

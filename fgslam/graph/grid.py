@@ -1,4 +1,4 @@
-"""Grid geometry of the tracker: flow pooling, flow prediction from poses + inverse depth.
+"""Grid geometry of the keyframe graph: flow pooling, flow prediction from poses + inverse depth.
 
 The tracker works on a grid at 1/stride of the tracking image. Grid pixel (u, v) covers image
 pixels [stride*u, stride*u + stride), so its centre is image pixel stride*u + (stride-1)/2; grid
