@@ -48,8 +48,8 @@ def write_partial(session, result, status: dict, outputs: bool = True) -> dict:
         parts.append(("proxy depths", write_proxy_depths, session))
         if session.mapper is not None and session.mapper.num_gaussians:
             parts.append(("map", write_map, session, session.run_dir))
-        if session.viz is not None:
-            parts.append(("recording", session.viz.close))
+        if session.recorder is not None:
+            parts.append(("recording", session.recorder.close))
     failed = []
     for what, fn, *args in parts:
         try:

@@ -85,7 +85,7 @@ def run(cfg: dict, tracking_only: bool = False, progress: bool = True, overwrite
                 session = Session(cfg, dataset, run_dir, progress=progress, plugins=plugins, intrinsics=intrinsics)
                 session.process_frames(*dataset_frames(cfg, dataset, session.dropped, clock))
                 LOG.info("frame loop: %d frames, %d keyframes, %d Gaussians, %.1f s", session.frames_done,
-                         len(session.tracker.graph.keyframes), session._num_gaussians(),
+                         len(session.tracker.graph.keyframes), session.num_gaussians,
                          time.perf_counter() - session.start)
                 LOG.debug("frame loop stage seconds: %s", ", ".join(f"{k} {v:.1f}" for k, v in session.timings.items()))
                 session.finish()

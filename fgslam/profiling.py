@@ -2,6 +2,7 @@
 from __future__ import annotations
 
 import resource
+import time
 from dataclasses import dataclass, field
 
 
@@ -39,3 +40,26 @@ class FrameLog:
                 "frame_stage_seconds": {k: [round(t, 4) for t in v] for k, v in self.stage_seconds.items()},
                 "frame_keyframes": self.keyframes, "frame_gaussians": self.gaussians,
                 "frame_peak_rss_mb": [round(m, 1) for m in self.peak_rss_mb]}
+
+
+class StageTimes:
+    """Seconds spent in each stage so far (`tracking`, `backend`, `mapping`, ...), added to from the tracking
+    and the mapping thread: each sum and each copy under `lock`."""
+
+    def __init__(self, lock):
+        self.lock = lock
+        self.seconds: dict[str, float] = {}
+
+    def timed(self, stage: str, fn, *args):
+        """`fn(*args)`, its time added to `stage`."""
+        since = time.perf_counter()
+        try:
+            return fn(*args)
+        finally:
+            with self.lock:
+                self.seconds[stage] = self.seconds.get(stage, 0.0) + time.perf_counter() - since
+
+    def totals(self) -> dict[str, float]:
+        """A copy of the sums, taken under the lock they are added under."""
+        with self.lock:
+            return dict(self.seconds)

@@ -1,5 +1,6 @@
-"""After an update that bends the trajectory, deformation alone leaves views misaligned; the Session
+"""After an update that bends the trajectory, deformation alone leaves views misaligned; the MapFollower
 spots the bent keyframes (a global rescale is not bending) and `Mapper.refit` re-aligns their views."""
+import threading
 from types import SimpleNamespace
 
 import numpy as np
@@ -7,7 +8,8 @@ import pytest
 import torch
 
 from fgslam.config import load_config
-from fgslam.session import MappedKeyframe, Session
+from fgslam.graph import KeyframeGraph
+from fgslam.map_follower import MapFollower, MappedKeyframe
 from fgslam.synth import Renderer, build_scene, camera_path, default_intrinsics
 from mapping.losses import psnr
 from mapping.mapper import Mapper
@@ -58,13 +60,19 @@ def test_refit_realigns_a_view_that_deformation_bent(views):
 
 
 def _changes(old_poses, new_poses, old_disparity, new_disparity):
-    """`Session._collect_changes` on a stand-in session holding only what the method reads."""
-    graph = SimpleNamespace(keyframes=[SimpleNamespace(pose=T, disparity=d) for T, d in zip(new_poses, new_disparity)])
-    session = SimpleNamespace(cfg=load_config(), tracker=SimpleNamespace(graph=graph),
-                              mapped={k: MappedKeyframe(T, float(np.median(d)))
-                                      for k, (T, d) in enumerate(zip(old_poses, old_disparity))})
-    poses, ratios = {}, {}
-    return Session._collect_changes(session, poses, ratios), poses, ratios
+    """`MapFollower.changes` after the graph's keyframes went from the old poses and depths to the new ones."""
+    graph = KeyframeGraph((8.0, 8.0, 3.5, 2.5))
+    for k, (T, d) in enumerate(zip(old_poses, old_disparity)):
+        graph.add_keyframe(None, frame=k, timestamp=float(k), pose=T.copy(), disparity=d.copy())
+    dataset = SimpleNamespace(camera=SimpleNamespace(intrinsics=graph.intrinsics))
+    follower = MapFollower(None, graph, load_config(overrides=["pipeline.mode=sequential"]), dataset, None,
+                           threading.RLock(), None)
+    follower.mapped = {kf.id: MappedKeyframe(kf.pose.copy(), float(np.median(kf.disparity)), kf.revision)
+                       for kf in graph.keyframes}
+    for k, (T, d) in enumerate(zip(new_poses, new_disparity)):
+        graph.write(k, pose=T, disparity=d)
+    poses, ratios, bent = follower.changes()
+    return bent, poses, ratios
 
 
 def test_a_global_rescale_bends_nothing_a_turn_does():

@@ -203,7 +203,7 @@ backend:
   min_valid_fraction: 0.2  # an update leaving fewer constrained pixels in a keyframe is rejected
   min_gain: 0.001        # an LM BA lowering the flow cost by less than this fraction of it is not applied: without
                          # a loop it can only move what the frontend's edges barely determine (fgslam/backend/backend.py)
-  # Map after an update (Session): keyframes it bent get a short re-fit (mapping/mapper.py Mapper.refit says why)
+  # Map after an update (MapFollower): keyframes it bent get a short re-fit (mapping/mapper.py Mapper.refit says why)
   refit_steps: 2         # optimisation steps per bent keyframe; 0 = deformation only
   refit_rotation_deg: 0.1    # bent if rotated by more than this ... (synth --loop: 0.3 deg cost 1.3 dB; at 0.2 the
                              # final BA's sub-threshold moves cost 0.43 dB unrefitted: tests/test_backend_map.py)

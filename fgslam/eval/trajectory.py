@@ -96,6 +96,22 @@ def align_trajectories(est: TrajectoryInput, gt: TrajectoryInput, align: str = "
                                gt_poses=np.array(gt_sync.poses_se3), alignment=alignment, motionless=motionless)
 
 
+def gt_positions_on(est: tuple[np.ndarray, np.ndarray], gt_timestamps: np.ndarray,
+                    gt_poses: np.ndarray | None) -> np.ndarray | None:
+    """The GT camera positions Sim(3)-aligned onto the estimate `est` (timestamps, poses), to be drawn beside it;
+    None without GT, with fewer than 3 GT poses (NaN where a frame found no GT pose by timestamp), or when
+    no alignment is unique."""
+    if gt_poses is None:
+        return None
+    known = np.isfinite(gt_poses).all(axis=(1, 2))
+    if known.sum() < 3:
+        return None
+    try:
+        return align_trajectories((gt_timestamps[known], gt_poses[known]), est).est_poses[:, :3, 3]
+    except ValueError:
+        return None
+
+
 def ate(est: TrajectoryInput, gt: TrajectoryInput, align: str = "sim3", max_diff: float = 0.02) -> dict:
     """ATE/ARE statistics of `est` against `gt` (evo's APE on translation and rotation angle).
 
