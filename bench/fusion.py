@@ -40,9 +40,10 @@ import numpy as np
 from fgslam.config import load_config
 from fgslam.data import dataset_from_config
 from fgslam.eval.trajectory import ate
+from fgslam.frontend import frontend_only
 from fgslam.fusion import MODES, aligned_prior, fuse_counted, fusion_inputs
 from fgslam.priors import prior_from_config
-from fgslam.session import frontend_only, stream
+from fgslam.session import stream
 
 SPLITS = ("n0", "partial", "full")
 

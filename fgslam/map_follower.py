@@ -11,6 +11,7 @@ bent are re-fitted (`Mapper.refit` says why deformation alone cannot keep them).
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
@@ -21,6 +22,23 @@ from fgslam.geometry import rotation_angle_deg
 from fgslam.heap import release_freed
 from fgslam.mapping_worker import MappingWorker
 from fgslam.stop import STOP
+
+if TYPE_CHECKING:
+    from fgslam.backend import BackendUpdate
+
+
+@dataclass
+class BackendEvent:
+    """One call to a `Session(on_backend=...)` observer. Stage "before": right before a backend run, once
+    the map has followed the frontend's latest changes. Stage "after": right after a run that moved mapped
+    keyframes (`update`), once the map has followed it; `refitted` are the keyframes it bent and re-fitted,
+    `map_seconds` the time the map took to follow (deformation + re-fit). At both stages the mapped
+    keyframes' poses (`session.mapper.keyframes`) are the graph's, so they can be rendered as they are."""
+
+    stage: str                                  # "before" | "after"
+    update: BackendUpdate | None = None         # stage "after"
+    refitted: tuple[int, ...] = ()
+    map_seconds: float = 0.0
 
 
 @dataclass
@@ -69,10 +87,6 @@ class MapFollower:
         self.submitted: set[int] = set()
         self._remaining: list[int] = []
         self.worker = MappingWorker(self._map) if cfg["pipeline"]["mode"] == "async" else None
-
-    @property
-    def num_gaussians(self) -> int:
-        return self.mapper.num_gaussians
 
     # ------------------------------------------------------------------------------ streaming
     def keyframes_added(self, count: int) -> None:

@@ -3,11 +3,14 @@
 The trajectory and keyframes in TUM format, the Gaussian map as a standard 3DGS PLY plus the small
 `map_state.npz` (scene scale, per-keyframe exposure) that re-rendering it needs, a TSDF mesh, the
 proxy depths, sample renders, the rerun recording and `run_info.json` (timings and counters that
-`fgslam eval` cannot recompute). Each file is written atomically.
+`fgslam eval` cannot recompute). Each file is written atomically. The writers read a `RunRecord`: what a
+session has made (fgslam/session.py `Session.record`).
 """
 from __future__ import annotations
 
 import time
+from collections.abc import Callable
+from dataclasses import dataclass
 from pathlib import Path
 
 import cv2
@@ -22,21 +25,52 @@ from fgslam.runio import atomic_path, save_npy, write_json
 SAMPLE_RENDERS = 6
 
 
-def write_outputs(session, result, status: dict) -> dict:
+@dataclass
+class RunRecord:
+    """What the writers need of a run: where it goes, the frames' timestamps and camera, the map and the
+    proxy depths (the map and its fusion, or none: tracking only), how to close the recording, and the
+    counters of `run_info.json`."""
+
+    run_dir: Path
+    progress: bool
+    timestamps: np.ndarray          # of every dataset frame
+    camera: object                  # fgslam.data.Camera of the frames' images
+    mapper: object | None           # mapping.mapper.Mapper; None: tracking only
+    fused: dict                     # keyframe id -> fgslam.map_follower.KeptProxy
+    close_recording: Callable[[], None] | None
+    start: float                    # time.perf_counter() when the run started
+    frames_done: int
+    frames_total: int               # frames the dataset holds
+    dropped: list[int]              # frames a realtime source dropped
+    keyframe_frames: list[int]
+    timings: dict[str, float]       # seconds per stage
+    rejected_updates: int           # frontend and backend together
+    uninformative: list[int]
+    backend: dict                   # Backend.metrics(); {} without a backend
+    mono_simulated: bool
+    intrinsics: dict | None         # how the intrinsics were obtained (fgslam/self_calibration.py)
+    frame_log: object               # fgslam.profiling.FrameLog
+
+    @property
+    def has_map(self) -> bool:
+        return self.mapper is not None and self.mapper.num_gaussians > 0
+
+
+def write_outputs(record: RunRecord, result, status: dict) -> dict:
     """The whole run directory of a run that has completed; returns its `run_info.json`."""
-    run_dir, progress = session.run_dir, session.progress
+    run_dir, progress = record.run_dir, record.progress
     with stage("writing the trajectory and proxy depths", progress):
-        write_trajectory(session, result)
-        write_proxy_depths(session)
-    if session.mapper is not None and session.mapper.num_gaussians:
-        write_map(session, run_dir)
-        write_mesh(session, run_dir)
+        write_trajectory(record, result)
+        write_proxy_depths(record)
+    if record.has_map:
+        write_map(record, run_dir)
+        write_mesh(record, run_dir)
         with stage("renders", progress):
-            write_renders(session, run_dir)
-    return write_run_info(session, status)
+            write_renders(record, run_dir)
+    return write_run_info(record, status)
 
 
-def write_partial(session, result, status: dict, outputs: bool = True) -> dict:
+def write_partial(record: RunRecord, result, status: dict, outputs: bool = True) -> dict:
     """What a run that stopped early has finished: the trajectory of the frames tracked (when `result`
     exists), the proxy depths and map so far, the recording, then `run_info.json` with `status`. Each
     part on its own, so one that fails (the state that failed may be broken) does not take the others;
@@ -44,12 +78,12 @@ def write_partial(session, result, status: dict, outputs: bool = True) -> dict:
     parts = []
     if outputs:
         if result is not None:
-            parts.append(("trajectory", write_trajectory, session, result))
-        parts.append(("proxy depths", write_proxy_depths, session))
-        if session.mapper is not None and session.mapper.num_gaussians:
-            parts.append(("map", write_map, session, session.run_dir))
-        if session.recorder is not None:
-            parts.append(("recording", session.recorder.close))
+            parts.append(("trajectory", write_trajectory, record, result))
+        parts.append(("proxy depths", write_proxy_depths, record))
+        if record.has_map:
+            parts.append(("map", write_map, record, record.run_dir))
+        if record.close_recording is not None:
+            parts.append(("recording", record.close_recording))
     failed = []
     for what, fn, *args in parts:
         try:
@@ -57,29 +91,29 @@ def write_partial(session, result, status: dict, outputs: bool = True) -> dict:
         except Exception:
             LOG.error("could not write the %s of the partial run", what, exc_info=True)
             failed.append(what)
-    return write_run_info(session, {**status, "not_written": failed} if failed else status)
+    return write_run_info(record, {**status, "not_written": failed} if failed else status)
 
 
-def write_trajectory(session, result) -> None:
-    run_dir = session.run_dir
+def write_trajectory(record: RunRecord, result) -> None:
+    run_dir = record.run_dir
     write_tum_trajectory(run_dir / "trajectory.txt", result.timestamps, result.poses)
-    write_tum_trajectory(run_dir / "keyframes.txt", session.dataset.timestamps[result.keyframe_indices],
+    write_tum_trajectory(run_dir / "keyframes.txt", record.timestamps[result.keyframe_indices],
                          result.keyframe_poses)
 
 
-def write_proxy_depths(session) -> None:
-    for k, fused in list(session.fused.items()):
-        save_npy(session.run_dir / "proxy_depth" / f"{k:05d}.npy", fused.depth)
+def write_proxy_depths(record: RunRecord) -> None:
+    for k, fused in list(record.fused.items()):
+        save_npy(record.run_dir / "proxy_depth" / f"{k:05d}.npy", fused.depth)
 
 
-def write_run_info(session, status: dict) -> dict:
-    info = {**run_info(session), **status}
-    write_json(session.run_dir / "run_info.json", info)
+def write_run_info(record: RunRecord, status: dict) -> dict:
+    info = {**run_info(record), **status}
+    write_json(record.run_dir / "run_info.json", info)
     return info
 
 
-def write_map(session, run_dir: Path) -> None:
-    save_map(session.mapper, run_dir, session.progress)
+def write_map(record: RunRecord, run_dir: Path) -> None:
+    save_map(record.mapper, run_dir, record.progress)
 
 
 def save_map(mapper, run_dir: Path, progress: bool) -> None:
@@ -97,13 +131,13 @@ def save_map(mapper, run_dir: Path, progress: bool) -> None:
         s.note(f"{mapper.num_gaussians} Gaussians")
 
 
-def write_mesh(session, run_dir: Path) -> None:
+def write_mesh(record: RunRecord, run_dir: Path) -> None:
     from mapping.tsdf import mapper_mesh, save_mesh
 
-    mapper, c = session.mapper, session.camera
+    mapper, c = record.mapper, record.camera
     poses = [kf.T_wc for kf in mapper.keyframes.values()]
-    with stage("mesh", session.progress, len(poses), "view") as s:
-        mesh = mapper_mesh(mapper, s.each(poses), session.intrinsics, c.width, c.height)
+    with stage("mesh", record.progress, len(poses), "view") as s:
+        mesh = mapper_mesh(mapper, s.each(poses), tuple(float(v) for v in c.intrinsics), c.width, c.height)
         if not len(mesh.triangles):      # PLY cannot hold an empty mesh; eval says "no mesh.ply was written"
             LOG.warning("no mesh.ply: the map covers too few pixels of its keyframes to fuse a surface")
             return
@@ -134,16 +168,16 @@ def write_render_pair(path: Path, rendered, image) -> None:
     write_image(path, np.hstack([to_bgr8(rendered.permute(1, 2, 0).numpy()), to_bgr8(image.permute(1, 2, 0).numpy())]))
 
 
-def write_renders(session, run_dir: Path) -> None:
+def write_renders(record: RunRecord, run_dir: Path) -> None:
     """A few keyframes: render | input, proxy depth | multi-view weight (renders/kf_NNNNN_*.png)."""
-    mapper, c = session.mapper, session.camera
+    mapper, c = record.mapper, record.camera
     ids = sorted(mapper.keyframes)
     picks = sorted(set(ids[int(i)] for i in np.linspace(0, len(ids) - 1, min(SAMPLE_RENDERS, len(ids)))))
     for k in picks:
         kf = mapper.keyframes[k]
         out = mapper.render(kf.T_wc, kf.intrinsics, c.width, c.height, kf_id=k)
         write_render_pair(run_dir / "renders" / f"kf_{k:05d}_render.png", out.color, kf.image)
-        fused = session.fused.get(k)
+        fused = record.fused.get(k)
         if fused is not None:
             valid = fused.depth[fused.depth > 0]
             hi = float(np.percentile(valid, 98)) if valid.size else 1.0
@@ -152,26 +186,25 @@ def write_renders(session, run_dir: Path) -> None:
             write_image(run_dir / "renders" / f"kf_{k:05d}_proxy_wmv.png", np.hstack([depth_img, weight_img]))
 
 
-def run_info(session) -> dict:
+def run_info(record: RunRecord) -> dict:
     """Timings and counters that `fgslam eval` cannot recompute (the status keys come from the caller)."""
-    runtime = time.perf_counter() - session.start
-    backend = session.backend.metrics() if session.backend is not None else {}
+    runtime = time.perf_counter() - record.start
     return {
         "interrupted": False,
-        "frames_processed": session.frames_done,
-        "frames_total": len(session.dataset),
-        "frames_dropped": len(session.dropped),        # pipeline.realtime: tracking fell behind them
-        "dropped_frames": list(session.dropped),
-        "keyframe_frames": [kf.frame for kf in session.tracker.graph.keyframes],
+        "frames_processed": record.frames_done,
+        "frames_total": record.frames_total,
+        "frames_dropped": len(record.dropped),        # pipeline.realtime: tracking fell behind them
+        "dropped_frames": list(record.dropped),
+        "keyframe_frames": list(record.keyframe_frames),
         "runtime_s": runtime,
-        "fps": session.frames_done / runtime if runtime > 0 else None,
-        "timings_s": dict(session.timings),
-        "rejected_updates": int(session.tracker.rejected) + int(backend.get("rejected_updates", 0)),
-        "uninformative_frames": list(session.uninformative),
-        "backend": backend,
-        "mono_simulated": bool(getattr(session.prior, "simulated", False)),
-        "intrinsics": session.intrinsics_record,
-        "fused_keyframes": sorted(session.fused),
+        "fps": record.frames_done / runtime if runtime > 0 else None,
+        "timings_s": dict(record.timings),
+        "rejected_updates": record.rejected_updates,
+        "uninformative_frames": list(record.uninformative),
+        "backend": record.backend,
+        "mono_simulated": record.mono_simulated,
+        "intrinsics": record.intrinsics,
+        "fused_keyframes": sorted(record.fused),
         "peak_rss_mb": peak_rss_mb(),
-        **session.frame_log.as_dict(),
+        **record.frame_log.as_dict(),
     }

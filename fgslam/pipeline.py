@@ -87,7 +87,8 @@ def run(cfg: dict, tracking_only: bool = False, progress: bool = True, overwrite
                 LOG.info("frame loop: %d frames, %d keyframes, %d Gaussians, %.1f s", session.frames_done,
                          len(session.tracker.graph.keyframes), session.num_gaussians,
                          time.perf_counter() - session.start)
-                LOG.debug("frame loop stage seconds: %s", ", ".join(f"{k} {v:.1f}" for k, v in session.timings.items()))
+                LOG.debug("frame loop stage seconds: %s",
+                          ", ".join(f"{k} {v:.1f}" for k, v in session.timer.totals().items()))
                 session.finish()
                 STOP.at("evaluation")
                 metrics = evaluate_run_dir(run_dir, progress=progress, dataset=dataset)

@@ -1,73 +1,39 @@
-"""One SLAM session: the streaming loop, and the state shared by tracking, backend, fusion and mapping.
+"""One SLAM session: the streaming loop over the frontend, the backend, the map and the recording.
 
-There is one loop: `fgslam run` (`pipeline.run`: `Session(...)`, `process_frames()`, `finish()`), the
-per-frame library form `fgslam.stream(cfg, source)` (fgslam/live.py: a pose as soon as each frame is tracked,
-from a dataset, a camera or any iterator) and `stream(cfg, dataset)` here (the same run to its end: benchmarks,
-tests; no run directory) all run it.
-
-`Session.track_frames()` feeds each frame it is given (a dataset's in order, or what a realtime source
-delivers: fgslam/realtime.py) to the tracker (`PosedTracker`, and no backend, when
-`tracking.source` gives the poses: fgslam/data/pose_source.py). Each new keyframe runs the backend and goes to
-the `MapFollower` (fgslam/map_follower.py), which maps it once its fusion neighbours exist and keeps the map
-following the keyframes the frontend window and the backend move. `finish()` runs the final global BA, maps
-what is left, refines, and writes outputs; after a stop request (fgslam/stop.py: checked before every frame
-and every mapping step) or a failure, `write_partial()` writes what is finished instead.
-An `on_backend` observer sees the map in step with the geometry right before and right after every
-backend update (`BackendEvent`): how the map's alignment through loop closures is measured.
+`fgslam run` (`pipeline.run`: `Session(...)`, `process_frames()`, `finish()`), `fgslam.stream(cfg, source)`
+(fgslam/live.py: each frame's pose as soon as it is tracked) and `stream(cfg, dataset)` here (the same run to
+its end, no run directory) all run this loop. `track_frames()` feeds each frame (a dataset's, or what a realtime
+source delivers: fgslam/realtime.py) to the `Frontend` (fgslam/frontend.py); each new keyframe runs the `Backend`
+(none when `tracking.source` gives the poses) and goes to the `MapFollower` (fgslam/map_follower.py), which maps
+it and keeps the map following the keyframe graph (fgslam/graph). `finish()` runs the final global BA, the last
+mapping and refinement, then writes the recording (fgslam/viz/recorder.py) and the outputs (fgslam/outputs.py,
+from `record()`); after a stop request (fgslam/stop.py) or a failure `write_partial()` writes what is finished.
+An `on_backend` observer sees the map in step with the geometry around every backend update (`BackendEvent`).
 """
 from __future__ import annotations
 
-import copy
 import threading
 import time
 from collections.abc import Iterable, Iterator
-from dataclasses import dataclass
 from pathlib import Path
 from typing import TYPE_CHECKING
 
-import numpy as np
-from threadpoolctl import threadpool_limits
 from tqdm import tqdm
 
 from fgslam.console import LOG, stage
-from fgslam.data.pose_source import given_poses
+from fgslam.frontend import Frontend
 from fgslam.heap import limit_heaps, release_freed
-from fgslam.map_follower import MapFollower, make_mapper
+from fgslam.map_follower import BackendEvent, MapFollower, make_mapper
 from fgslam.profiling import FrameLog, StageTimes
 from fgslam.realtime import dataset_frames, report_dropped
 from fgslam.rundir import COMPLETE
 from fgslam.stop import STOP
-from fgslam.tracking.posed import PosedTracker
-from fgslam.tracking.settings import TrackerSettings
-from fgslam.tracking.tracker import Tracker
 from fgslam.viz.recorder import make_recorder
 
 if TYPE_CHECKING:
     from fgslam.backend import BackendUpdate
     from fgslam.data.base import Frame
-
-
-@dataclass
-class BackendEvent:
-    """One call to a `Session(on_backend=...)` observer. Stage "before": right before a backend run, once
-    the map has followed the frontend's latest changes. Stage "after": right after a run that moved mapped
-    keyframes (`update`), once the map has followed it; `refitted` are the keyframes it bent and re-fitted,
-    `map_seconds` the time the map took to follow (deformation + re-fit). At both stages the mapped
-    keyframes' poses (`session.mapper.keyframes`) are the graph's, so they can be rendered as they are."""
-
-    stage: str                                  # "before" | "after"
-    update: BackendUpdate | None = None         # stage "after"
-    refitted: tuple[int, ...] = ()
-    map_seconds: float = 0.0
-
-
-def frontend_only(cfg: dict) -> dict:
-    """A copy of `cfg` with the backend and the map switched off: the tracking frontend alone, through
-    the same loop (benchmarks compare it with the full SLAM trajectory)."""
-    cfg = copy.deepcopy(cfg)
-    cfg["backend"].update(loop=False, global_ba=False)
-    cfg["mapping"]["enabled"] = False
-    return cfg
+    from fgslam.outputs import RunRecord
 
 
 def stream(cfg: dict, dataset, progress: bool = False, flow=None, prior=None, plugins=()) -> Session:
@@ -90,88 +56,56 @@ class Session:
         """`on_backend(event: BackendEvent)`, if given, observes every backend update (sequential mode only:
         in async mode the map belongs to the mapping thread). To show it a map in step with the geometry,
         the map follows the frontend's changes before each backend run instead of at the next mapping step.
-        `flow` and `prior` replace the ones the config names; without a `run_dir` nothing is logged or
-        cached (`finish` needs one, `complete` does not). `plugins` (`graph.plugins` names or factories,
-        fgslam/plugins) come after the config's `graph.plugins`. `intrinsics`: how the camera's intrinsics were
-        obtained (fgslam/self_calibration.py; `run_info.json` keeps it); the dataset's camera must not be a guess."""
-        from fgslam.flow import make_flow_from_config
-        from fgslam.plugins import RunView, load_plugins
-        from fgslam.priors import prior_from_config
-
+        `flow`, `prior` and `plugins` go to the `Frontend`; without a `run_dir` nothing is logged or cached
+        (`finish` needs one, `complete` does not). `intrinsics`: how the camera's intrinsics were obtained
+        (fgslam/self_calibration.py; `run_info.json` keeps it); the dataset's camera must not be a guess."""
         limit_heaps()                    # before the mapping thread and the workers start allocating
         self.cfg, self.dataset, self.progress = cfg, dataset, progress
         self.run_dir = Path(run_dir) if run_dir is not None else None
         if dataset.camera.estimated:
             raise ValueError("Session: the dataset's intrinsics are a guess (data.intrinsics: auto); estimate them "
                              "first (fgslam.self_calibration.calibrate)")
-        self.camera = dataset.camera
-        self.intrinsics_record = intrinsics
-        self.intrinsics = tuple(float(v) for v in self.camera.intrinsics)
-        t = cfg["tracking"]
-        self.given_poses = given_poses(t, dataset)     # None: SLAM estimates the poses
-        self.prior = prior if prior is not None else prior_from_config(cfg, run_dir)
-        self.flow = flow if flow is not None else make_flow_from_config(t, device=cfg["device"])
-        settings = TrackerSettings.from_config(t)
-        self.plugins = load_plugins([*cfg["graph"]["plugins"], *plugins], RunView(cfg, dataset, t["stride"]))
-        if self.plugins:
-            LOG.info("graph plug-ins: %s", ", ".join(self.plugins.labels))
-        if self.given_poses is None:
-            self.tracker = Tracker(self.intrinsics, settings, self.flow, prior=self.prior, plugins=self.plugins)
-        else:
-            self.tracker = PosedTracker(self.intrinsics, settings, self.flow, self.given_poses, prior=self.prior,
-                                        plugins=self.plugins)
         mode = cfg["pipeline"]["mode"]
         if mode not in ("sequential", "async"):
             raise ValueError(f"pipeline.mode must be sequential or async, got {mode!r}")
         if on_backend is not None and mode == "async" and cfg["mapping"]["enabled"]:
             raise ValueError("Session(on_backend=...) needs pipeline.mode: sequential (the map belongs to the "
                              "mapping thread in async mode)")
-        self.lock = threading.RLock()   # the tracker's geometry, shared with the mapping thread
+        self.intrinsics_record = intrinsics
+        self.frontend = Frontend(cfg, dataset, run_dir, flow=flow, prior=prior, plugins=plugins)
+        self.tracker, self.graph = self.frontend.tracker, self.frontend.graph
+        self.lock = threading.RLock()   # the keyframe graph, shared with the mapping thread
         self.timer = StageTimes(self.lock)
         self.recorder = None if self.run_dir is None else \
-            make_recorder(cfg, self.run_dir, self.camera, self.timer.totals)
-        self.follower = None if not cfg["mapping"]["enabled"] else \
-            MapFollower(make_mapper(cfg), self.tracker.graph, cfg, dataset, self.prior, self.lock, self.timer,
-                        self.recorder)
+            make_recorder(cfg, self.run_dir, dataset.camera, self.timer.totals)
+        self.mapper = make_mapper(cfg) if cfg["mapping"]["enabled"] else None
+        self.follower = None if self.mapper is None else MapFollower(
+            self.mapper, self.graph, cfg, dataset, self.frontend.prior, self.lock, self.timer, self.recorder)
         self.backend = self._make_backend(cfg)
         self.on_backend = on_backend
         self.last_update: BackendUpdate | None = None      # the newest backend update
         self.result = None                                 # TrackingResult, once complete() has run
         self.info: dict | None = None                      # run_info.json, once finish() has written it
-        self.frames_done = 0                               # frames tracked
         self.dropped: list[int] = []                       # frames a realtime source had to drop (fgslam/realtime.py)
-        self.uninformative: list[int] = []                 # frames whose image is a single value
         self.frame_log = FrameLog()
         self.start = time.perf_counter()
 
-    # ----------------------------------------------------------------------------------- set-up
-    @property
-    def mapper(self):
-        """The Gaussian map (`mapping.mapper.Mapper`); None when mapping is off."""
-        return None if self.follower is None else self.follower.mapper
-
-    @property
-    def fused(self) -> dict:
-        """Keyframe id -> its proxy depth as the outputs keep it (`KeptProxy`)."""
-        return {} if self.follower is None else self.follower.fused
+    def _make_backend(self, cfg):
+        """None when disabled, and when poses are given: loop closure and global BA would move them."""
+        b, frontend = cfg["backend"], self.frontend
+        if frontend.given_poses is not None or not (b["loop"] or b["global_ba"]):
+            return None
+        from fgslam.backend import Backend, BackendSettings
+        return Backend(self.graph, frontend.flow, BackendSettings.from_config(b), frontend.plugins, self.lock,
+                       border=cfg["tracking"]["flow_border"])
 
     @property
     def num_gaussians(self) -> int:
-        return 0 if self.follower is None else self.follower.num_gaussians
+        return 0 if self.mapper is None else self.mapper.num_gaussians
 
     @property
-    def timings(self) -> dict[str, float]:
-        """Seconds per stage so far."""
-        return self.timer.totals()
-
-    def _make_backend(self, cfg):
-        """None when disabled, and when poses are given: loop closure and global BA would move them."""
-        b = cfg["backend"]
-        if self.given_poses is not None or not (b["loop"] or b["global_ba"]):
-            return None
-        from fgslam.backend import Backend, BackendSettings
-        return Backend(self.tracker.graph, self.flow, BackendSettings.from_config(b), self.plugins, self.lock,
-                       border=self.cfg["tracking"]["flow_border"])
+    def frames_done(self) -> int:
+        return self.frontend.frames_done
 
     # -------------------------------------------------------------------------------- streaming
     def process_frames(self, frames: Iterable[Frame] | None = None, total: int | None = None) -> None:
@@ -185,7 +119,7 @@ class Session:
         in order; `total` how many the source holds, None when it cannot know (a live source: fgslam/live.py)."""
         if frames is None:
             frames, total = (self.dataset[i] for i in range(len(self.dataset))), len(self.dataset)
-        frames = iter(frames)
+        frames, keyframes = iter(frames), self.graph.keyframes
         with tqdm(total=total, unit="frame", desc="slam", disable=not self.progress) as bar:
             while True:
                 following = self.frames_done + len(self.dropped) + 1     # 1-based: the frame read next
@@ -196,38 +130,27 @@ class Session:
                 frame = self.timer.timed("loading", next, frames, None)
                 if frame is None:
                     return
-                self._process_frame(frame)
-                self.frame_log.record(time.perf_counter() - since, stages, self.timer.totals(),
-                                      len(self.tracker.graph.keyframes), self.num_gaussians)
+                added = self.frontend.track(frame, self.lock, self.timer)
+                if added:
+                    LOG.debug("keyframe %d: frame %d", added[0], frame.index, extra={"console": False})
+                    self._on_new_keyframe(frame)
+                self.frame_log.record(time.perf_counter() - since, stages, self.timer.totals(), len(keyframes),
+                                      self.num_gaussians)
                 bar.update()
-                bar.set_postfix(kf=len(self.tracker.graph.keyframes), gauss=self.num_gaussians, refresh=False)
+                bar.set_postfix(kf=len(keyframes), gauss=self.num_gaussians, refresh=False)
                 yield frame
 
-    def _process_frame(self, frame: Frame) -> None:
-        """Track `frame`; a new keyframe runs the backend and the mapping it makes due."""
-        if not np.ptp(frame.image):
-            self.uninformative.append(frame.index)
-            LOG.warning("frame %d (timestamp %.6f) is one value everywhere (a black or dropped frame): it carries no "
-                        "information, and it is counted in metrics.json (uninformative_frames)", frame.index,
-                        frame.timestamp)
-        before = len(self.tracker.graph.keyframes)
-        # Tracking's linear algebra is many tiny problems: one BLAS thread is faster (run.py).
-        with self.lock, threadpool_limits(limits=1, user_api="blas"):
-            self.timer.timed("tracking", self.tracker.track, frame)
-        self.frames_done += 1
-        if len(self.tracker.graph.keyframes) > before:
-            LOG.debug("keyframe %d: frame %d", before, frame.index, extra={"console": False})
-            self._on_new_keyframe()
-            if self.recorder is not None:
-                loops = self.backend.loop_pairs if self.backend is not None else ()
-                self.timer.timed("viz", self.recorder.keyframe_added, frame, self.tracker.graph, loops)
-
-    def _on_new_keyframe(self) -> None:
+    def _on_new_keyframe(self, frame: Frame) -> None:
+        """The backend's run and the mapping the new keyframe makes due, then the recording's look at it."""
         release_freed()                  # the transients of the frames since the last keyframe
+        count = len(self.graph.keyframes)
         if self.backend is not None:
-            self._run_backend(self.backend.maybe_run, len(self.tracker.graph.keyframes))
+            self._run_backend(self.backend.maybe_run, count)
         if self.follower is not None and self.tracker.initialised:
-            self.follower.keyframes_added(len(self.tracker.graph.keyframes))
+            self.follower.keyframes_added(count)
+        if self.recorder is not None:
+            loops = self.backend.loop_pairs if self.backend is not None else ()
+            self.timer.timed("viz", self.recorder.keyframe_added, frame, self.graph, loops)
 
     def _run_backend(self, call, *args):
         """`call(*args)` (a backend run), between the `on_backend` observer's two looks at the map."""
@@ -247,41 +170,6 @@ class Session:
         return update
 
     # ----------------------------------------------------------------------------------- ending
-    def finish(self) -> None:
-        """`complete`, then write the run directory (`run_info.json` status complete)."""
-        from fgslam.outputs import write_outputs
-
-        if self.run_dir is None:
-            raise RuntimeError("Session.finish: no run directory to write (Session(run_dir=None)); use complete()")
-        result = self.complete()
-        if self.recorder is not None:
-            with stage("recording", self.progress):
-                self.timer.timed("viz", self.recorder.final, result, self.dataset)
-        self.info = self.timer.timed("exports", write_outputs, self, result, {"status": COMPLETE})
-
-    def write_partial(self, status: dict) -> None:
-        """After an interrupt or a failure: what is finished so far (trajectory of the frames tracked, map,
-        proxy depths, recording) and `run_info.json` with `status`. Never raises: a part that cannot be
-        written is logged and the others are still written."""
-        from fgslam.outputs import write_partial
-
-        self.stop_mapping()
-        if self.info is not None:       # everything was written: only the evaluation did not end
-            self.info = write_partial(self, None, status, outputs=False)
-            return
-        result = self.result
-        if result is None and self.frames_done:
-            try:
-                result = self.tracker.result()
-            except Exception:
-                LOG.error("the trajectory so far could not be computed", exc_info=True)
-        self.info = write_partial(self, result, status)
-
-    def stop_mapping(self) -> None:
-        """End the mapping thread after its current step (a stop request) or job (a failure elsewhere)."""
-        if self.follower is not None:
-            self.follower.stop()
-
     def complete(self):
         """Final global BA, remaining keyframes, refinement; returns the `TrackingResult` (also
         `self.result`)."""
@@ -300,3 +188,55 @@ class Session:
         with stage("non-keyframe poses", self.progress):
             self.result = self.timer.timed("tracking", self.tracker.result)
         return self.result
+
+    def finish(self) -> None:
+        """`complete`, then write the run directory (`run_info.json` status complete)."""
+        from fgslam.outputs import write_outputs
+
+        if self.run_dir is None:
+            raise RuntimeError("Session.finish: no run directory to write (Session(run_dir=None)); use complete()")
+        result = self.complete()
+        if self.recorder is not None:
+            with stage("recording", self.progress):
+                self.timer.timed("viz", self.recorder.final, result, self.dataset)
+        self.info = self.timer.timed("exports", write_outputs, self.record(), result, {"status": COMPLETE})
+
+    def write_partial(self, status: dict) -> None:
+        """After an interrupt or a failure: what is finished so far (trajectory of the frames tracked, map,
+        proxy depths, recording) and `run_info.json` with `status`. Never raises: a part that cannot be
+        written is logged and the others are still written."""
+        from fgslam.outputs import write_partial
+
+        self.stop_mapping()
+        if self.info is not None:       # everything was written: only the evaluation did not end
+            self.info = write_partial(self.record(), None, status, outputs=False)
+            return
+        result = self.result
+        if result is None and self.frames_done:
+            try:
+                result = self.tracker.result()
+            except Exception:
+                LOG.error("the trajectory so far could not be computed", exc_info=True)
+        self.info = write_partial(self.record(), result, status)
+
+    def stop_mapping(self) -> None:
+        """End the mapping thread after its current step (a stop request) or job (a failure elsewhere)."""
+        if self.follower is not None:
+            self.follower.stop()
+
+    def record(self) -> RunRecord:
+        """What the outputs are written from, as the run stands now."""
+        from fgslam.outputs import RunRecord
+
+        backend = self.backend.metrics() if self.backend is not None else {}
+        follower, frontend = self.follower, self.frontend
+        return RunRecord(
+            run_dir=self.run_dir, progress=self.progress, timestamps=self.dataset.timestamps,
+            camera=self.dataset.camera, mapper=self.mapper, fused={} if follower is None else follower.fused,
+            close_recording=None if self.recorder is None else self.recorder.close, start=self.start,
+            frames_done=self.frames_done, frames_total=len(self.dataset), dropped=list(self.dropped),
+            keyframe_frames=[kf.frame for kf in self.graph.keyframes], timings=self.timer.totals(),
+            rejected_updates=int(self.tracker.rejected) + int(backend.get("rejected_updates", 0)),
+            uninformative=list(frontend.uninformative), backend=backend,
+            mono_simulated=bool(getattr(frontend.prior, "simulated", False)), intrinsics=self.intrinsics_record,
+            frame_log=self.frame_log)
