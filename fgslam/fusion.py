@@ -260,18 +260,6 @@ def fuse_counted(mode: str, mv_depth: np.ndarray, mono_depth: np.ndarray | None,
     return FusedDepth(depth=depth, count=count, n_key=n_key, w_mv=w_mv, mv_depth=mv_depth, mono_depth=mono_depth)
 
 
-def fuse_keyframe(mode: str, mv_depth: np.ndarray, pose: np.ndarray, neighbour_depths: list[np.ndarray],
-                  neighbour_poses: list[np.ndarray], intrinsics, mono_depth: np.ndarray | None,
-                  eta: float = 0.01, cleanup: bool = True, weights: str = "linear") -> FusedDepth:
-    """Fuse one keyframe's proxy depth from its multi-view depth, neighbours and scaled prior.
-
-    All depths are (H, W) at mapping resolution with `intrinsics` of that resolution; poses are
-    camera-to-world 4x4. `mono_depth` is already scale-aligned (see `scale_mono`).
-    """
-    count, n_key = count_agreement(mv_depth, pose, neighbour_depths, neighbour_poses, intrinsics, eta)
-    return fuse_counted(mode, mv_depth, mono_depth, count, n_key, cleanup, weights)
-
-
 @dataclass
 class FusionInputs:
     """What every fusion mode of one keyframe starts from (mapping resolution)."""

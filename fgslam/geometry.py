@@ -65,12 +65,6 @@ def rotation_angle_deg(R: np.ndarray) -> np.ndarray:
     )
 
 
-def pose_distance(T_a: np.ndarray, T_b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Translation distance (same unit as the poses) and rotation angle (degrees) between poses."""
-    T_ab = relative_pose(np.asarray(T_a, np.float64), np.asarray(T_b, np.float64))
-    return np.linalg.norm(T_ab[..., :3, 3], axis=-1), rotation_angle_deg(T_ab[..., :3, :3])
-
-
 def nearest_rotation(R: np.ndarray) -> np.ndarray:
     """Closest rotation matrix (SVD projection): poses read from text files are orthonormal only to
     their printed precision, and gtsam.Rot3 expects an exact rotation."""

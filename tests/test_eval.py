@@ -208,7 +208,7 @@ def test_image_bad_input():
 
 # ---------------------------------------------------------------- depth
 
-def test_depth_l1_and_abs_rel_with_scale():
+def test_depth_l1_with_scale():
     rng = np.random.default_rng(0)
     gt = rng.uniform(0.5, 4.0, size=(30, 40))
     gt[:5] = 0.0  # no GT reading: ignored whatever the estimate says
@@ -216,7 +216,6 @@ def test_depth_l1_and_abs_rel_with_scale():
     est[:5] = 123.0
     assert depth.depth_l1(est, gt, scale=2.5) == pytest.approx(0.1)
     valid = gt > 0
-    assert depth.abs_rel(est, gt, scale=2.5) == pytest.approx(np.mean(0.1 / gt[valid]))
     holes = est.copy()
     holes[10, :] = 0.0  # an empty render pixel is charged the full GT depth
     expected = (0.1 * (valid.sum() - 40) + gt[10].sum()) / valid.sum()

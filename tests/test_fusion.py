@@ -11,8 +11,9 @@ from fgslam.fusion import (
     blend,
     calibrated_weights,
     clean_depth,
+    count_agreement,
     fit_scale_shift,
-    fuse_keyframe,
+    fuse_counted,
     scale_mono,
     upsample_disparity,
 )
@@ -86,8 +87,8 @@ def test_fusion_prefers_consistent_multiview_depth():
     bad = wall.copy()
     bad[:, w // 2:] = 3.0
     mono = np.full((h, w), 2.2, np.float32)
-    fused = fuse_keyframe("confidence", wall.astype(np.float32), pose(0.0), [wall, bad],
-                          [pose(0.05), pose(-0.05)], intr, mono, cleanup=False)
+    count, n_key = count_agreement(wall, pose(0.0), [wall, bad], [pose(0.05), pose(-0.05)], intr, eta=0.01)
+    fused = fuse_counted("confidence", wall.astype(np.float32), mono, count, n_key, cleanup=False)
     assert fused.n_key == 2
     left, right = fused.count[:, 2:8], fused.count[:, w // 2 + 4: w - 4]
     assert (left == 2).all() and (right == 1).all()

@@ -13,7 +13,6 @@ from fgslam.geometry import (
     matrix_to_tum,
     pixel_grid,
     pose3_to_matrix,
-    pose_distance,
     project,
     relative_pose,
     rotation_angle_deg,
@@ -74,13 +73,11 @@ def test_inverse_relative_and_transform():
     assert np.allclose(batched, [transform_points(T_a, points_b[0]), transform_points(T_b, points_b[1])])
 
 
-def test_pose_distance_and_interpolation():
+def test_interpolation():
     T_a = np.eye(4)
     T_b = np.eye(4)
     T_b[:3, :3] = Rotation.from_euler("z", 40, degrees=True).as_matrix()
     T_b[:3, 3] = [2.0, 0.0, 0.0]
-    translation, angle = pose_distance(T_a, T_b)
-    assert translation == pytest.approx(2.0) and angle == pytest.approx(40.0)
     middle = interpolate_pose(T_a, T_b, 0.25)
     assert np.allclose(middle[:3, 3], [0.5, 0, 0])
     assert rotation_angle_deg(middle[:3, :3]) == pytest.approx(10.0)

@@ -3,13 +3,13 @@ import json
 
 import pytest
 from plyfile import PlyData
+from test_viz import entity_row_counts
 
 from fgslam.cli import main
 from fgslam.config import CONFIG_DIR, load_config
 from fgslam.evaluate import METRIC_KEYS
 from fgslam.pipeline import run
 from fgslam.synth import generate
-from fgslam.viz import entity_row_counts
 
 CONTRACT_FILES = ["config.yaml", "trajectory.txt", "keyframes.txt", "gaussians.ply", "mesh.ply", "recording.rrd",
                   "metrics.json", "report.md", "run.log"]

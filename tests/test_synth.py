@@ -5,7 +5,7 @@ import pytest
 
 from fgslam import synth
 from fgslam.data import dataset_info, open_dataset, read_tum_trajectory
-from fgslam.geometry import depth_to_points, pose_distance, project, relative_pose, transform_points
+from fgslam.geometry import depth_to_points, project, relative_pose, rotation_angle_deg, transform_points
 
 
 @pytest.fixture(scope="module")
@@ -86,15 +86,21 @@ def test_deterministic_per_seed(tmp_path):
     assert (first / image).read_bytes() != (other / image).read_bytes()  # the seed changes the scene
 
 
+def _pose_distance(T_a: np.ndarray, T_b: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Translation distance and rotation angle (degrees) between poses (broadcast over leading axes)."""
+    T_ab = relative_pose(np.asarray(T_a, np.float64), np.asarray(T_b, np.float64))
+    return np.linalg.norm(T_ab[..., :3, 3], axis=-1), rotation_angle_deg(T_ab[..., :3, :3])
+
+
 def test_camera_path_moves_and_loops():
     open_path = synth.camera_path(120)
-    translation, rotation = pose_distance(open_path[0], open_path)
+    translation, rotation = _pose_distance(open_path[0], open_path)
     assert 1.0 <= translation.max() <= 2.0 and rotation.max() > 30.0
-    step, turn = pose_distance(open_path[:-1], open_path[1:])
+    step, turn = _pose_distance(open_path[:-1], open_path[1:])
     assert step.max() < 0.05 and turn.max() < 2.0  # smooth: small per-frame motion
     loop = synth.camera_path(120, loop=True)
     assert np.allclose(loop[0], loop[-1])
-    translation, rotation = pose_distance(loop[0], loop)
+    translation, rotation = _pose_distance(loop[0], loop)
     assert translation.max() > 1.0 and rotation.max() > 30.0
     assert np.allclose(open_path[:, :3, :3].swapaxes(1, 2) @ open_path[:, :3, :3], np.eye(3), atol=1e-12)
     # Cameras look into the room the OpenCV way: z forward and level-ish, y pointing down.

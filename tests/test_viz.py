@@ -9,8 +9,18 @@ from scipy.spatial.transform import Rotation
 
 from fgslam.cli import main
 from fgslam.fusion import FusedDepth
-from fgslam.viz import RerunLogger, entity_row_counts
+from fgslam.viz import RerunLogger
 from fgslam.viz.recording import ELLIPSOID_SIGMAS
+
+
+def entity_row_counts(path) -> dict[str, int]:
+    """Rows logged per entity path in a recording (read back with rerun's own RRD reader)."""
+    counts: dict[str, int] = {}
+    for chunk in RrdReader(path).stream():
+        if not chunk.is_static:
+            entity = chunk.entity_path.lstrip("/")
+            counts[entity] = counts.get(entity, 0) + chunk.num_rows
+    return counts
 
 
 def _gaussians(rng, n):

@@ -25,12 +25,6 @@ def depth_l1(est: np.ndarray, gt: np.ndarray, scale: float = 1.0) -> float:
     return float(np.mean(np.abs(scale * est[valid] - gt[valid])))
 
 
-def abs_rel(est: np.ndarray, gt: np.ndarray, scale: float = 1.0) -> float:
-    """Mean |scale * est - gt| / gt over valid GT pixels."""
-    est, gt, valid = _check_pair(est, gt)
-    return float(np.mean(np.abs(scale * est[valid] - gt[valid]) / gt[valid]))
-
-
 def fit_scale(x: np.ndarray, y: np.ndarray, mask: np.ndarray | None = None) -> float:
     """`argmin_s sum (s x - y)^2` over `mask` (default: both finite and y > 0)."""
     x, y = _fit_samples(x, y, mask)

@@ -144,15 +144,3 @@ def make_logger(cfg: dict, run_dir: Path, camera) -> RerunLogger | None:
         return None
     return RerunLogger(mode, run_dir, camera.intrinsics, (camera.width, camera.height),
                        cfg["viz"]["image_stride"], cfg["viz"]["max_points"])
-
-
-def entity_row_counts(path: Path) -> dict[str, int]:
-    """Rows logged per entity path in a recording (read back with rerun's own RRD reader)."""
-    from rerun.chunk import RrdReader
-
-    counts: dict[str, int] = {}
-    for chunk in RrdReader(path).stream():
-        if not chunk.is_static:
-            path = chunk.entity_path.lstrip("/")
-            counts[path] = counts.get(path, 0) + chunk.num_rows
-    return counts
