@@ -136,10 +136,9 @@ def test_loop_closure_cuts_the_drift(scene):
     assert backend.counters.loops_accepted == len(update.loops) and backend.counters.ba_runs == 1
     closed_ate = _ate(graph, scene)
     assert closed_ate <= 0.7 * drifted_ate, (drifted_ate, closed_ate)
-    # The update describes the graph's new state, in the mapper's convention (new / old depth).
+    # The update describes the graph's new state.
     kf = graph.keyframes[NUM_KF - 1]
     np.testing.assert_array_equal(update.poses[kf.id], kf.pose)
-    assert update.depth_ratios[kf.id] > 0 and np.isfinite(update.depth_ratios[kf.id])
 
 
 def test_a_loop_between_scheduled_runs_goes_through_isam2(scene):
@@ -190,7 +189,7 @@ def _force_loop(backend: Backend, i: int, j: int, edges=None) -> BackendUpdate:
             backend.graph.set_edge(edge)
         loops = [(i, j)]
     kept = backend._optimise(loops, backend._loop_solver(), backend.s.iterations, scheduled=False) if loops else []
-    return diff_update("loop", before, backend.graph, kept, 0.0)
+    return diff_update("loop", before, backend.graph, kept)
 
 
 def test_a_wrong_loop_is_rejected_and_the_estimate_restored(scene):
@@ -201,7 +200,7 @@ def test_a_wrong_loop_is_rejected_and_the_estimate_restored(scene):
     identity = pixel_grid(*graph.keyframes[0].disparity.shape)
     ones = np.ones(identity.shape[:2])
     update = _force_loop(backend, 18, 6, edges=[Edge(18, 6, identity, ones), Edge(6, 18, identity, ones)])
-    assert update.loops == [] and update.keyframes == []
+    assert update.loops == [] and update.poses == {}
     assert backend.counters.loops_rejected == 1 and backend.counters.loops_accepted == 0
     assert (18, 6) not in graph.edges and (6, 18) not in graph.edges
     for kf, pose in zip(graph.keyframes, before.poses):
@@ -232,7 +231,7 @@ def test_appearance_check_refuses_a_pair_of_different_places(scene):
     assert update.loops == [] and backend.counters.loops_rejected == 1
 
 
-def test_diff_update_reports_changed_keyframes_with_depth_ratio_new_over_old(scene):
+def test_diff_update_reports_the_keyframes_whose_geometry_changed(scene):
     graph = _drifted_graph(scene)
     before = graph.snapshot()
     graph.write(3, disparity=graph.keyframes[3].disparity / 2.0)     # depth doubles
@@ -241,9 +240,8 @@ def test_diff_update_reports_changed_keyframes_with_depth_ratio_new_over_old(sce
     graph.restore(before)                                             # written twice, back where it was
     graph.write(3, disparity=graph.keyframes[3].disparity / 2.0)
     assert graph.changed(dict(enumerate(before.revisions))) == [3, 7]
-    update = diff_update("loop", before, graph, [], 0.0)
-    assert isinstance(update, BackendUpdate) and update.keyframes == [3]
-    assert update.depth_ratios[3] == pytest.approx(2.0)
+    update = diff_update("loop", before, graph, [])
+    assert isinstance(update, BackendUpdate) and sorted(update.poses) == [3]     # its depths changed
 
 
 def test_settings_come_from_base_yaml_and_reject_bad_values():
@@ -286,7 +284,7 @@ def test_a_streaming_ba_moves_only_its_window_and_still_closes_the_loop(scene):
     for kf, (pose, disparity) in zip(graph.keyframes[: NUM_KF - window], before):
         np.testing.assert_array_equal(kf.pose, pose)
         np.testing.assert_array_equal(kf.disparity, disparity)
-    assert set(update.keyframes) <= set(range(NUM_KF - window, NUM_KF))
+    assert set(update.poses) <= set(range(NUM_KF - window, NUM_KF))
     assert _tail_error(graph, scene, window) <= 0.7 * tail_error
 
 

@@ -1,4 +1,4 @@
-"""The backend the pipeline calls: loop closure + global BA on a schedule, emitting map updates.
+"""The backend the pipeline calls: loop closure + global BA on a schedule, written into the keyframe graph.
 
     backend = Backend(graph, flow, settings, plugins, lock, border)  # the tracker's graph, its flow method,
                                                       # graph plug-ins, the lock the graph's readers take, and
@@ -299,6 +299,5 @@ class Backend:
             self.graph.restore(state)
 
     def _finish_update(self, kind: str, before: GraphState, loops, start: float) -> BackendUpdate:
-        seconds = time.perf_counter() - start
-        self.counters.seconds += seconds
-        return diff_update(kind, before, self.graph, loops, seconds)
+        self.counters.seconds += time.perf_counter() - start
+        return diff_update(kind, before, self.graph, loops)
