@@ -11,9 +11,10 @@ from pathlib import Path
 
 from fgslam import package_version
 from fgslam.console import NORMAL, QUIET, VERBOSE, progress_enabled
+from fgslam.errors import FgslamError
 
 
-class UsageError(ValueError):
+class UsageError(FgslamError, ValueError):
     """A flag or value the command cannot use (one line, exit status 2)."""
 
 

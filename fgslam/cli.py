@@ -11,8 +11,9 @@ import sys
 from pathlib import Path
 
 from fgslam import package_version
-from fgslam.arguments import UsageError, parse_args, progress_of, run_from_cli, synth_from_cli
+from fgslam.arguments import parse_args, progress_of, run_from_cli, synth_from_cli
 from fgslam.console import configure_console
+from fgslam.errors import FgslamError
 
 __all__ = ["main", "parse_args"]
 
@@ -97,17 +98,9 @@ COMMANDS = {"synth": _cmd_synth, "info": _cmd_info, "ate": _cmd_ate, "run": _cmd
             "eval": _cmd_eval, "refine": _cmd_refine, "demo": _cmd_demo, "view": _cmd_view, "export": _cmd_export}
 
 
-def user_errors() -> tuple[type[BaseException], ...]:
-    """Exceptions that mean bad input (shown as one line), not a bug (shown as a traceback)."""
-    from fgslam.config import ConfigError
-    from fgslam.data.errors import DatasetError
-    from fgslam.rundir import RunDirError
-    return ConfigError, DatasetError, RunDirError, UsageError, FileNotFoundError, NotImplementedError
-
-
 def _failure_status(exc: BaseException) -> int:
     """2 for bad input, 1 for a crash (the failed run's traceback is in its run.log)."""
-    return 2 if isinstance(exc.__cause__, user_errors()) else 1
+    return 2 if isinstance(exc.__cause__, FgslamError) else 1
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -121,7 +114,7 @@ def main(argv: list[str] | None = None) -> int:
     configure_console(args.verbosity)
     try:
         COMMANDS[args.command](args)
-    except user_errors() as exc:
+    except FgslamError as exc:
         print(f"fgslam {args.command}: error: {' '.join(str(exc).split())}", file=sys.stderr)
         return 2
     except RunFailed as exc:

@@ -17,6 +17,8 @@ from typing import Any
 
 import yaml
 
+from fgslam.errors import FgslamError
+
 CONFIG_DIR = Path(str(files("fgslam") / "configs"))
 # keys holding file or folder paths: the saved config.yaml has them absolute (weights only when they exist
 # locally: otherwise they may be a hub id)
@@ -78,7 +80,7 @@ def parse_yaml(text: str):
     return yaml.load(text, Loader=_Yaml12Loader)
 
 
-class ConfigError(ValueError):
+class ConfigError(FgslamError, ValueError):
     """A config file or override that does not fit the schema (message names the key)."""
 
 

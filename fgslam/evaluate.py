@@ -15,12 +15,12 @@ import torch
 import yaml
 
 from fgslam.console import progress_enabled, stage
-from fgslam.data import DatasetError, dataset_from_config, read_ahead
+from fgslam.data import dataset_from_config, read_ahead
 from fgslam.data.trajectory import read_tum_trajectory
 from fgslam.eval import depth as depth_metrics
 from fgslam.eval.image import lpips_or_none, psnr, ssim
 from fgslam.eval.relative import relative_errors
-from fgslam.eval.trajectory import align_trajectories, ate
+from fgslam.eval.trajectory import AlignmentError, align_trajectories, ate
 from fgslam.report import write_report
 from fgslam.rundir import COMPLETE, INTERRUPTED, RUNNING, RunDirError, read_status
 from fgslam.runio import write_json
@@ -108,9 +108,7 @@ class Evaluation:
         est_file = self.run_dir / "trajectory.txt"
         try:
             result = ate(str(est_file), gt, align=align, max_diff=max_diff)
-        except DatasetError:
-            raise
-        except ValueError as exc:      # too few poses for an alignment (a run stopped after a few frames)
+        except AlignmentError as exc:      # too few poses for an alignment (a run stopped after a few frames)
             self.null(keys, f"no {align} alignment: {exc}")
             return
         self.metrics.update(ate_rmse_m=result["ate_rmse_m"], ate_static_m=result["ate_static_m"],

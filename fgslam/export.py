@@ -19,10 +19,12 @@ import yaml
 from plyfile import PlyData, PlyElement
 from scipy.spatial.transform import Rotation
 
+from fgslam.arguments import UsageError
 from fgslam.console import stage
 from fgslam.data import dataset_from_config
 from fgslam.data.trajectory import read_tum_trajectory
 from fgslam.outputs import to_bgr8, write_image
+from fgslam.rundir import RunDirError
 from fgslam.runio import atomic_path, write_json, write_text
 from mapping.sh import SH_C0
 
@@ -35,10 +37,10 @@ def export_run(run_dir: str | Path, to: str, out: str | Path | None = None, prog
     """Write run `run_dir` in format `to` (FORMATS) into `out` (default RUN/export-<format>); returns it."""
     run_dir = Path(run_dir)
     if to not in FORMATS:
-        raise ValueError(f"export: unknown format {to!r}; expected one of {FORMATS}")
+        raise UsageError(f"export: --to {to}: expected one of {', '.join(FORMATS)}")
     for name in ("config.yaml", "trajectory.txt"):
         if not (run_dir / name).is_file():
-            raise FileNotFoundError(f"{run_dir / name}: missing, not an fgslam run directory")
+            raise RunDirError(f"{run_dir / name}: missing, not an fgslam run directory")
     out = Path(out) if out is not None else run_dir / f"export-{to}"
     _, poses = read_tum_trajectory(run_dir / "trajectory.txt")
     dataset = dataset_from_config(yaml.safe_load((run_dir / "config.yaml").read_text()))

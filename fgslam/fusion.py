@@ -32,6 +32,7 @@ import cv2
 import numpy as np
 import torch
 
+from fgslam.config import ConfigError
 from fgslam.consistency import consistency_count
 from fgslam.fusion_align import locally_aligned
 
@@ -208,13 +209,13 @@ def blend(mode: str, mv_depth: np.ndarray, mono_depth: np.ndarray | None, count:
     scales the prior's weight 1 - w_mv before both are renormalised, on pixels with n > 0 only: where no
     neighbour confirms the multi-view depth, an unstable prior is still the better of the two."""
     if mode not in MODES:
-        raise ValueError(f"fusion.mode must be one of {', '.join(MODES)}, got '{mode}'")
+        raise ConfigError(f"fusion.mode must be one of {', '.join(MODES)}, got '{mode}'")
     if weights not in WEIGHTS:
-        raise ValueError(f"fusion.weights must be one of {', '.join(WEIGHTS)}, got '{weights}'")
+        raise ConfigError(f"fusion.weights must be one of {', '.join(WEIGHTS)}, got '{weights}'")
     mv_ok = mv_depth > 0
     if mono_depth is None:
         if mode == "mono":
-            raise ValueError("fusion.mode=mono needs a monocular prior (mono.kind is none)")
+            raise ConfigError("fusion.mode=mono needs a monocular prior (mono.kind is none)")
         mode = "mv"
     if mode == "mono":
         return mono_depth, np.zeros_like(mono_depth)
@@ -291,7 +292,7 @@ def aligned_prior(inputs: FusionInputs, align: str) -> np.ndarray | None:
     the multi-view depth. `local`: that, then rescaled by a smooth field fitted to the multi-view
     depth on the pixels with n >= 2 (`fgslam.fusion_align`)."""
     if align not in ALIGNMENTS:
-        raise ValueError(f"fusion.prior_align must be one of {', '.join(ALIGNMENTS)}, got '{align}'")
+        raise ConfigError(f"fusion.prior_align must be one of {', '.join(ALIGNMENTS)}, got '{align}'")
     if inputs.prior_depth is None:
         return None
     fit = _prior_scale_shift(inputs.scale_shift, inputs.prior_depth, inputs.mv_depth)

@@ -18,6 +18,7 @@ import shutil
 import time
 from pathlib import Path
 
+from fgslam.errors import FgslamError
 from fgslam.runio import write_json
 
 # every entry a run (or `fgslam eval` / `export` / `refine` after it, `fgslam batch` around it) writes into its folder
@@ -30,7 +31,7 @@ EXPORT_PREFIX = "export-"
 RUNNING, COMPLETE, INTERRUPTED, FAILED = "running", "complete", "interrupted", "failed"
 
 
-class RunDirError(ValueError):
+class RunDirError(FgslamError, ValueError):
     """An output folder that must not be written (the message names it and says what to do)."""
 
 

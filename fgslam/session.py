@@ -29,6 +29,7 @@ import torch
 from threadpoolctl import threadpool_limits
 from tqdm import tqdm
 
+from fgslam.config import ConfigError
 from fgslam.console import LOG, stage
 from fgslam.data.pose_source import given_poses
 from fgslam.fusion import FusedDepth, proxy_depths
@@ -214,7 +215,7 @@ class Session:
         self.submitted: set[int] = set()
         mode = cfg["pipeline"]["mode"]
         if mode not in ("sequential", "async"):
-            raise ValueError(f"pipeline.mode must be sequential or async, got {mode!r}")
+            raise ConfigError(f"pipeline.mode must be sequential or async, got {mode!r}")
         self.worker = MappingWorker(self._map) if mode == "async" and self.mapper is not None else None
         if on_backend is not None and self.worker is not None:
             raise ValueError("Session(on_backend=...) needs pipeline.mode: sequential (the map belongs to the "

@@ -23,6 +23,7 @@ import open3d as o3d
 import yaml
 from tqdm import tqdm
 
+from fgslam.arguments import UsageError
 from fgslam.data.trajectory import write_tum_trajectory
 from fgslam.runio import write_text
 
@@ -243,7 +244,7 @@ def camera_path(frames: int, loop: bool = False, laps: int | None = None) -> np.
     runs the full ellipse that many times in ``frames`` frames (long sequences that keep revisiting
     the room, so loops keep being found)."""
     if laps is not None and laps < 1:
-        raise ValueError(f"laps={laps}: need at least 1 lap")
+        raise UsageError(f"--laps {laps}: need at least 1 lap")
     turns = laps if laps is not None else (1.0 if loop else 0.5)
     s = np.linspace(0.0, 2.0 * np.pi * turns, frames)
     position = np.stack([0.9 * np.sin(s), -0.6 + 0.6 * (1 - np.cos(s)), 1.35 + 0.1 * np.sin(2 * s)], axis=1)
@@ -332,7 +333,7 @@ DEFAULT_FOCAL = 0.8125    # focal length / image width: a 63-degree horizontal f
 def default_intrinsics(width: int, height: int, focal: float = DEFAULT_FOCAL) -> tuple[float, float, float, float]:
     """Focal length `focal` x the width, principal point at the image centre."""
     if focal <= 0:
-        raise ValueError(f"focal={focal}: the focal length as a fraction of the width must be > 0")
+        raise UsageError(f"--focal {focal}: the focal length as a fraction of the width must be > 0")
     return focal * width, focal * width, (width - 1) / 2.0, (height - 1) / 2.0
 
 
@@ -349,10 +350,10 @@ def write_sequence(out_dir, scene: list[tuple[o3d.geometry.TriangleMesh, Materia
     focal length as a fraction of the width (another camera: a run told ``data.intrinsics=auto`` must find it)."""
     frames = len(poses)
     if frames < 2:
-        raise ValueError(f"frames={frames}: need at least 2 frames")
+        raise UsageError(f"--frames {frames}: need at least 2 frames")
     width, height = (int(v) for v in size)
     if width < 8 or height < 8:
-        raise ValueError(f"size={size!r}: need at least 8x8 pixels")
+        raise UsageError(f"--size {size!r}: need at least 8x8 pixels")
     out = Path(out_dir)
     (out / "rgb").mkdir(parents=True, exist_ok=True)
     (out / "depth").mkdir(parents=True, exist_ok=True)

@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
+from fgslam.arguments import UsageError
 from fgslam.synth import DEFAULT_FOCAL, box, noise_lattice, random_material, write_sequence
 
 PATHS = ("corridor", "street")
@@ -90,7 +91,7 @@ def _with_materials(parts, rng, seed: int) -> list:
 
 def build_forward_scene(path: str, seed: int, length: float) -> list:
     if path not in PATHS:
-        raise ValueError(f"path={path!r}: expected one of {PATHS}")
+        raise UsageError(f"--path {path}: expected one of {', '.join(PATHS)}")
     return (build_corridor if path == "corridor" else build_street)(seed, length)
 
 
@@ -99,7 +100,7 @@ def forward_path(path: str, frames: int, speed: float) -> np.ndarray:
     (0.15 m sideways, 3 degrees of yaw, 1 degree of pitch; a car's weave is a lane's width over 60 m,
     a walker's over 6 m) so that the motion is not a pure translation."""
     if speed <= 0:
-        raise ValueError(f"speed={speed}: metres per frame must be > 0")
+        raise UsageError(f"--speed {speed}: metres per frame must be > 0")
     s = np.arange(frames) * speed
     period = 60.0 if path == "street" else 6.0
     phase = 2.0 * np.pi * s / period

@@ -18,6 +18,9 @@ from pathlib import Path
 
 import numpy as np
 
+from fgslam.config import ConfigError
+from fgslam.rundir import RunDirError
+
 ENTITY_PATHS = ("world/trajectory/estimate", "world/camera", "world/camera/image", "world/map",
                 "world/graph/edges", "keyframes/image", "keyframes/proxy_depth", "keyframes/count",
                 "keyframes/w_mv", "keyframes/mv_depth")
@@ -43,7 +46,7 @@ class RerunLogger:
             self.path = self.tmp = None
             self.rec.connect_grpc(address)
         else:
-            raise ValueError(f"viz.rerun must be off, save, spawn or 'connect ADDR', got {mode!r}")
+            raise ConfigError(f"viz.rerun must be off, save, spawn or 'connect ADDR', got {mode!r}")
         self.rec.log("world", rr.ViewCoordinates.RDF, static=True)
 
     def _time(self, frame: int) -> None:
@@ -136,7 +139,7 @@ def view(run_dir: Path) -> None:
 
     recording = Path(run_dir) / "recording.rrd"
     if not recording.exists():
-        raise FileNotFoundError(f"{recording}: no recording (was the run made with viz.rerun=off?)")
+        raise RunDirError(f"{recording}: no recording (was the run made with viz.rerun=off?)")
     viewer = shutil.which("rerun")
     if viewer and (os.environ.get("DISPLAY") or os.environ.get("WAYLAND_DISPLAY")):
         subprocess.run([viewer, str(recording)], check=False)

@@ -14,6 +14,8 @@ from __future__ import annotations
 import os
 from pathlib import Path
 
+from fgslam.errors import MissingFileError
+
 ENV = "FGSLAM_WEIGHTS"
 # name -> (place inside a weights folder, config key, what must exist there)
 LAYOUT = {
@@ -39,7 +41,7 @@ def _present(path: Path, marker: str) -> bool:
 
 def find_weights(name: str, configured: str | Path | None = None) -> Path:
     """The weights of network `name` (a key of LAYOUT): `configured` if given, else the first search folder
-    that holds them; FileNotFoundError naming every place looked at otherwise."""
+    that holds them; MissingFileError naming every place looked at otherwise."""
     if configured is not None:
         return Path(configured).expanduser()
     place, key, marker = LAYOUT[name]
@@ -47,8 +49,8 @@ def find_weights(name: str, configured: str | Path | None = None) -> Path:
     for path in candidates:
         if _present(path, marker):
             return path
-    raise FileNotFoundError(f"{name} weights not found: set {key}, or put them at one of "
-                            f"{', '.join(str(p) for p in candidates)} (${ENV} lists extra folders)")
+    raise MissingFileError(f"{name} weights not found: set {key}, or put them at one of "
+                           f"{', '.join(str(p) for p in candidates)} (${ENV} lists extra folders)")
 
 
 def report() -> dict:

@@ -93,7 +93,7 @@ def test_a_backend_error_keeps_the_trajectory(scene, tmp_path, capsys, monkeypat
 def test_a_failing_graph_plugin_is_named_and_the_trajectory_kept(scene, tmp_path, capsys, plugin, message):
     status, err, info = failed_run(capsys, tmp_path / "run", "--data", str(scene), "--tracking-only",
                                    f"graph.plugins=[plugin_fixtures:{plugin}]")
-    assert status == 1 and message in err and message in info["error"]
+    assert status == 2 and message in err and message in info["error"]
     assert _frames(tmp_path / "run") >= info["frames_processed"] > 0     # with the frame being tracked
     assert main(["eval", str(tmp_path / "run"), "-q"]) == 0
 

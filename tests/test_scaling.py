@@ -15,7 +15,7 @@ def test_laps_run_the_loop_path_k_times():
     np.testing.assert_allclose(poses[0], poses[80], atol=1e-12)     # 80 frames a lap
     np.testing.assert_allclose(poses[0], poses[240], atol=1e-12)
     np.testing.assert_allclose(poses[:81], camera_path(81, loop=True), atol=1e-12)
-    with pytest.raises(ValueError, match="laps=0"):
+    with pytest.raises(ValueError, match="--laps 0"):
         camera_path(10, laps=0)
 
 

@@ -25,7 +25,9 @@ from scipy.optimize import least_squares
 from scipy.spatial.transform import Rotation
 from tqdm import tqdm
 
+from fgslam.config import ConfigError
 from fgslam.data.base import Camera, Frame, WrappedDataset
+from fgslam.data.errors import DatasetError
 from fgslam.data.pose_source import given_poses
 from fgslam.flow.dis import DISFlow
 
@@ -116,8 +118,8 @@ class FlowAngularVelocities:
         self._dataset, self._flow, self._K = dataset, DISFlow("medium", fb_check=False), dataset.camera.K
         self._timestamps = np.asarray(dataset.timestamps, dtype=np.float64)
         if len(self._timestamps) < 2:
-            raise ValueError(f"rolling shutter: rotation rates from flow need at least 2 frames, got "
-                             f"{len(self._timestamps)}")
+            raise DatasetError(f"data.rolling_shutter: rotation rates from flow need at least 2 frames, got "
+                               f"{len(self._timestamps)} (data.frames)")
         self._orientations = [np.eye(3)]
         self._last_image = None
         self._lock = threading.Lock()
@@ -151,7 +153,7 @@ class RollingShutterRectifier:
 
     def __init__(self, camera: Camera, native: Camera, readout: float):
         if not np.isfinite(readout) or readout < 0:
-            raise ValueError(f"data.rolling_shutter: expected a readout time in seconds >= 0, got {readout!r}")
+            raise ConfigError(f"data.rolling_shutter: expected a readout time in seconds >= 0, got {readout!r}")
         self.camera, self.readout = camera, float(readout)
         self._K, self._K_inv = camera.K, np.linalg.inv(camera.K)
         v, u = np.mgrid[0:camera.height, 0:camera.width].astype(np.float64)
@@ -249,7 +251,7 @@ def rectified_dataset(dataset, cfg: dict):
     try:
         readout = float(value)
     except (TypeError, ValueError):
-        raise ValueError(f"data.rolling_shutter: expected a readout time in seconds, got {value!r}") from None
+        raise ConfigError(f"data.rolling_shutter: expected a readout time in seconds, got {value!r}") from None
     if readout == 0:
         return dataset
     RollingShutterRectifier(dataset.camera, dataset.native_camera, readout)   # validates the readout

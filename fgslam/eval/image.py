@@ -19,6 +19,8 @@ from pathlib import Path
 import numpy as np
 from skimage.metrics import structural_similarity
 
+from fgslam.config import ConfigError
+
 # lpips `net` name -> torchvision weights enum holding the backbone checkpoint's download URL.
 _LPIPS_BACKBONES = {"alex": "AlexNet_Weights", "vgg": "VGG16_Weights", "squeeze": "SqueezeNet1_1_Weights"}
 
@@ -59,7 +61,7 @@ def lpips_or_none(pred: np.ndarray, gt: np.ndarray, net: str = "alex") -> tuple[
 def lpips_unavailable_reason(net: str = "alex") -> str | None:
     """Why LPIPS with backbone `net` cannot run offline here, or None when it can."""
     if net not in _LPIPS_BACKBONES:
-        raise ValueError(f"LPIPS net: expected one of {sorted(_LPIPS_BACKBONES)}, got {net!r}")
+        raise ConfigError(f"LPIPS net (eval.lpips_net): expected one of {sorted(_LPIPS_BACKBONES)}, got {net!r}")
     for package in ("lpips", "torchvision"):
         if importlib.util.find_spec(package) is None:
             return f"the '{package}' package is not installed"

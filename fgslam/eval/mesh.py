@@ -24,6 +24,10 @@ from pathlib import Path
 import numpy as np
 import open3d as o3d
 
+from fgslam.config import ConfigError
+from fgslam.data.errors import DatasetError
+from fgslam.errors import MissingFileError
+
 MeshInput = str | os.PathLike | o3d.geometry.TriangleMesh
 
 
@@ -34,10 +38,10 @@ def load_mesh(mesh: MeshInput, what: str = "mesh") -> o3d.geometry.TriangleMesh:
     else:
         path = Path(mesh)
         if not path.is_file():
-            raise FileNotFoundError(f"{what} file not found: {path}")
+            raise MissingFileError(f"{what} file not found: {path}")
         loaded, source = o3d.io.read_triangle_mesh(str(path)), f"{what} file {path}"
     if not loaded.has_triangles() or loaded.get_surface_area() <= 0.0:
-        raise ValueError(f"{source}: expected a triangle mesh with positive surface area")
+        raise DatasetError(f"{source}: expected a triangle mesh with positive surface area")
     return loaded
 
 
@@ -59,7 +63,8 @@ def mesh_metrics(pred: MeshInput, gt: MeshInput, threshold: float = 0.05, num_sa
                  seed: int = 0) -> dict:
     """`mesh_acc_m`, `mesh_comp_m` (metres) and `mesh_comp_ratio` (fraction in [0, 1]) of `pred` vs `gt`."""
     if threshold <= 0 or num_samples <= 0:
-        raise ValueError(f"mesh metrics: threshold and num_samples must be > 0, got {threshold}, {num_samples}")
+        raise ConfigError(f"mesh metrics: threshold and num_samples (eval.mesh_threshold, eval.mesh_samples) must "
+                          f"be > 0, got {threshold}, {num_samples}")
     pred_mesh = load_mesh(pred, "predicted mesh")
     gt_mesh = load_mesh(gt, "GT mesh")
     to_gt = point_to_surface_distance(sample_surface(pred_mesh, num_samples, seed), gt_mesh)

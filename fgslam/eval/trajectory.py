@@ -19,7 +19,10 @@ from evo.core.geometry import GeometryException
 from evo.core.trajectory import PoseTrajectory3D
 from evo.tools import file_interface
 
+from fgslam.config import ConfigError
+from fgslam.data.errors import DatasetError
 from fgslam.data.trajectory import read_tum_trajectory
+from fgslam.errors import FgslamError, MissingFileError
 from fgslam.geometry import Sim3, nearest_rotation
 
 ALIGN_MODES = ("sim3", "se3", "none")
@@ -30,6 +33,10 @@ TrajectoryInput = str | os.PathLike | tuple[np.ndarray, np.ndarray]
 # Positions whose RMS spread is below this fraction of their magnitude (floor 1 m) are a motionless camera:
 # float64 round-off of composed transforms, not motion an alignment could fit.
 _MOTIONLESS_RTOL = 1e-9
+
+
+class AlignmentError(FgslamError, ValueError):
+    """Two trajectories that give no alignment: no estimated pose near a GT one, or too few to fix one."""
 
 
 @dataclass(frozen=True)
@@ -48,12 +55,12 @@ def load_trajectory(traj: TrajectoryInput, what: str = "trajectory") -> PoseTraj
     if isinstance(traj, (str, os.PathLike)):
         path = Path(traj)
         if not path.is_file():
-            raise FileNotFoundError(f"{what} file not found: {path}")
+            raise MissingFileError(f"{what} file not found: {path}")
         read_tum_trajectory(path)     # one-line errors naming the line: bad tokens, non-finite values, order
         try:
             return file_interface.read_tum_trajectory_file(str(path))
         except file_interface.FileInterfaceException as e:
-            raise ValueError(f"{what} file {path}: expected TUM lines 'timestamp tx ty tz qx qy qz qw' ({e})") from e
+            raise DatasetError(f"{what} file {path}: expected TUM lines 'timestamp tx ty tz qx qy qz qw' ({e})") from e
     if not (isinstance(traj, tuple) and len(traj) == 2):
         raise TypeError(f"{what}: expected a TUM file path or (timestamps, poses), got {type(traj).__name__}")
     stamps = np.asarray(traj[0], dtype=np.float64)
@@ -76,7 +83,7 @@ def align_trajectories(est: TrajectoryInput, gt: TrajectoryInput, align: str = "
                        max_diff: float = 0.02) -> AlignedTrajectories:
     """Associate `est` to `gt` by timestamp (within `max_diff` s) and align it: Sim(3), SE(3) or not at all."""
     if align not in ALIGN_MODES:
-        raise ValueError(f"align: expected one of {ALIGN_MODES}, got {align!r}")
+        raise ConfigError(f"align (eval.align, --align): expected one of {' | '.join(ALIGN_MODES)}, got {align!r}")
     gt_sync, est_sync = _associate(est, gt, max_diff)
     est_poses = np.array(est_sync.poses_se3)
     motionless = align != "none" and _is_motionless(est_sync.positions_xyz)
@@ -89,8 +96,8 @@ def align_trajectories(est: TrajectoryInput, gt: TrajectoryInput, align: str = "
             rotation, translation, scale = est_sync.align(gt_sync, correct_scale=align == "sim3")
         except GeometryException as e:
             hint = _few_matched(est, gt, gt_sync.num_poses, max_diff)
-            raise ValueError(f"{align} alignment is not unique: the {gt_sync.num_poses} associated estimate "
-                             f"positions are collinear ({e}){hint}") from e
+            raise AlignmentError(f"{align} alignment is not unique: the {gt_sync.num_poses} associated estimate "
+                                 f"positions are collinear ({e}){hint}") from e
         alignment = Sim3(rotation, translation, float(scale))
     return AlignedTrajectories(timestamps=gt_sync.timestamps, est_poses=alignment.apply_poses(est_poses),
                                gt_poses=np.array(gt_sync.poses_se3), alignment=alignment, motionless=motionless)
@@ -144,7 +151,7 @@ def _associate(est: TrajectoryInput, gt: TrajectoryInput, max_diff: float):
     try:
         return sync.associate_trajectories(traj_gt, traj_est, max_diff=max_diff)
     except sync.SyncException as e:
-        raise ValueError(f"no estimated pose lies within {max_diff} s of a ground-truth pose ({e})") from e
+        raise AlignmentError(f"no estimated pose lies within {max_diff} s of a ground-truth pose ({e})") from e
 
 
 def _few_matched(est: TrajectoryInput, gt: TrajectoryInput, matched: int, max_diff: float) -> str:

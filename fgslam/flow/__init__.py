@@ -57,13 +57,13 @@ __all__ = ["BACKENDS", "FlowEstimator", "FlowResult", "make_flow", "make_flow_fr
 def make_flow(name: str, weights: str | None = None, device: str = "cpu", **options) -> FlowEstimator:
     """The flow estimator ``name`` with its weights, device and backend options (module docstring)."""
     if name not in BACKENDS:
-        raise ValueError(f"unknown flow backend {name!r} (tracking.flow); expected one of {sorted(BACKENDS)}")
+        raise ConfigError(f"unknown flow backend {name!r} (tracking.flow); expected one of {sorted(BACKENDS)}")
     cls = BACKENDS[name]
     accepted = set(inspect.signature(cls.__init__).parameters) - {"self"}
     unknown = sorted(set(options) - accepted)
     if unknown:
         raise ConfigError(f"flow backend {name!r} got unknown option(s) {unknown}; "
-                         f"it accepts {sorted(accepted - {'weights', 'device'})}")
+                          f"it accepts {sorted(accepted - {'weights', 'device'})}")
     if "weights" in accepted:
         options["weights"] = weights
     elif weights is not None:

@@ -5,6 +5,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
+from fgslam.config import ConfigError
 from fgslam.flow.base import FlowEstimator
 from fgslam.pixels import to_pixels
 
@@ -46,8 +47,8 @@ class DISFlow(FlowEstimator):
     def __init__(self, preset: str = "fine", fb_check: bool = True):
         super().__init__(fb_check)
         if preset not in PRESETS:
-            raise ValueError(f"dis flow: unknown preset {preset!r} (tracking.flow_preset); "
-                             f"expected one of {sorted(PRESETS)}")
+            raise ConfigError(f"dis flow: unknown preset {preset!r} (tracking.flow_preset); "
+                              f"expected one of {sorted(PRESETS)}")
         self.preset = preset
 
     def _estimate(self, img1, img2, init_flow):

@@ -15,6 +15,8 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
+from fgslam.config import ConfigError
+from fgslam.errors import MissingFileError
 from fgslam.flow.base import ResidualNetworkFlow
 from fgslam.flow.torchvision_raft import raft_module
 
@@ -25,32 +27,32 @@ MIN_SIZE = 128
 def build_raft(model: str, weights: str | Path | None, allow_download: bool = False) -> torch.nn.Module:
     """RAFT ``model`` with weights from the given ``.pth`` or from torchvision's default weights."""
     if model not in MODELS:
-        raise ValueError(f"raft flow: unknown model {model!r} (tracking.flow_model); expected one of {MODELS}")
+        raise ConfigError(f"raft flow: unknown model {model!r} (tracking.flow_model); expected one of {MODELS}")
     raft = raft_module()
     net = raft.raft_small(weights=None) if model == "small" else raft.raft_large(weights=None)
     if weights is not None:
         path = Path(weights)
         if not path.is_file():
-            raise FileNotFoundError(f"raft flow: weights file not found: {path} (tracking.weights: "
-                                    f"a RAFT-{model} state dict .pth, or null for torchvision's cache)")
+            raise MissingFileError(f"raft flow: weights file not found: {path} (tracking.weights: "
+                                   f"a RAFT-{model} state dict .pth, or null for torchvision's cache)")
         state = torch.load(path, map_location="cpu", weights_only=True)
     else:
         default = (raft.Raft_Small_Weights if model == "small" else raft.Raft_Large_Weights).DEFAULT
         cached = Path(torch.hub.get_dir()) / "checkpoints" / Path(default.url).name
         if not (cached.is_file() or allow_download):
-            raise FileNotFoundError(
+            raise MissingFileError(
                 f"raft flow: RAFT-{model} weights are not in torchvision's cache ({cached}); set tracking.weights "
                 "to a .pth state dict, or tracking.allow_download=true to fetch them")
         try:
             state = default.get_state_dict(progress=False)
         except OSError as err:
-            raise FileNotFoundError(
+            raise MissingFileError(
                 f"raft flow: RAFT-{model} weights are not in torchvision's cache ({cached}) and could "
                 f"not be downloaded ({err}); set tracking.weights to a .pth state dict") from None
     try:
         net.load_state_dict(state)
     except RuntimeError as err:
-        raise ValueError(f"raft flow: weights do not fit RAFT-{model}: {err}") from None
+        raise ConfigError(f"raft flow: tracking.weights do not fit RAFT-{model}: {err}") from None
     return net.eval()
 
 
@@ -63,7 +65,7 @@ class RaftFlow(ResidualNetworkFlow):
                  iters: int = 12, fb_check: bool = True, allow_download: bool = False):
         super().__init__(fb_check)
         if int(iters) < 1:
-            raise ValueError(f"raft flow: iters (tracking.flow_iters) must be >= 1, got {iters}")
+            raise ConfigError(f"raft flow: iters (tracking.flow_iters) must be >= 1, got {iters}")
         self.iters = int(iters)
         self.device = torch.device(device)
         self.net = build_raft(model, weights, allow_download).to(self.device)
@@ -72,7 +74,8 @@ class RaftFlow(ResidualNetworkFlow):
     def _infer(self, img1: np.ndarray, img2: np.ndarray) -> np.ndarray:
         h, w = img1.shape[:2]
         if min(h, w) < MIN_SIZE:
-            raise ValueError(f"raft flow: images must be at least {MIN_SIZE}x{MIN_SIZE}, got {w}x{h}")
+            raise ConfigError(f"raft flow: images must be at least {MIN_SIZE}x{MIN_SIZE}, got {w}x{h} "
+                              "(data.size, data.pixels)")
         pad = (0, -w % 8, 0, -h % 8)
 
         def prepare(image: np.ndarray) -> torch.Tensor:

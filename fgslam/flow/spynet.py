@@ -34,6 +34,8 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
+from fgslam.config import ConfigError
+from fgslam.errors import MissingFileError
 from fgslam.flow.base import FlowEstimator
 from fgslam.weights import find_weights
 
@@ -71,13 +73,14 @@ def load_torch7_level(path: Path) -> nn.Sequential:
     net = level_network()
     targets = [m for m in net if isinstance(m, nn.Conv2d)]
     if len(convs) != len(targets):
-        raise ValueError(f"{path}: expected {len(targets)} convolutions in the SPyNet level, found {len(convs)}")
+        raise ConfigError(f"{path} (tracking.weights): expected {len(targets)} convolutions in the SPyNet level, "
+                          f"found {len(convs)}")
     for conv, target in zip(convs, targets):
         weight = torch.from_numpy(np.asarray(conv._obj[b"weight"], dtype=np.float32))
         bias = torch.from_numpy(np.asarray(conv._obj[b"bias"], dtype=np.float32))
         if weight.shape != target.weight.shape or bias.shape != target.bias.shape:
-            raise ValueError(f"{path}: convolution weight {tuple(weight.shape)} does not match "
-                             f"the SPyNet layout {tuple(target.weight.shape)}")
+            raise ConfigError(f"{path} (tracking.weights): convolution weight {tuple(weight.shape)} does not match "
+                              f"the SPyNet layout {tuple(target.weight.shape)}")
         target.weight.data.copy_(weight)
         target.bias.data.copy_(bias)
     return net.eval()
@@ -139,8 +142,8 @@ class SpyNetFlow(FlowEstimator):
                  levels: int | None = None, fb_check: bool = True):
         super().__init__(fb_check)
         if levels is not None and not 1 <= int(levels) <= MAX_LEVELS:
-            raise ValueError(f"spynet flow: levels (tracking.flow_levels) must be 1..{MAX_LEVELS} "
-                             f"or null, got {levels}")
+            raise ConfigError(f"spynet flow: levels (tracking.flow_levels) must be 1..{MAX_LEVELS} "
+                              f"or null, got {levels}")
         self.levels = None if levels is None else int(levels)
         self.device = torch.device(device)
         folder = find_weights("spynet", weights)
@@ -148,7 +151,7 @@ class SpyNetFlow(FlowEstimator):
         for k in range(1, (self.levels or MAX_LEVELS) + 1):
             path = folder / f"modelL{k}_F.t7"
             if not path.is_file():
-                raise FileNotFoundError(
+                raise MissingFileError(
                     f"spynet flow: weights file not found: {path} (set tracking.weights to the folder "
                     f"holding modelL1_F.t7 .. modelL{MAX_LEVELS}_F.t7)")
             self._level_nets.append(load_torch7_level(path).to(self.device))

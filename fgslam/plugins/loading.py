@@ -4,7 +4,7 @@ from __future__ import annotations
 import importlib
 
 from fgslam.config import ConfigError
-from fgslam.data.errors import DatasetError
+from fgslam.errors import FgslamError
 from fgslam.plugins.base import GraphPlugin, RunView
 from fgslam.plugins.plugin_set import PluginError, PluginSet
 from fgslam.rundir import one_line
@@ -14,8 +14,6 @@ BUILTINS = {
     "sparse_depth": "fgslam.plugins.sparse_depth:SparseDepth",
     "position_prior": "fgslam.plugins.position_prior:PositionPrior",
 }
-
-SETTINGS_ERRORS = (ConfigError, DatasetError, FileNotFoundError)
 
 
 def resolve_factory(spec: str):
@@ -38,7 +36,8 @@ def resolve_factory(spec: str):
 def load_plugins(specs, run: RunView) -> PluginSet:
     """Each entry of `specs` (a `graph.plugins` string or a factory) called with `run`; each must return
     a `GraphPlugin`. An entry that cannot be imported is a ConfigError; a factory's bad settings or files
-    keep their error type (user errors); anything else it raises is a PluginError; all name the plug-in."""
+    keep their error type (fgslam.errors.FgslamError); anything else it raises is a PluginError; all name the
+    plug-in."""
     plugins = []
     for spec in specs:
         label = spec if isinstance(spec, str) else getattr(spec, "__qualname__", repr(spec))
@@ -47,7 +46,7 @@ def load_plugins(specs, run: RunView) -> PluginSet:
             raise ConfigError(f"plugins: {spec!r} is neither a graph.plugins name nor a factory")
         try:
             plugin = factory(run)
-        except SETTINGS_ERRORS as error:        # bad settings or files: a user error, still exit status 2
+        except FgslamError as error:        # bad settings or files: the same error, naming the plug-in
             raise type(error)(f"graph plug-in '{label}': {error}") from error
         except Exception as error:
             raise PluginError(f"graph plug-in '{label}' failed at set-up: {one_line(error)}") from error

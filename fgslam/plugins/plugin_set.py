@@ -5,12 +5,13 @@ import gtsam
 import numpy as np
 
 from factors import DepthTerms
+from fgslam.errors import FgslamError
 from fgslam.geometry import Sim3
 from fgslam.plugins.base import GAUGE_DIRECTIONS, GraphPlugin, RunView
 from fgslam.rundir import one_line
 
 
-class PluginError(RuntimeError):
+class PluginError(FgslamError, RuntimeError):
     """A plug-in that raised or answered something the solvers cannot use (the message names it)."""
 
 

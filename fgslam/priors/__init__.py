@@ -31,6 +31,8 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from fgslam.config import ConfigError
+
 from .align import align_to_depth, best_constant_depth, depth_errors, fit_scale_shift
 from .base import MissingPackageError, MonoPrior, PriorOutput
 from .cache import CachedPrior
@@ -60,7 +62,7 @@ def make_prior(kind: str, weights: str | Path | None = None, device: str = "cpu"
     if kind == "simulated":
         from .simulated import SimulatedPrior
         return SimulatedPrior(**options)
-    raise ValueError(f"mono.kind must be one of {KINDS}, got {kind!r}")
+    raise ConfigError(f"mono.kind must be one of {KINDS}, got {kind!r}")
 
 
 def prior_from_config(cfg: dict, run_dir: str | Path | None = None):
@@ -76,7 +78,7 @@ def prior_from_config(cfg: dict, run_dir: str | Path | None = None):
     }
     options["depth_anything"] = options["dpt"]
     if kind not in options:
-        raise ValueError(f"mono.kind must be one of {KINDS}, got {kind!r}")
+        raise ConfigError(f"mono.kind must be one of {KINDS}, got {kind!r}")
     prior = make_prior(kind, weights=mono["weights"], device=cfg.get("device", "cpu"),
                        **options[kind])
     if prior is not None and run_dir is not None and mono["cache"]:

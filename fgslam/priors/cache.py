@@ -12,6 +12,8 @@ from pathlib import Path
 
 import numpy as np
 
+from fgslam.rundir import RunDirError
+
 from .base import MonoPrior, PriorOutput, check_image
 
 
@@ -25,8 +27,8 @@ class CachedPrior:
         if meta.is_file():
             stored = json.loads(meta.read_text())
             if stored != json.loads(json.dumps(described)):
-                raise ValueError(f"{meta}: cache was made by {stored}, not by the configured "
-                                 f"prior {described}; use another run directory or delete it")
+                raise RunDirError(f"{meta}: cache was made by {stored}, not by the configured "
+                                  f"prior {described}; use another run directory or delete it")
         else:
             _atomic_write(meta, lambda f: f.write(json.dumps(described, indent=1).encode()))
 
@@ -49,8 +51,8 @@ class CachedPrior:
         if path.is_file():
             value = np.load(path)
             if value.shape != image.shape[:2]:
-                raise ValueError(f"{path}: cached prior is {value.shape}, image is "
-                                 f"{image.shape[:2]}; the run directory holds another resolution")
+                raise RunDirError(f"{path}: cached prior is {value.shape}, image is "
+                                  f"{image.shape[:2]}; the run directory holds another resolution")
             return PriorOutput(value, self.kind, self.metric, self.simulated)
         out = self.prior(image, frame)
         _atomic_write(path, lambda f: np.save(f, out.value))

@@ -13,6 +13,10 @@ from pathlib import Path
 import cv2
 import numpy as np
 
+from fgslam.config import ConfigError
+from fgslam.data.errors import DatasetError
+from fgslam.errors import MissingFileError
+
 from .base import VALUE_KINDS, MonoPrior
 
 SUFFIXES = (".npy", ".png")
@@ -26,15 +30,15 @@ class FilesPrior(MonoPrior):
     def __init__(self, path: str | Path | None, output: str | None = None, metric: bool = False,
                  png_scale: float = 1.0):
         if not path:
-            raise ValueError("mono.kind=files needs mono.path: the folder of per-frame priors")
+            raise ConfigError("mono.kind=files needs mono.path: the folder of per-frame priors")
         self.folder = Path(path)
         if not self.folder.is_dir():
-            raise FileNotFoundError(f"mono.path={self.folder} is not a folder")
+            raise MissingFileError(f"mono.path={self.folder} is not a folder")
         self.kind = output or "depth"
         if self.kind not in VALUE_KINDS:
-            raise ValueError(f"mono.output must be one of {VALUE_KINDS} or null, got {output!r}")
+            raise ConfigError(f"mono.output must be one of {VALUE_KINDS} or null, got {output!r}")
         if png_scale <= 0:
-            raise ValueError(f"mono.png_scale must be positive, got {png_scale}")
+            raise ConfigError(f"mono.png_scale must be positive, got {png_scale}")
         self.metric = bool(metric)
         self.png_scale = float(png_scale)
         self._by_index: dict[int, list[Path]] = {}
@@ -47,8 +51,8 @@ class FilesPrior(MonoPrior):
             elif m := _INDEX_STEM.match(f.stem):
                 self._by_index.setdefault(int(m.group(1)), []).append(f)
         if not self._by_index and not self._by_time:
-            raise FileNotFoundError(f"mono.path={self.folder} has no .npy/.png files named by "
-                                    "frame index or timestamp")
+            raise MissingFileError(f"mono.path={self.folder} has no .npy/.png files named by "
+                                   "frame index or timestamp")
 
     def file_for(self, frame) -> Path:
         if frame is None:
@@ -57,8 +61,8 @@ class FilesPrior(MonoPrior):
         found += [f for t, f in self._by_time if abs(t - float(frame.timestamp)) < 1e-4]
         if len(found) != 1:
             what = "no file" if not found else f"several files ({', '.join(f.name for f in found)})"
-            raise FileNotFoundError(f"mono.path={self.folder}: {what} for frame index {frame.index} "
-                                    f"/ timestamp {frame.timestamp:.6f}")
+            raise MissingFileError(f"mono.path={self.folder}: {what} for frame index {frame.index} "
+                                   f"/ timestamp {frame.timestamp:.6f}")
         return found[0]
 
     def predict(self, image: np.ndarray, frame) -> np.ndarray:
@@ -68,10 +72,10 @@ class FilesPrior(MonoPrior):
         else:
             raw = cv2.imread(str(path), cv2.IMREAD_UNCHANGED)
             if raw is None or raw.dtype != np.uint16 or raw.ndim != 2:
-                raise ValueError(f"{path}: expected a single-channel 16-bit PNG")
+                raise DatasetError(f"{path}: expected a single-channel 16-bit PNG")
             value = raw.astype(np.float32) / self.png_scale
         if value.ndim != 2:
-            raise ValueError(f"{path}: expected a 2-D prior map, got shape {value.shape}")
+            raise DatasetError(f"{path}: expected a 2-D prior map, got shape {value.shape}")
         return value.astype(np.float32)
 
     def describe(self) -> dict:

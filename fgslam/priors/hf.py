@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from fgslam.config import ConfigError
+from fgslam.errors import MissingFileError
 
 from .base import VALUE_KINDS, MonoPrior, require_package
 
@@ -54,36 +55,36 @@ class TransformersDepthPrior(MonoPrior):
     def __init__(self, model_kind: str, weights: str | Path | None, device: str = "cpu",
                  allow_download: bool = False, output: str | None = None):
         if model_kind not in MODEL_TYPES:
-            raise ValueError(f"unknown transformers depth model {model_kind!r}; "
-                             f"expected one of {sorted(MODEL_TYPES)}")
+            raise ConfigError(f"mono.kind={model_kind!r}: not a transformers depth model; "
+                              f"expected one of {sorted(MODEL_TYPES)}")
         if not weights:
             raise ConfigError(f"mono.kind={model_kind} needs mono.weights: a local checkpoint "
-                             "directory or a hub id")
+                              "directory or a hub id")
         if output is not None and output not in VALUE_KINDS:
-            raise ValueError(f"mono.output must be one of {VALUE_KINDS} or null, got {output!r}")
+            raise ConfigError(f"mono.output must be one of {VALUE_KINDS} or null, got {output!r}")
         require_package("torch", model_kind)
         _hide_broken_torchvision()
         transformers = require_package("transformers", model_kind)
         source = str(weights)
         local = Path(source).exists()
         if local and not (Path(source) / "config.json").is_file():
-            raise FileNotFoundError(f"mono.weights={source}: no config.json there; expected a "
-                                    "transformers checkpoint directory")
+            raise MissingFileError(f"mono.weights={source}: no config.json there; expected a "
+                                   "transformers checkpoint directory")
         kwargs = {"local_files_only": not allow_download}
         try:
             config = transformers.AutoConfig.from_pretrained(source, **kwargs)
         except OSError as exc:
             hint = "" if local or allow_download else " (set mono.allow_download=true to fetch it)"
-            raise FileNotFoundError(f"mono.weights={source}: cannot load a transformers "
-                                    f"checkpoint{hint}: {exc}") from None
+            raise MissingFileError(f"mono.weights={source}: cannot load a transformers "
+                                   f"checkpoint{hint}: {exc}") from None
         if config.model_type not in MODEL_TYPES[model_kind]:
             raise ConfigError(f"mono.weights={source} holds a '{config.model_type}' model, but "
-                             f"mono.kind={model_kind} expects model_type {MODEL_TYPES[model_kind]}")
+                              f"mono.kind={model_kind} expects model_type {MODEL_TYPES[model_kind]}")
         try:
             self._processor = transformers.AutoImageProcessor.from_pretrained(source, **kwargs)
         except OSError as exc:
-            raise FileNotFoundError(f"mono.weights={source}: no image processor "
-                                    f"(preprocessor_config.json): {exc}") from None
+            raise MissingFileError(f"mono.weights={source}: no image processor "
+                                   f"(preprocessor_config.json): {exc}") from None
         self._model = transformers.AutoModelForDepthEstimation.from_pretrained(source, **kwargs)
         self._model.to(device).eval()
         self._device = device

@@ -24,6 +24,8 @@ from pathlib import Path
 
 import numpy as np
 
+from fgslam.config import ConfigError
+from fgslam.errors import MissingFileError
 from fgslam.weights import find_weights
 
 from .base import MonoPrior, require_package, resize_image
@@ -40,20 +42,20 @@ class PydnetPrior(MonoPrior):
     def __init__(self, weights: str | Path | None = None, num_threads: int | None = None):
         path = find_weights("pydnet", weights or None)
         if not path.is_file():
-            raise FileNotFoundError(
+            raise MissingFileError(
                 f"PyDNet++ weights not found at {path}; set mono.weights to the "
                 f"optimized_pydnet++.tflite file")
         litert = require_package("ai_edge_litert.interpreter", "pydnet")
         try:
             self._interp = litert.Interpreter(model_path=str(path), num_threads=num_threads)
         except (ValueError, RuntimeError) as exc:
-            raise ValueError(f"mono.weights={path} is not a TFLite model ({exc})") from None
+            raise ConfigError(f"mono.weights={path} is not a TFLite model ({exc})") from None
         self._interp.allocate_tensors()
         inputs = self._interp.get_input_details()
         outputs = {d["name"]: d["index"] for d in self._interp.get_output_details()}
         if (len(inputs) != 1 or tuple(inputs[0]["shape"]) != (1, *INPUT_HW, 3)
                 or OUTPUT_NAME not in outputs):
-            raise ValueError(
+            raise ConfigError(
                 f"mono.weights={path} is not the PyDNet++ model: expected one input 1x448x640x3 and "
                 f"an output '{OUTPUT_NAME}', got inputs {[tuple(d['shape']) for d in inputs]} and "
                 f"outputs {sorted(outputs)}")

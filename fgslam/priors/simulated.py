@@ -21,6 +21,9 @@ import cv2
 import numpy as np
 from scipy import ndimage
 
+from fgslam.config import ConfigError
+from fgslam.data.errors import DatasetError
+
 from .base import MonoPrior
 
 
@@ -53,7 +56,7 @@ def fill_holes(depth: np.ndarray) -> np.ndarray:
     """Invalid (<= 0 or non-finite) pixels take the nearest valid pixel's depth."""
     valid = np.isfinite(depth) & (depth > 0)
     if not valid.any():
-        raise ValueError("simulated prior: the frame's GT depth has no valid pixel")
+        raise DatasetError("mono.kind=simulated: the frame's GT depth has no valid pixel")
     if valid.all():
         return depth
     _, (rows, cols) = ndimage.distance_transform_edt(~valid, return_indices=True)
@@ -74,7 +77,7 @@ class SimulatedPrior(MonoPrior):
 
     def predict(self, image: np.ndarray, frame) -> np.ndarray:
         if frame is None or frame.depth is None:
-            raise ValueError("mono.kind=simulated needs frames with GT depth (frame.depth)")
+            raise ConfigError("mono.kind=simulated needs frames with GT depth (frame.depth): the dataset has none")
         p = self.params
         rng = np.random.default_rng([p.seed, int(frame.index)])
         z = 1.0 / fill_holes(np.asarray(frame.depth, dtype=np.float64))

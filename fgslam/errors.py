@@ -1,0 +1,17 @@
+"""The one parent of every error a user can fix, so that the CLI tells them from crashes by type alone.
+
+A `FgslamError` means bad input: a config key or value, a file, a folder, a flag. Its message is one line
+naming the key, file or flag and what was expected; `fgslam` prints it and exits with status 2. Any other
+exception is a crash (status 1, the traceback in the run's run.log). The subclasses live beside what they
+guard (`fgslam.config.ConfigError`, `fgslam.data.DatasetError`, `fgslam.rundir.RunDirError`,
+`fgslam.arguments.UsageError`, `fgslam.batch.SpecError`, `fgslam.plugins.PluginError`) and stay
+ValueError / RuntimeError / FileNotFoundError too, for callers that catch those.
+"""
+
+
+class FgslamError(Exception):
+    """Bad input a user can fix (the message names it and says what was expected)."""
+
+
+class MissingFileError(FgslamError, FileNotFoundError):
+    """A file or folder that a key, flag or argument names and that is not there."""
