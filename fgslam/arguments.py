@@ -11,11 +11,7 @@ from pathlib import Path
 
 from fgslam import package_version
 from fgslam.console import NORMAL, QUIET, VERBOSE, progress_enabled
-from fgslam.errors import FgslamError
-
-
-class UsageError(FgslamError, ValueError):
-    """A flag or value the command cannot use (one line, exit status 2)."""
+from fgslam.errors import UsageError
 
 
 def _verbosity_flags() -> argparse.ArgumentParser:

@@ -17,7 +17,7 @@ from typing import Any
 
 import yaml
 
-from fgslam.errors import FgslamError
+from fgslam.errors import ConfigError
 
 CONFIG_DIR = Path(str(files("fgslam") / "configs"))
 # keys holding file or folder paths: the saved config.yaml has them absolute (weights only when they exist
@@ -78,10 +78,6 @@ _Yaml12Loader.add_implicit_resolver(
 
 def parse_yaml(text: str):
     return yaml.load(text, Loader=_Yaml12Loader)
-
-
-class ConfigError(FgslamError, ValueError):
-    """A config file or override that does not fit the schema (message names the key)."""
 
 
 def _read_yaml(path: Path) -> dict:

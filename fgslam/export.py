@@ -19,10 +19,10 @@ import yaml
 from plyfile import PlyData, PlyElement
 from scipy.spatial.transform import Rotation
 
-from fgslam.arguments import UsageError
 from fgslam.console import stage
 from fgslam.data import dataset_from_config
 from fgslam.data.trajectory import read_tum_trajectory
+from fgslam.errors import UsageError
 from fgslam.outputs import to_bgr8, write_image
 from fgslam.rundir import RunDirError
 from fgslam.runio import atomic_path, write_json, write_text

@@ -23,8 +23,8 @@ import open3d as o3d
 import yaml
 from tqdm import tqdm
 
-from fgslam.arguments import UsageError
 from fgslam.data.trajectory import write_tum_trajectory
+from fgslam.errors import UsageError
 from fgslam.runio import write_text
 
 FPS = 30.0

@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
-from fgslam.arguments import UsageError
+from fgslam.errors import UsageError
 from fgslam.synth import DEFAULT_FOCAL, box, noise_lattice, random_material, write_sequence
 
 PATHS = ("corridor", "street")
