@@ -40,9 +40,10 @@ import numpy as np
 from fgslam.config import load_config
 from fgslam.data import dataset_from_config
 from fgslam.eval.trajectory import ate
-from fgslam.fusion import MODES, aligned_prior, fuse_counted, fusion_inputs
+from fgslam.fusion import MODES, FusionSettings, aligned_prior, fuse_counted, fusion_inputs
 from fgslam.priors import prior_from_config
 from fgslam.session import frontend_only, stream
+from fgslam.settings import settings_from
 
 SPLITS = ("n0", "partial", "full")
 
@@ -147,7 +148,8 @@ def evaluate(dataset, cfg: dict, result, prior, scale: float | None) -> tuple[di
         if gt is None:
             continue
         has_gt = np.isfinite(gt) & (gt > 0)
-        inputs = fusion_inputs(result.graph, k, cfg["fusion"], cfg["tracking"]["stride"], dataset.camera,
+        inputs = fusion_inputs(result.graph, k, settings_from(cfg["fusion"], FusionSettings, "fusion"),
+                               cfg["tracking"]["stride"], dataset.camera,
                                prior, dataset[kf.frame], stability=True)
         monos = {align: aligned_prior(inputs, align) for align in {a for _, _, a in rows.values()}}
         configured = inputs.stability if cfg["fusion"]["mono_stability"] else None

@@ -26,9 +26,8 @@ from pathlib import Path
 
 import numpy as np
 import torch
-import yaml
 
-from fgslam.config import load_config
+from fgslam.config import load_config, saved_config
 from fgslam.data import dataset_from_config, open_dataset
 from fgslam.data.trajectory import read_tum_trajectory
 from fgslam.evaluate import HELDOUT_EVERY
@@ -73,7 +72,7 @@ def synthetic_views(args, tmp: str) -> Views:
 
 def run_views(run_dir: Path) -> Views:
     """The keyframes of a run that have a saved proxy depth, with their final poses."""
-    cfg = yaml.safe_load((run_dir / "config.yaml").read_text())
+    cfg = saved_config(run_dir / "config.yaml")
     info = json.loads((run_dir / "run_info.json").read_text())
     ds = dataset_from_config(cfg)
     _, kf_poses = read_tum_trajectory(run_dir / "keyframes.txt")
@@ -109,7 +108,7 @@ def main() -> None:
         views.keyframes = views.keyframes[:args.keyframes]
         views.held_out = [(i, pose) for i, pose in views.held_out if i < views.keyframes[-1][0]]
         ds, camera = views.dataset, views.dataset.camera
-        base = yaml.safe_load((args.run / "config.yaml").read_text())["mapping"] if args.run else None
+        base = saved_config(args.run / "config.yaml")["mapping"] if args.run else None
         overrides = [f"mapping.{kv}" for kv in args.set]
         section = load_config(None, overrides)["mapping"] if base is None else {**base, **_explicit(overrides)}
         mapper = Mapper(section, seed=0)

@@ -116,10 +116,11 @@ def prepare_tracking(cfg: dict, scratch: Path, flow: str) -> Callable[[], Estima
     from fgslam.flow import make_flow_from_config
     from fgslam.pipeline import seed_everything
     from fgslam.session import frontend_only, stream
+    from fgslam.tracking.settings import TrackerSettings
 
     tracking = {**cfg["tracking"], "flow": flow}
     try:
-        make_flow_from_config(tracking, device=cfg["device"])
+        make_flow_from_config(TrackerSettings.from_config(tracking), device=cfg["device"])
     except FileNotFoundError as err:
         raise Unavailable(str(err)) from None
 

@@ -168,10 +168,13 @@ def run_from_cli(args) -> Path:
     import torch
 
     from fgslam.pipeline import run
+    from fgslam.settings import settings_from
+    from mapping.config import MapperConfig
     cfg = config_from_cli(args)
     if cfg["device"] == "cuda" and not torch.cuda.is_available():
         raise UsageError("--device cuda was asked for but torch has no CUDA device")
-    if cfg["mapping"]["backend"] == "gsplat" and cfg["mapping"]["enabled"] and not args.tracking_only:
+    mapping = settings_from(cfg["mapping"], MapperConfig, "mapping")
+    if mapping.backend == "gsplat" and mapping.enabled and not args.tracking_only:
         from mapping.rasterize import gsplat_unavailable_reason
         reason = gsplat_unavailable_reason()
         if reason is not None:

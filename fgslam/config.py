@@ -3,9 +3,12 @@
 The configs ship inside the package (`fgslam/configs`, `configs/` in a checkout links there), so
 `--config tum` works wherever fgslam is installed; `--config` also takes any file path.
 
-The base file is the schema: every settable key appears there, with a value whose type the
+The base file is the schema: every settable key appears there, with its default and a value whose type the
 overrides must match (null in the base admits any type). Unknown keys, in a file or on the command
-line, are an error that names the key, so a typo never silently falls back to a default.
+line, are an error that names the key, so a typo never silently falls back to a default. The one exception is
+a graph plug-in's own section, `graph.<name>` of a `package.module:name` in `graph.plugins`, which its plug-in's
+settings class checks instead (fgslam/plugins/loading.py). Every section is then read into its typed settings
+(fgslam/sections.py), so a value out of its range fails here too, naming the key, before a run starts.
 """
 from __future__ import annotations
 
@@ -25,43 +28,8 @@ CONFIG_DIR = Path(str(files("fgslam") / "configs"))
 PATH_KEYS = ("out", "data.path", "tracking.trajectory_file", "mono.path", "graph.sparse_depth.folder",
              "graph.position_prior.file")
 WEIGHT_KEYS = ("tracking.weights", "mono.weights")
-# keys with a closed set of values (base.yaml's comments say what each means), checked when a config is loaded
-# so that a typo fails before a run starts, naming the key
-CHOICES = {
-    "device": ("cpu", "cuda"),
-    "data.kind": (None, "tum", "replica", "scannet", "folder", "synthetic"),
-    "tracking.source": ("slam", "gt", "file"),
-    "tracking.flow": ("dis", "spynet", "raft"),
-    "tracking.flow_preset": ("ultrafast", "fast", "medium", "fine"),
-    "tracking.flow_model": ("small", "large"),
-    "tracking.warmup_init": ("flow", "essential", "auto"),
-    "tracking.mode": ("dba", "dspo", "joint"),
-    "tracking.nonkeyframes": ("smooth", "refine", "interpolate"),
-    "mono.kind": ("none", "pydnet", "dpt", "depth_anything", "files", "simulated"),
-    "mono.output": (None, "depth", "disparity"),
-    "fusion.mode": ("confidence", "splatslam", "mv", "mono"),
-    "fusion.weights": ("linear", "calibrated", "agreement"),
-    "fusion.prior_align": ("global", "local"),
-    "mapping.backend": ("torch", "cpu", "gsplat"),
-    "pipeline.mode": ("sequential", "async"),
-    "refine.resolution": ("native", "run"),
-    "refine.poses": ("fixed", "refine"),
-    "refine.views": ("keyframes", "all"),
-    "eval.align": ("sim3", "se3", "none"),
-    "eval.lpips_net": ("alex", "vgg", "squeeze"),
-}
-# numeric keys with a lower bound: (bound, whether the bound itself is allowed)
-MINIMA = {
-    "data.rolling_shutter": (0.0, True), "data.depth_scale": (0.0, False), "data.pixels": (1, True),
-    "tracking.stride": (1, True), "tracking.warmup": (2, True), "tracking.window": (2, True),
-    "tracking.motion_threshold": (0.0, False), "tracking.trajectory_max_diff": (0.0, False),
-    "mapping.iters_per_keyframe": (0, True), "mapping.final_iters": (0, True), "mapping.downsample": (1, True),
-    "eval.max_diff": (0.0, False), "eval.mesh_samples": (1, True), "eval.mesh_threshold": (0.0, False),
-    "graph.sparse_depth.samples": (1, True), "graph.sparse_depth.sigma": (0.0, False),
-    "graph.sparse_depth.png_scale": (0.0, False), "graph.position_prior.sigma": (0.0, False),
-    "graph.position_prior.max_gap": (0.0, False), "graph.position_prior.min_spread": (0.0, True),
-    "refine.iterations_per_view": (0.0, False), "refine.budget_s": (0.0, False), "refine.lr_pose": (0.0, False),
-}
+# where keys that base.yaml does not list are a plug-in's own settings (graph.<name>.*)
+PLUGIN_SECTIONS = "graph."
 
 
 class _Yaml12Loader(yaml.SafeLoader):
@@ -112,20 +80,35 @@ def _check_type(key: str, value: Any, reference: Any, origin: str) -> Any:
     return value
 
 
-def merge(base: dict, update: dict, origin: str, prefix: str = "") -> dict:
-    """Deep-merge `update` into a copy of `base`, refusing keys the base does not define."""
+def merge(base: dict, update: dict, origin: str, prefix: str = "", schema: dict | None = None) -> dict:
+    """Deep-merge `update` into a copy of `base`, refusing keys the `schema` (default: `base`) does not define,
+    but for the sections of plug-ins under `graph` (PLUGIN_SECTIONS), which are merged unchecked."""
+    schema = base if schema is None else schema
     out = copy.deepcopy(base)
     for key, value in update.items():
         full = f"{prefix}{key}"
-        if key not in base:
-            known = ", ".join(sorted(base)) or "none"
+        if key not in schema and prefix == PLUGIN_SECTIONS:
+            if not isinstance(value, dict):
+                raise ConfigError(f"{origin}: {full} would be a graph plug-in's section "
+                                  f"({full}.KEY=VALUE), got {value!r}")
+            out[key] = _merged(out.get(key, {}), value)
+        elif key not in schema:
+            known = ", ".join(sorted(schema)) or "none"
             raise ConfigError(f"{origin}: unknown key '{full}' (known here: {known})")
-        if isinstance(base[key], dict):
+        elif isinstance(schema[key], dict):
             if not isinstance(value, dict):
                 raise ConfigError(f"{origin}: {full} is a section, got {value!r}")
-            out[key] = merge(base[key], value, origin, full + ".")
+            out[key] = merge(base[key], value, origin, full + ".", schema[key])
         else:
-            out[key] = _check_type(full, value, base[key], origin)
+            out[key] = _check_type(full, value, schema[key], origin)
+    return out
+
+
+def _merged(base: dict, update: dict) -> dict:
+    """`update` deep-merged into a copy of `base`, unchecked (a plug-in's settings check it)."""
+    out = copy.deepcopy(base)
+    for key, value in update.items():
+        out[key] = _merged(out[key], value) if isinstance(value, dict) and isinstance(out.get(key), dict) else value
     return out
 
 
@@ -169,38 +152,37 @@ def config_path(config: str | Path) -> Path:
 
 def load_config(config: str | Path | None = None, overrides: list[str] | tuple[str, ...] = (),
                 base: str | Path | None = None) -> dict:
-    """Resolve base + dataset config (a path or a packaged name) + overrides into one plain dict."""
+    """Resolve base + dataset config (a path or a packaged name) + overrides into one plain dict, every section
+    of it checked by its settings (ConfigError naming the first bad key)."""
+    from fgslam.sections import check_config  # here: the sections' settings import most of fgslam
+
     base_path = Path(base) if base else CONFIG_DIR / "base.yaml"
-    cfg = _read_yaml(base_path)
+    cfg = schema = _read_yaml(base_path)
     if config is not None:
         path = config_path(config)
         if path.resolve() != base_path.resolve():
-            cfg = merge(cfg, _read_yaml(path), str(path))
+            cfg = merge(cfg, _read_yaml(path), str(path), schema=schema)
     for text in overrides:
         keys, value = parse_override(text)
-        cfg = merge(cfg, nested(keys, value), f"override '{text}'")
-    check_values(cfg)
+        cfg = merge(cfg, nested(keys, value), f"override '{text}'", schema=schema)
+    check_config(cfg)
     return cfg
 
 
-def check_values(cfg: dict) -> None:
-    """Raise ConfigError naming the key for a value outside its CHOICES or under its MINIMA."""
-    for dotted, allowed in CHOICES.items():
-        value = get(cfg, dotted)
-        if value not in allowed:
-            names = " | ".join("null" if a is None else str(a) for a in allowed)
-            raise ConfigError(f"{dotted}: expected one of {names}, got {value!r}")
-    for dotted, (bound, inclusive) in MINIMA.items():
-        value = get(cfg, dotted)
-        if value is not None and (value < bound or (value == bound and not inclusive)):
-            raise ConfigError(f"{dotted}: expected {'>=' if inclusive else '>'} {bound}, got {value!r}")
-    plugins = get(cfg, "graph.plugins")
-    if not all(isinstance(entry, str) and entry for entry in plugins):
-        raise ConfigError(f"graph.plugins: expected a list of names (sparse_depth, position_prior, "
-                          f"package.module:factory), got {plugins!r}")
-    rerun = get(cfg, "viz.rerun")
-    if rerun not in ("off", "save", "spawn") and not str(rerun).startswith("connect"):
-        raise ConfigError(f"viz.rerun: expected off | save | spawn | connect ADDR, got {rerun!r}")
+def saved_config(path: Path) -> dict:
+    """A run's config.yaml, with base.yaml's value for every key it lacks: a run written before a key existed
+    reads as if it had had the key's default."""
+    return _with_defaults(_read_yaml(CONFIG_DIR / "base.yaml"), yaml.safe_load(Path(path).read_text()))
+
+
+def _with_defaults(base: dict, saved: dict) -> dict:
+    out = dict(saved)
+    for key, value in base.items():
+        if key not in out:
+            out[key] = copy.deepcopy(value)
+        elif isinstance(value, dict) and isinstance(out[key], dict):
+            out[key] = _with_defaults(value, out[key])
+    return out
 
 
 def absolute_paths(cfg: dict) -> dict:
@@ -215,14 +197,6 @@ def absolute_paths(cfg: dict) -> dict:
         if isinstance(value, str) and value and (dotted in PATH_KEYS or Path(value).expanduser().exists()):
             node[last] = str(Path(value).expanduser().resolve())
     return cfg
-
-
-def get(cfg: dict, dotted: str) -> Any:
-    """Read `a.b.c` from a nested config."""
-    node: Any = cfg
-    for part in dotted.split("."):
-        node = node[part]
-    return node
 
 
 def dump(cfg: dict) -> str:

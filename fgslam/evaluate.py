@@ -14,6 +14,7 @@ import numpy as np
 import torch
 import yaml
 
+from fgslam.config import saved_config
 from fgslam.console import progress_enabled, stage
 from fgslam.data import dataset_from_config, read_ahead
 from fgslam.data.trajectory import read_tum_trajectory
@@ -24,6 +25,9 @@ from fgslam.eval.trajectory import AlignmentError, align_trajectories, ate
 from fgslam.report import write_report
 from fgslam.rundir import COMPLETE, INTERRUPTED, RUNNING, RunDirError, read_status
 from fgslam.runio import write_json
+from fgslam.sections import EvalSettings
+from fgslam.settings import settings_from
+from mapping.config import MapperConfig
 
 METRIC_KEYS = ("ate_rmse_m", "ate_rmse_kf_m", "ate_static_m", "are_rmse_deg", "are_orient_rmse_deg", "rpe_trans_m_s",
                "rpe_rot_deg_s", "rpe_frame_trans_m", "jitter_ratio", "psnr_kf",
@@ -34,12 +38,12 @@ METRIC_KEYS = ("ate_rmse_m", "ate_rmse_kf_m", "ate_static_m", "are_rmse_deg", "a
 HELDOUT_EVERY = 5
 
 
-def load_map(run_dir: Path, mapping_cfg: dict):
+def load_map(run_dir: Path, mapping: MapperConfig):
     """A Mapper holding the saved map (for rendering only)."""
     from mapping.mapper import Mapper
     from mapping.ply import load_ply
 
-    mapper = Mapper(mapping_cfg)
+    mapper = Mapper(mapping)
     mapper.model = load_ply(run_dir / "gaussians.ply")
     state = np.load(run_dir / "map_state.npz")
     mapper.scene_scale = float(state["scene_scale"])
@@ -52,7 +56,9 @@ def load_map(run_dir: Path, mapping_cfg: dict):
 class Evaluation:
     def __init__(self, run_dir: Path, progress: bool, dataset=None):
         self.run_dir, self.progress = run_dir, progress
-        self.cfg = yaml.safe_load((run_dir / "config.yaml").read_text())
+        self.cfg = saved_config(run_dir / "config.yaml")
+        self.eval = settings_from(self.cfg["eval"], EvalSettings, "eval")
+        self.mapping = settings_from(self.cfg["mapping"], MapperConfig, "mapping")
         self.info = json.loads((run_dir / "run_info.json").read_text())
         self.dataset = dataset_from_config(self.cfg) if dataset is None else dataset
         self.metrics: dict = {key: None for key in METRIC_KEYS}
@@ -87,7 +93,7 @@ class Evaluation:
         else:
             self.null(["psnr_kf", "ssim_kf", "lpips_kf", "psnr_heldout", "ssim_heldout", "lpips_heldout",
                        "depth_l1_m", "mesh_acc_m", "mesh_comp_m", "mesh_comp_ratio", "num_gaussians",
-                       "map_size_mb"], "mapping was disabled (no gaussians.ply)" if not self.cfg["mapping"]["enabled"]
+                       "map_size_mb"], "mapping was disabled (no gaussians.ply)" if not self.mapping.enabled
                       else "the run stopped before it had a map (no gaussians.ply)")
         m["backend"] = self.info.get("backend", {})
         m["intrinsics"] = intrinsics_summary(self.info.get("intrinsics"))
@@ -104,7 +110,7 @@ class Evaluation:
             self.null(keys, "the dataset has no GT poses")
             return
         gt = self._gt_trajectory()
-        align, max_diff = self.cfg["eval"]["align"], self.cfg["eval"]["max_diff"]
+        align, max_diff = self.eval.align, self.eval.max_diff
         est_file = self.run_dir / "trajectory.txt"
         try:
             result = ate(str(est_file), gt, align=align, max_diff=max_diff)
@@ -150,7 +156,7 @@ class Evaluation:
     def rendering(self) -> None:
         from plyfile import PlyData
 
-        mapper = load_map(self.run_dir, self.cfg["mapping"])
+        mapper = load_map(self.run_dir, self.mapping)
         self.mapper = mapper
         self.metrics["num_gaussians"] = int(PlyData.read(str(self.run_dir / "gaussians.ply"))["vertex"].count)
         self.metrics["map_size_mb"] = (self.run_dir / "gaussians.ply").stat().st_size / 2 ** 20
@@ -185,7 +191,7 @@ class Evaluation:
                 rendered = out.color.permute(1, 2, 0).numpy()
                 scores["psnr"].append(psnr(rendered, frame.image))
                 scores["ssim"].append(ssim(rendered, frame.image))
-                value, reason = lpips_or_none(rendered, frame.image, self.cfg["eval"]["lpips_net"])
+                value, reason = lpips_or_none(rendered, frame.image, self.eval.lpips_net)
                 scores["lpips_reason"] = scores["lpips_reason"] or reason
                 if value is not None:
                     scores["lpips"].append(value)
@@ -212,8 +218,8 @@ class Evaluation:
             self.null(keys, "the TSDF mesh is empty")
             return
         mesh.vertices = o3d.utility.Vector3dVector(self.alignment.apply_points(np.asarray(mesh.vertices)))
-        result = mesh_metrics(mesh, str(gt_mesh), threshold=self.cfg["eval"]["mesh_threshold"],
-                              num_samples=self.cfg["eval"]["mesh_samples"])
+        result = mesh_metrics(mesh, str(gt_mesh), threshold=self.eval.mesh_threshold,
+                              num_samples=self.eval.mesh_samples)
         self.metrics.update(result)
 
 

@@ -15,10 +15,10 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
-import yaml
 from plyfile import PlyData, PlyElement
 from scipy.spatial.transform import Rotation
 
+from fgslam.config import saved_config
 from fgslam.console import stage
 from fgslam.data import dataset_from_config
 from fgslam.data.trajectory import read_tum_trajectory
@@ -43,7 +43,7 @@ def export_run(run_dir: str | Path, to: str, out: str | Path | None = None, prog
             raise RunDirError(f"{run_dir / name}: missing, not an fgslam run directory")
     out = Path(out) if out is not None else run_dir / f"export-{to}"
     _, poses = read_tum_trajectory(run_dir / "trajectory.txt")
-    dataset = dataset_from_config(yaml.safe_load((run_dir / "config.yaml").read_text()))
+    dataset = dataset_from_config(saved_config(run_dir / "config.yaml"))
     names = _write_frames(dataset, len(poses), out / "images", progress)
     points, colors = map_points(run_dir / "gaussians.ply")
     camera = dataset.camera

@@ -27,22 +27,37 @@ a prior that flickers between views then yields to the multi-view depth where a 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Literal, get_args
 
 import cv2
 import numpy as np
 import torch
 
-from fgslam.config import ConfigError
 from fgslam.consistency import consistency_count
+from fgslam.errors import ConfigError
 from fgslam.fusion_align import locally_aligned
+from fgslam.settings import bounded
 
-MODES = ("confidence", "splatslam", "mv", "mono")
-WEIGHTS = ("linear", "calibrated", "agreement")
-ALIGNMENTS = ("global", "local")
+Mode = Literal["confidence", "splatslam", "mv", "mono"]
+Weights = Literal["linear", "calibrated", "agreement"]
+Alignment = Literal["global", "local"]
+MODES, WEIGHTS, ALIGNMENTS = get_args(Mode), get_args(Weights), get_args(Alignment)
 SPLATSLAM_MIN_COUNT = 2       # multi-view depth is trusted from this count on (Splat-SLAM's rule)
 CALIBRATION_MIN_PIXELS = 50   # pixels a count level needs for its disagreement to be measured
 GROSS_DISAGREEMENT = 3.0      # agreement weights: |log ratio| beyond this many top-level scales is gross
 MAD_TO_SIGMA = 1.4826         # robust (median absolute) scale of a Gaussian
+
+
+@dataclass(frozen=True)
+class FusionSettings:
+    """The `fusion:` config section (keys, defaults and meanings: configs/base.yaml)."""
+
+    mode: Mode
+    weights: Weights
+    prior_align: Alignment
+    mono_stability: bool
+    eta: float = bounded(gt=0.0)
+    neighbours: tuple[int, ...]
 
 
 @dataclass
@@ -344,7 +359,7 @@ def prior_stability(graph, k: int, neighbours: list[int], stride: int, camera, e
     return (count / max(n_key, 1)).astype(np.float32)
 
 
-def fusion_inputs(graph, k: int, fusion_cfg: dict, stride: int, camera, prior, frame,
+def fusion_inputs(graph, k: int, fusion: FusionSettings, stride: int, camera, prior, frame,
                   stability: bool | None = None) -> FusionInputs:
     """Keyframe k of a tracking `graph`: its grid disparity and those of its `fusion.neighbours`
     upsampled to the `camera`'s resolution, one consistency count, and the prior (`prior(image,
@@ -355,25 +370,25 @@ def fusion_inputs(graph, k: int, fusion_cfg: dict, stride: int, camera, prior, f
     intrinsics = tuple(float(v) for v in camera.intrinsics)
     def depth(i):
         return disparity_to_depth(upsample_disparity(kfs[i].disparity, stride, h, w))
-    neighbours = [k + o for o in fusion_cfg["neighbours"] if o != 0 and 0 <= k + o < len(kfs)]
+    neighbours = [k + o for o in fusion.neighbours if o != 0 and 0 <= k + o < len(kfs)]
     kf, mv = kfs[k], depth(k)
     prior_depth = None if prior is None else np.asarray(prior(kf.image, frame).depth(), np.float64)
     count, n_key = count_agreement(mv, kf.pose, [depth(i) for i in neighbours], [kfs[i].pose for i in neighbours],
-                                   intrinsics, fusion_cfg["eta"])
-    wanted = fusion_cfg["mono_stability"] if stability is None else stability
-    stable = prior_stability(graph, k, neighbours, stride, camera, fusion_cfg["eta"]) \
+                                   intrinsics, fusion.eta)
+    wanted = fusion.mono_stability if stability is None else stability
+    stable = prior_stability(graph, k, neighbours, stride, camera, fusion.eta) \
         if wanted and prior is not None else None
     return FusionInputs(mv, count, n_key, prior_depth, kf.scale_shift, stable)
 
 
-def proxy_depths(graph, k: int, fusion_cfg: dict, stride: int, camera, prior, frame,
+def proxy_depths(graph, k: int, fusion: FusionSettings, stride: int, camera, prior, frame,
                  modes=None) -> dict[str, FusedDepth]:
-    """Proxy depth of keyframe k of a tracking `graph` for each of `modes` (default: `fusion_cfg['mode']`).
+    """Proxy depth of keyframe k of a tracking `graph` for each of `modes` (default: `fusion.mode`).
 
     What the pipeline maps and the ablation benchmark scores: `fusion_inputs`, the prior aligned by
     `fusion.prior_align`, then one blend per mode with `fusion.weights`."""
-    inputs = fusion_inputs(graph, k, fusion_cfg, stride, camera, prior, frame)
-    mono = aligned_prior(inputs, fusion_cfg["prior_align"])
+    inputs = fusion_inputs(graph, k, fusion, stride, camera, prior, frame)
+    mono = aligned_prior(inputs, fusion.prior_align)
     return {mode: fuse_counted(mode, inputs.mv_depth, mono, inputs.count, inputs.n_key,
-                               weights=fusion_cfg["weights"], stability=inputs.stability)
-            for mode in (modes or (fusion_cfg["mode"],))}
+                               weights=fusion.weights, stability=inputs.stability)
+            for mode in (modes or (fusion.mode,))}

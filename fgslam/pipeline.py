@@ -24,7 +24,9 @@ from fgslam.evaluate import evaluate_run_dir
 from fgslam.report import metrics_table, summary_line
 from fgslam.rundir import FAILED, INTERRUPTED, RunFailed, claim_run_dir, one_line, unique_dir
 from fgslam.runio import write_json, write_text
+from fgslam.sections import PipelineSettings, check_config
 from fgslam.self_calibration import calibrated_dataset
+from fgslam.settings import settings_from
 from fgslam.stop import EXIT_INTERRUPTED, STOP, Interrupted
 
 
@@ -62,6 +64,7 @@ def run(cfg: dict, tracking_only: bool = False, progress: bool = True, overwrite
     finished too, with the error, and raises `RunFailed` from it."""
     from fgslam.session import Session  # here, not above: `seed_everything` alone need not load the session
 
+    check_config(cfg, plugins)          # a config built or edited in Python: its bad values fail before the folder
     progress = progress_enabled(progress)
     seed_everything(cfg["seed"])
     resolve_config(cfg, tracking_only)
@@ -102,7 +105,7 @@ def run(cfg: dict, tracking_only: bool = False, progress: bool = True, overwrite
                                                   "error": one_line(error)})
                 raise RunFailed(run_dir, where, error) from error
             result(summary_line(run_dir, metrics))
-    if cfg["pipeline"]["refine"] and (run_dir / "gaussians.ply").is_file():
+    if settings_from(cfg["pipeline"], PipelineSettings, "pipeline").refine and (run_dir / "gaussians.ply").is_file():
         from fgslam.refine import refine_run
         refine_run(run_dir, progress=progress)
     return run_dir

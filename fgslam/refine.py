@@ -15,15 +15,15 @@ moves with the keyframe nearest to it in the sequence, so the trajectory and the
 from __future__ import annotations
 
 import copy
+import dataclasses
 import json
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import torch
-import yaml
 
-from fgslam.config import ConfigError, check_values, dump, load_config
+from fgslam.config import dump, saved_config
 from fgslam.console import LOG, result, run_log, stage
 from fgslam.data import dataset_from_config, read_ahead
 from fgslam.data.trajectory import read_tum_trajectory, write_tum_trajectory
@@ -33,21 +33,19 @@ from fgslam.outputs import SAMPLE_RENDERS, save_map, write_render_pair
 from fgslam.pixels import to_pixels
 from fgslam.rundir import COMPLETE, FAILED, INTERRUPTED, RunDirError, claim_run_dir, one_line
 from fgslam.runio import write_json, write_text
+from fgslam.sections import RefinementSettings
+from fgslam.settings import settings_from
+from mapping.config import MapperConfig
 
 REFINED = "refined"
 
 
-def refine_settings(run_cfg: dict, **overrides) -> dict:
-    """The `refine:` section that applies: base.yaml's, the run's own config.yaml's (runs written before the
-    section existed lack it), then the caller's non-None `overrides`; checked as a config is (ConfigError
-    naming the key)."""
-    base = load_config()
-    section = {**base["refine"], **run_cfg.get("refine", {}), **{k: v for k, v in overrides.items() if v is not None}}
-    unknown = sorted(set(section) - set(base["refine"]))
-    if unknown:
-        raise ConfigError(f"refine: unknown key(s) {', '.join(unknown)} (known: {', '.join(base['refine'])})")
-    check_values({**base, "refine": section})
-    return section
+def refine_settings(run_cfg: dict, **overrides) -> RefinementSettings:
+    """The `refine:` section that applies: the run's own config.yaml's (read by `saved_config`: a run written
+    before the section existed has base.yaml's), then the caller's non-None `overrides`; checked as a config is
+    (ConfigError naming the key)."""
+    section = {**run_cfg["refine"], **{k: v for k, v in overrides.items() if v is not None}}
+    return settings_from(section, RefinementSettings, "refine")
 
 
 def refine_run(run_dir, out=None, overwrite: bool = False, progress: bool = True, iterations: int | None = None,
@@ -59,14 +57,14 @@ def refine_run(run_dir, out=None, overwrite: bool = False, progress: bool = True
     check_run_dir(run_dir)
     if not (run_dir / "gaussians.ply").is_file() or not (run_dir / "map_state.npz").is_file():
         raise RunDirError(f"{run_dir}: no gaussians.ply / map_state.npz (a tracking-only run?): no map to refine")
-    run_cfg = yaml.safe_load((run_dir / "config.yaml").read_text())
+    run_cfg = saved_config(run_dir / "config.yaml")
     info = json.loads((run_dir / "run_info.json").read_text())
     settings = refine_settings(run_cfg, **overrides)
     cfg = copy.deepcopy(run_cfg)
-    if settings["resolution"] == "native":
+    if settings.resolution == "native":
         cfg["data"]["size"], cfg["data"]["pixels"] = None, None
     out = claim_run_dir(out or run_dir / REFINED, None, overwrite)
-    cfg["out"], cfg["refine"] = str(out), settings
+    cfg["out"], cfg["refine"] = str(out), dataclasses.asdict(settings)
     write_text(out / "config.yaml", dump(cfg))
     with run_log(out):
         try:
@@ -80,7 +78,7 @@ def refine_run(run_dir, out=None, overwrite: bool = False, progress: bool = True
     return out
 
 
-def _refine_into(out: Path, run_dir: Path, run_cfg: dict, cfg: dict, info: dict, settings: dict,
+def _refine_into(out: Path, run_dir: Path, run_cfg: dict, cfg: dict, info: dict, settings: RefinementSettings,
                  iterations: int | None, progress: bool) -> None:
     """The refinement itself, writing into the claimed folder `out`."""
     from mapping.refine import Refinement, RefineSettings
@@ -91,14 +89,14 @@ def _refine_into(out: Path, run_dir: Path, run_cfg: dict, cfg: dict, info: dict,
     kf_frames = info["keyframe_frames"]
     times, frame_poses = read_tum_trajectory(run_dir / "trajectory.txt")
     kf_times, kf_poses = read_tum_trajectory(run_dir / "keyframes.txt")
-    mapper = load_map(run_dir, run_cfg["mapping"])
-    sources = _sources(kf_frames, len(frame_poses), set(mapper.exposures.params), settings["views"])
+    mapper = load_map(run_dir, settings_from(run_cfg["mapping"], MapperConfig, "mapping"))
+    sources = _sources(kf_frames, len(frame_poses), set(mapper.exposures.params), settings.views)
     views = _views(dataset, sources, [kf_poses[s.keyframe] if s.keyframe is not None else frame_poses[s.frame]
                                       for s in sources], mapper, progress)
     refinement = Refinement(mapper, views, RefineSettings(
-        iterations=round(settings["iterations_per_view"] * len(views)) if iterations is None else iterations,
-        budget_s=float(settings["budget_s"]),
-        refine_poses=settings["poses"] == "refine", lr_pose=float(settings["lr_pose"])), seed=run_cfg["seed"])
+        iterations=round(settings.iterations_per_view * len(views)) if iterations is None else iterations,
+        budget_s=settings.budget_s, refine_poses=settings.poses == "refine", lr_pose=settings.lr_pose),
+        seed=run_cfg["seed"])
     with stage(f"refinement at {camera.width}x{camera.height}", progress, refinement.settings.iterations) as s:
         report = refinement.run(on_step=s.step)
         s.note(f"{report.steps} steps in {report.seconds:.0f} s, loss {report.loss_first:.4f} -> "
@@ -116,7 +114,7 @@ def _refine_into(out: Path, run_dir: Path, run_cfg: dict, cfg: dict, info: dict,
     with stage("renders", progress):
         _write_renders(mapper, camera, sources, views, poses, out)
     before = _scores_of_the_run(run_dir, run_cfg, dataset, kf_frames, kf_poses, frame_poses, progress)
-    record = {"refined_from": str(run_dir), "settings": settings, "resolution": [camera.width, camera.height],
+    record = {"refined_from": str(run_dir), "settings": cfg["refine"], "resolution": [camera.width, camera.height],
               "views": len(views), "steps": report.steps, "seconds": report.seconds,
               "stopped_by_budget": report.stopped_by_budget, "loss_first_pass": report.loss_first,
               "loss_last_pass": report.loss_last, "run_map": before}
@@ -195,7 +193,7 @@ def _write_renders(mapper, camera, sources: list[_Source], views, poses: dict, o
 def _scores_of_the_run(run_dir: Path, run_cfg: dict, dataset, kf_frames, kf_poses, poses, progress: bool) -> dict:
     """The run's own map against the refinement's images, keyframes and held-out frames (fgslam eval's
     choice): rendered at the run's resolution and upsampled bilinearly, and rendered at this resolution."""
-    mapper = load_map(run_dir, run_cfg["mapping"])
+    mapper = load_map(run_dir, settings_from(run_cfg["mapping"], MapperConfig, "mapping"))
     native, small = dataset.camera, dataset_from_config(run_cfg, rectify=False).camera
     aspect_kept = abs(small.width / native.width - small.height / native.height) < 1e-3
     views = [(f, kf_poses[k], k) for k, f in enumerate(kf_frames) if k in mapper.exposures.params]

@@ -19,6 +19,8 @@ import time
 
 from fgslam.console import LOG, stage
 from fgslam.data import dataset_from_config, read_ahead
+from fgslam.data.settings import DataSettings
+from fgslam.settings import settings_from
 from fgslam.tracking.focal import estimate_focal, rotation_only_focal
 from fgslam.tracking.settings import TrackerSettings
 from fgslam.tracking.tracker import Tracker
@@ -33,7 +35,7 @@ CONVERGED = 0.02        # a round that moves the focal length by less than this 
 
 
 def needs_estimate(cfg: dict, dataset) -> bool:
-    return dataset.camera.estimated or bool(cfg["tracking"]["refine_intrinsics"])
+    return dataset.camera.estimated or settings_from(cfg["tracking"], TrackerSettings, "tracking").refine_intrinsics
 
 
 def estimate_intrinsics(cfg: dict, dataset, flow=None, progress: bool = False):
@@ -42,8 +44,8 @@ def estimate_intrinsics(cfg: dict, dataset, flow=None, progress: bool = False):
     from fgslam.flow import make_flow_from_config
 
     since = time.perf_counter()
-    flow = flow if flow is not None else make_flow_from_config(cfg["tracking"], device=cfg["device"])
-    settings = TrackerSettings.from_config(cfg["tracking"])
+    settings = settings_from(cfg["tracking"], TrackerSettings, "tracking")
+    flow = flow if flow is not None else make_flow_from_config(settings, device=cfg["device"])
     scale, rounds, kept, why, frames, keyframes, converged = 1.0, [], None, "", 0, 0, False
     with stage("estimating the focal length", progress):
         if dataset.camera.estimated:
@@ -157,7 +159,7 @@ def calibrated_dataset(cfg: dict, progress: bool = False):
     if raw.camera.estimated:
         _, first = estimate_intrinsics(cfg, raw, progress=progress)
         write_intrinsics(cfg, first)
-        if not (cfg["data"]["rolling_shutter"] > 0 and first["determined"]):
+        if not (settings_from(cfg["data"], DataSettings, "data").rolling_shutter > 0 and first["determined"]):
             return dataset_from_config(cfg), first
         cfg["tracking"]["refine_intrinsics"] = True
     _, record = estimate_intrinsics(cfg, dataset_from_config(cfg), progress=progress)

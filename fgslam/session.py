@@ -17,6 +17,7 @@ backend update (`BackendEvent`): how the map's alignment through loop closures i
 from __future__ import annotations
 
 import copy
+import dataclasses
 import queue
 import threading
 import time
@@ -29,19 +30,22 @@ import torch
 from threadpoolctl import threadpool_limits
 from tqdm import tqdm
 
-from fgslam.config import ConfigError
+from fgslam.backend.settings import BackendSettings
 from fgslam.console import LOG, stage
 from fgslam.data.pose_source import given_poses
-from fgslam.fusion import FusedDepth, proxy_depths
+from fgslam.fusion import FusedDepth, FusionSettings, proxy_depths
 from fgslam.geometry import rotation_angle_deg
 from fgslam.heap import limit_heaps, release_freed
 from fgslam.profiling import FrameLog
 from fgslam.rundir import COMPLETE, one_line
+from fgslam.sections import PipelineSettings
+from fgslam.settings import settings_from
 from fgslam.stop import STOP, Interrupted
 from fgslam.tracking.posed import PosedTracker
 from fgslam.tracking.settings import TrackerSettings
 from fgslam.tracking.tracker import Tracker
 from fgslam.viz import make_logger
+from mapping.config import MapperConfig
 
 if TYPE_CHECKING:
     from fgslam.backend import BackendUpdate
@@ -182,25 +186,26 @@ class Session:
         self.camera = dataset.camera
         self.intrinsics_record = intrinsics
         self.intrinsics = tuple(float(v) for v in self.camera.intrinsics)
-        t = cfg["tracking"]
-        self.given_poses = given_poses(t, dataset)     # None: SLAM estimates the poses
+        tracking = settings_from(cfg["tracking"], TrackerSettings, "tracking")
+        self.given_poses = given_poses(tracking, dataset)     # None: SLAM estimates the poses
         self.prior = prior if prior is not None else prior_from_config(cfg, run_dir)
-        self.flow = flow if flow is not None else make_flow_from_config(t, device=cfg["device"])
-        settings = TrackerSettings.from_config(t)
-        self.plugins = load_plugins([*cfg["graph"]["plugins"], *plugins], RunView(cfg, dataset, t["stride"]))
+        self.flow = flow if flow is not None else make_flow_from_config(tracking, device=cfg["device"])
+        self.plugins = load_plugins([*cfg["graph"]["plugins"], *plugins], RunView(cfg, dataset, tracking.stride))
         if self.plugins:
             LOG.info("graph plug-ins: %s", ", ".join(self.plugins.labels))
         if self.given_poses is None:
-            self.tracker = Tracker(self.intrinsics, settings, self.flow, prior=self.prior, plugins=self.plugins)
+            self.tracker = Tracker(self.intrinsics, tracking, self.flow, prior=self.prior, plugins=self.plugins)
         else:
-            self.tracker = PosedTracker(self.intrinsics, settings, self.flow, self.given_poses, prior=self.prior,
+            self.tracker = PosedTracker(self.intrinsics, tracking, self.flow, self.given_poses, prior=self.prior,
                                         plugins=self.plugins)
-        self.stride = t["stride"]
-        self.fusion_cfg = cfg["fusion"]
-        self.lag = max([0] + [o for o in self.fusion_cfg["neighbours"] if o > 0])
-        self.mapper = self._make_mapper(cfg) if cfg["mapping"]["enabled"] else None
+        self.stride = tracking.stride
+        self.fusion = settings_from(cfg["fusion"], FusionSettings, "fusion")
+        self.lag = max([0] + [o for o in self.fusion.neighbours if o > 0])
+        mapping = settings_from(cfg["mapping"], MapperConfig, "mapping")
+        self.mapper = self._make_mapper(mapping, cfg) if mapping.enabled else None
         self.lock = threading.RLock()   # the tracker's geometry, shared with the mapping thread
-        self.backend = self._make_backend(cfg)
+        self.backend_settings = settings_from(cfg["backend"], BackendSettings, "backend")
+        self.backend = self._make_backend(tracking)
         self.mapped: dict[int, MappedKeyframe] = {}
         self.fused: dict[int, KeptProxy] = {}
         self.timings: dict[str, float] = {}
@@ -213,9 +218,7 @@ class Session:
         self.frame_log = FrameLog()
         self.start = time.perf_counter()
         self.submitted: set[int] = set()
-        mode = cfg["pipeline"]["mode"]
-        if mode not in ("sequential", "async"):
-            raise ConfigError(f"pipeline.mode must be sequential or async, got {mode!r}")
+        mode = settings_from(cfg["pipeline"], PipelineSettings, "pipeline").mode
         self.worker = MappingWorker(self._map) if mode == "async" and self.mapper is not None else None
         if on_backend is not None and self.worker is not None:
             raise ValueError("Session(on_backend=...) needs pipeline.mode: sequential (the map belongs to the "
@@ -223,21 +226,19 @@ class Session:
         self.on_backend = on_backend
 
     # ----------------------------------------------------------------------------------- set-up
-    def _make_mapper(self, cfg):
+    def _make_mapper(self, mapping: MapperConfig, cfg: dict):
         from mapping.mapper import Mapper
-        section = dict(cfg["mapping"])
-        if cfg["device"] == "cuda" and section["backend"] == "cpu":
-            section["backend"] = "gsplat"
-        return Mapper(section, seed=cfg["seed"])
+        if cfg["device"] == "cuda" and mapping.backend == "cpu":
+            mapping = dataclasses.replace(mapping, backend="gsplat")
+        return Mapper(mapping, seed=cfg["seed"])
 
-    def _make_backend(self, cfg):
+    def _make_backend(self, tracking: TrackerSettings):
         """None when disabled, and when poses are given: loop closure and global BA would move them."""
-        b = cfg["backend"]
-        if self.given_poses is not None or not (b["loop"] or b["global_ba"]):
+        b = self.backend_settings
+        if self.given_poses is not None or not (b.loop or b.global_ba):
             return None
-        from fgslam.backend import Backend, BackendSettings
-        return Backend(self.tracker.graph, self.flow, BackendSettings.from_config(b), self.plugins, self.lock,
-                       border=self.cfg["tracking"]["flow_border"])
+        from fgslam.backend import Backend
+        return Backend(self.tracker.graph, self.flow, b, self.plugins, self.lock, border=tracking.flow_border)
 
     def _timed(self, stage: str, fn, *args):
         since = time.perf_counter()
@@ -343,7 +344,7 @@ class Session:
             bent = self._collect_changes(poses, ratios)
         if poses or ratios:
             self.mapper.update_keyframes(poses, ratios)
-        steps = self.cfg["backend"]["refit_steps"]
+        steps = self.backend_settings.refit_steps
         if not (bent and steps):
             return []
         self._timed("refit", self.mapper.refit, bent, steps, STOP.check)
@@ -367,7 +368,7 @@ class Session:
             self.mapped[k] = MappedKeyframe(kf.pose.copy(), median)
         if not (poses or ratios):
             return []
-        b = self.cfg["backend"]
+        b = self.backend_settings
         scale = float(np.median([ratios.get(k, 1.0) for k in previous]))
         bent = []
         for k in sorted(set(poses) | set(ratios)):
@@ -375,7 +376,7 @@ class Session:
             angle = float(rotation_angle_deg(new.pose[:3, :3] @ old.pose[:3, :3].T))
             shift = float(np.linalg.norm(new.pose[:3, 3] - scale * old.pose[:3, 3])) * new.median_disparity
             depth = abs(ratios.get(k, 1.0) / scale - 1.0)
-            if angle > b["refit_rotation_deg"] or max(shift, depth) > b["refit_shift"]:
+            if angle > b.refit_rotation_deg or max(shift, depth) > b.refit_shift:
                 bent.append(k)
         return bent
 
@@ -383,8 +384,8 @@ class Session:
         """Proxy depth of keyframe k from the current geometry (mapping resolution)."""
         kf = self.tracker.graph.keyframes[k]
         frame = self.dataset[kf.frame] if self.prior is not None else None
-        fused = proxy_depths(self.tracker.graph, k, self.fusion_cfg, self.stride, self.camera, self.prior,
-                             frame)[self.fusion_cfg["mode"]]
+        fused = proxy_depths(self.tracker.graph, k, self.fusion, self.stride, self.camera, self.prior,
+                             frame)[self.fusion.mode]
         self.fused[k] = KeptProxy(fused.depth.astype(np.float16), fused.w_mv.astype(np.float16))
         return fused
 

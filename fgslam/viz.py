@@ -14,12 +14,27 @@ logger exists and nothing is paid.
 from __future__ import annotations
 
 import shutil
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-from fgslam.config import ConfigError
+from fgslam.errors import ConfigError
 from fgslam.rundir import RunDirError
+from fgslam.settings import bounded, settings_from
+
+
+@dataclass(frozen=True)
+class VizSettings:
+    """The `viz:` config section (keys, defaults and meanings: configs/base.yaml)."""
+
+    rerun: str
+    image_stride: int = bounded(ge=1)
+    max_points: int = bounded(ge=0)
+
+    def check(self, prefix: str) -> None:
+        if self.rerun not in ("off", "save", "spawn") and not self.rerun.startswith("connect"):
+            raise ConfigError(f"{prefix}.rerun={self.rerun!r}: expected off | save | spawn | connect ADDR")
 
 ENTITY_PATHS = ("world/trajectory/estimate", "world/camera", "world/camera/image", "world/map",
                 "world/graph/edges", "keyframes/image", "keyframes/proxy_depth", "keyframes/count",
@@ -113,11 +128,11 @@ class RerunLogger:
 
 
 def make_logger(cfg: dict, run_dir: Path, camera) -> RerunLogger | None:
-    mode = cfg["viz"]["rerun"]
-    if mode == "off":
+    viz = settings_from(cfg["viz"], VizSettings, "viz")
+    if viz.rerun == "off":
         return None
-    return RerunLogger(mode, run_dir, camera.intrinsics, (camera.width, camera.height),
-                       cfg["viz"]["image_stride"], cfg["viz"]["max_points"])
+    return RerunLogger(viz.rerun, run_dir, camera.intrinsics, (camera.width, camera.height), viz.image_stride,
+                       viz.max_points)
 
 
 def entity_row_counts(path: Path) -> dict[str, int]:

@@ -12,6 +12,7 @@ half a pixel whenever it rasterizes; callers never see that convention.
 """
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
 
 import numpy as np
@@ -78,7 +79,7 @@ class MapRender:
 
 
 class Mapper:
-    def __init__(self, config: MapperConfig | dict | None = None, seed: int = 0):
+    def __init__(self, config: MapperConfig | Mapping, seed: int = 0):
         self.config = config if isinstance(config, MapperConfig) else MapperConfig.from_dict(config)
         self.model = GaussianModel(self.config.sh_degree)
         self.exposures = Exposures()

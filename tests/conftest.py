@@ -7,7 +7,7 @@ Two sources:
   and what a non-commercial licence keeps out of the repository (Replica, KITTI, SPyNet weights).
   Tests that need it skip, saying what to place where, when it is absent.
 
-Test modules import the paths and markers below (`from conftest import ...`).
+Test modules import the paths, markers and helpers below (`from conftest import ...`).
 """
 
 from __future__ import annotations
@@ -43,6 +43,18 @@ needs_office_mesh = _needs(OFFICE_MESH, "the decimated Replica office0 GT mesh "
                                         "(non-commercial licence, not in the repository)")
 needs_spynet = _needs(SPYNET / "modelL6_F.t7", "the SPyNet weights modelL1_F.t7..modelL6_F.t7 "
                                                "(non-commercial licence, not in the repository)")
+
+
+def mapper_config(*changed: dict, **changes):
+    """configs/base.yaml's mapper settings with the keys of `changed` and `changes` replaced, in that order
+    (mapping/ keeps no defaults of its own)."""
+    from fgslam.config import load_config
+    from fgslam.settings import settings_from
+    from mapping.config import MapperConfig
+    section = load_config()["mapping"]
+    for update in (*changed, changes):
+        section.update(update)
+    return settings_from(section, MapperConfig, "mapping")
 
 
 def tum_sources(subset, shared):

@@ -1,7 +1,11 @@
 """Graph plug-ins for the tests, named as `plugin_fixtures:NAME` in `graph.plugins`."""
+from dataclasses import dataclass
+from typing import Literal
+
 import numpy as np
 
 from fgslam.plugins import GraphPlugin
+from fgslam.settings import bounded
 
 
 class _Calls(GraphPlugin):
@@ -41,3 +45,29 @@ def not_a_factor(run):
 
 def not_a_plugin(run):
     return "a string"
+
+
+@dataclass(frozen=True)
+class OdometrySettings:
+    """`graph.odometry.*`: the settings of a plug-in from outside the package, which configs/base.yaml does not
+    list (so they carry their defaults)."""
+
+    sigma: float = bounded(gt=0.0, default=0.1)
+    mode: Literal["2d", "3d"] = "3d"
+    log: str | None = None
+
+
+class Odometry(_Calls):
+    Settings = OdometrySettings
+
+    def __init__(self, run, settings: OdometrySettings):
+        super().__init__(run)
+        self.settings = settings
+
+
+def odometry(run, settings: OdometrySettings):
+    return Odometry(run, settings)
+
+
+odometry.Settings = OdometrySettings
+sparse_depth = odometry          # the name of a built-in: its settings would be read from the built-in's section

@@ -13,7 +13,7 @@ from fgslam.backend import Backend, BackendSettings, BackendUpdate
 from fgslam.backend.loops import loop_candidates
 from fgslam.backend.problem import build_problem, choose_gauge
 from fgslam.backend.update import GraphState, diff_update
-from fgslam.config import load_config
+from fgslam.config import ConfigError, load_config
 from fgslam.eval.trajectory import ate
 from fgslam.flow.dis import DISFlow
 from fgslam.geometry import pixel_grid
@@ -229,9 +229,11 @@ def test_diff_update_reports_changed_keyframes_with_depth_ratio_new_over_old(sce
 def test_settings_come_from_base_yaml_and_reject_bad_values():
     settings = _settings()
     assert settings.loop and settings.global_ba and settings.every >= 1
-    with pytest.raises(ValueError, match="backend.every"):
+    with pytest.raises(ConfigError, match="backend.every=0: must be >= 1"):
         _settings(every=0)
-    with pytest.raises(KeyError, match="backend.loop_min_gap"):
+    with pytest.raises(ConfigError, match="backend.window=1: must be 0"):
+        _settings(window=1)
+    with pytest.raises(ConfigError, match="backend.loop_min_gap is missing"):
         section = dict(load_config()["backend"])
         del section["loop_min_gap"]
         BackendSettings.from_config(section)

@@ -1,12 +1,52 @@
+import dataclasses
+import typing
+
 import pytest
 
-from fgslam.config import CONFIG_DIR, ConfigError, absolute_paths, config_path, load_config
+from fgslam.config import (
+    CONFIG_DIR,
+    ConfigError,
+    absolute_paths,
+    config_path,
+    load_config,
+    packaged_configs,
+    parse_yaml,
+)
+from fgslam.plugins.loading import BUILTINS, resolve_factory
+from fgslam.sections import PLUGINS_SECTION, SECTIONS, RunSettings
 
 
 def test_dataset_configs_fit_the_schema():
     for name in ["tum", "replica", "scannet", "synthetic", "folder"]:
         cfg = load_config(CONFIG_DIR / f"{name}.yaml")
         assert cfg["data"]["kind"] == name
+    for name in packaged_configs():       # every value of every packaged config passes its settings' checks
+        load_config(name)
+
+
+def _declared(cls) -> dict:
+    """The keys a settings class declares: a field's name -> its subsection's keys, or None for a value."""
+    hints = typing.get_type_hints(cls)
+    return {f.name: _declared(hints[f.name]) if dataclasses.is_dataclass(hints[f.name]) else None
+            for f in dataclasses.fields(cls)}
+
+
+def _dotted(tree: dict, prefix: str = "") -> set[str]:
+    keys = set()
+    for key, value in tree.items():
+        keys |= _dotted(value, f"{prefix}{key}.") if isinstance(value, dict) else {prefix + key}
+    return keys
+
+
+def test_every_key_of_base_yaml_is_a_settings_field_and_every_field_a_key():
+    base = parse_yaml((CONFIG_DIR / "base.yaml").read_text())
+    graph = {"plugins": None, **{name: _declared(resolve_factory(name).Settings) for name in BUILTINS}}
+    declared = {**_declared(RunSettings), **{name: _declared(cls) for name, cls in SECTIONS.items()},
+                PLUGINS_SECTION: graph}
+    assert sorted(_dotted(base) - _dotted(declared)) == [], "keys of base.yaml no settings class declares"
+    assert sorted(_dotted(declared) - _dotted(base)) == [], "settings fields without a key in base.yaml"
+    assert not [f for cls in SECTIONS.values() for f in dataclasses.fields(cls)
+                if f.default is not dataclasses.MISSING], "defaults belong in base.yaml"
 
 
 def test_overrides_are_typed():
@@ -70,3 +110,13 @@ def test_saved_paths_are_absolute(tmp_path, monkeypatch):
     assert cfg["tracking"]["weights"] == str(tmp_path / "weights.pth")
     assert cfg["mono"]["weights"] == "depth-anything/Depth-Anything-V2-Small-hf"   # a hub id stays one
     assert cfg["tracking"]["trajectory_file"] is None
+
+
+def test_a_plugin_section_is_merged_for_its_plugin_to_check():
+    cfg = load_config(None, ["graph.odometry.sigma=0.3", "graph.odometry.mode=2d",
+                             "graph.plugins=[plugin_fixtures:odometry]"])
+    assert cfg["graph"]["odometry"] == {"sigma": 0.3, "mode": "2d"}
+    with pytest.raises(ConfigError, match=r"graph.odometry would be a graph plug-in's section"):
+        load_config(None, ["graph.odometry=3"])
+    with pytest.raises(ConfigError, match="unknown key 'tracking.odometry'"):
+        load_config(None, ["tracking.odometry.sigma=1"])

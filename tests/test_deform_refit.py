@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 import torch
 
+from fgslam.backend.settings import BackendSettings
 from fgslam.config import load_config
 from fgslam.session import MappedKeyframe, Session
 from fgslam.synth import Renderer, build_scene, camera_path, default_intrinsics
@@ -60,7 +61,8 @@ def test_refit_realigns_a_view_that_deformation_bent(views):
 def _changes(old_poses, new_poses, old_disparity, new_disparity):
     """`Session._collect_changes` on a stand-in session holding only what the method reads."""
     graph = SimpleNamespace(keyframes=[SimpleNamespace(pose=T, disparity=d) for T, d in zip(new_poses, new_disparity)])
-    session = SimpleNamespace(cfg=load_config(), tracker=SimpleNamespace(graph=graph),
+    session = SimpleNamespace(backend_settings=BackendSettings.from_config(load_config()["backend"]),
+                              tracker=SimpleNamespace(graph=graph),
                               mapped={k: MappedKeyframe(T, float(np.median(d)))
                                       for k, (T, d) in enumerate(zip(old_poses, old_disparity))})
     poses, ratios = {}, {}

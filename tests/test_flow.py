@@ -18,6 +18,7 @@ from fgslam.flow import FlowResult, make_flow, make_flow_from_config, warp
 from fgslam.flow.dis import DISFlow
 from fgslam.flow.spynet import pyramid_depth
 from fgslam.tracking.geometry import pool_flow
+from fgslam.tracking.settings import TrackerSettings
 
 needs_torchvision = pytest.mark.skipif(importlib.util.find_spec("torchvision") is None, reason="no torchvision")
 
@@ -251,7 +252,7 @@ def test_factory_rejects_unknown_backends_and_options():
 
 
 def test_config_defaults_make_dis_fine():
-    est = make_flow_from_config(load_config()["tracking"])
+    est = make_flow_from_config(TrackerSettings.from_config(load_config()["tracking"]))
     assert isinstance(est, DISFlow) and est.preset == "fine" and est.fb_check
 
 

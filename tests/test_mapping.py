@@ -9,8 +9,9 @@ import torch
 from scipy.spatial.transform import Rotation
 from skimage.metrics import structural_similarity
 
-from fgslam.config import load_config
-from mapping.config import MapperConfig
+from fgslam.config import ConfigError, load_config
+from fgslam.settings import settings_from
+from mapping.config import MapConfigError, MapperConfig
 from mapping.densify import densify_and_prune, reset_opacity, view_space_gradient
 from mapping.gaussians import GaussianModel
 from mapping.losses import depth_loss, isotropic_loss, ssim
@@ -151,8 +152,14 @@ def test_opacity_reset_caps_opacity():
 def test_base_config_section_is_the_mapper_schema():
     section = load_config(None)["mapping"]
     assert dataclasses.asdict(MapperConfig.from_dict(section)) == section
-    assert dataclasses.asdict(MapperConfig()) == section
-    with pytest.raises(KeyError, match="mapping: unknown key.*lr_mean"):
-        MapperConfig.from_dict({"lr_mean": 0.1})
-    with pytest.raises(TypeError, match="mapping.window"):
-        MapperConfig.from_dict({"window": "5"})
+    assert settings_from(section, MapperConfig, "mapping") == MapperConfig.from_dict(section)
+    with pytest.raises(MapConfigError, match="mapping: unknown key.*lr_mean"):
+        MapperConfig.from_dict({**section, "lr_mean": 0.1})
+    with pytest.raises(MapConfigError, match="mapping: missing key.*window"):
+        MapperConfig.from_dict({k: v for k, v in section.items() if k != "window"})
+    with pytest.raises(MapConfigError, match=r"mapping.sh_degree=4: must be in \[0, 3\]"):
+        MapperConfig.from_dict({**section, "sh_degree": 4})
+    with pytest.raises(ConfigError, match="mapping.window='5': expected an integer"):
+        settings_from({**section, "window": "5"}, MapperConfig, "mapping")
+    with pytest.raises(ConfigError, match=r"mapping.sh_degree=4: must be in \[0, 3\]"):    # mapping's own check
+        settings_from({**section, "sh_degree": 4}, MapperConfig, "mapping")

@@ -3,6 +3,7 @@ does not explain a view, deformation that keeps renders consistent, and PSNR gai
 import numpy as np
 import pytest
 import torch
+from conftest import mapper_config
 from scipy.spatial.transform import Rotation
 
 from mapping.losses import psnr
@@ -51,7 +52,7 @@ def render_psnr(mapper, T, kf_id=None):
 @pytest.fixture(scope="module")
 def mapped():
     """A map of one keyframe, optimised (shared by the tests that only read or copy it)."""
-    mapper = Mapper(dict(FAST, backend="cpu", exposure=False))
+    mapper = Mapper(mapper_config(FAST, backend="cpu", exposure=False))
     image, depth = view(pose())
     mapper.add_keyframe(0, image, depth, pose(), K)
     initial = render_psnr(mapper, pose())
@@ -136,7 +137,7 @@ def test_pose_update_leaves_other_keyframes_gaussians_alone(mapped):
 
 
 def test_two_keyframes_then_refinement_render_a_held_out_view():
-    mapper = Mapper(dict(FAST, backend="cpu", iters_per_keyframe=20, final_iters=20), seed=3)
+    mapper = Mapper(mapper_config(FAST, backend="cpu", iters_per_keyframe=20, final_iters=20), seed=3)
     poses = [pose(), pose(tx=0.3, yaw=0.05)]
     for kf_id, T in enumerate(poses):
         mapper.add_keyframe(kf_id, *view(T), T, K)
@@ -152,7 +153,7 @@ def test_two_keyframes_then_refinement_render_a_held_out_view():
 def test_mapping_is_deterministic():
     runs = []
     for _ in range(2):
-        mapper = Mapper(dict(FAST, backend="cpu", iters_per_keyframe=5), seed=5)
+        mapper = Mapper(mapper_config(FAST, backend="cpu", iters_per_keyframe=5), seed=5)
         mapper.add_keyframe(0, *view(pose()), pose(), K)
         mapper.optimize()
         runs.append(mapper.model.params["means"].detach())
@@ -160,7 +161,7 @@ def test_mapping_is_deterministic():
 
 
 def test_bad_inputs_name_what_is_wrong():
-    mapper = Mapper({"backend": "cpu"})
+    mapper = Mapper(mapper_config(backend="cpu"))
     image, depth = view(pose())
     with pytest.raises(ValueError, match="image must be \\(3, H, W\\)"):
         mapper.add_keyframe(0, image.permute(1, 2, 0), depth, pose(), K)
@@ -199,7 +200,7 @@ def test_downsampled_view_sees_the_plane_where_the_full_view_does():
 
 
 def test_mapping_at_half_resolution_renders_the_full_view():
-    mapper = Mapper(dict(FAST, backend="cpu", exposure=False, downsample=2), seed=1)
+    mapper = Mapper(mapper_config(FAST, backend="cpu", exposure=False, downsample=2), seed=1)
     image, depth = view(pose())
     mapper.add_keyframe(0, image, depth, pose(), K)
     before = render_psnr(mapper, pose())
@@ -210,7 +211,8 @@ def test_mapping_at_half_resolution_renders_the_full_view():
 
 def test_a_keyframe_the_map_explains_gets_the_reduced_budget():
     """`explained_iters_fraction`: the same view twice; the second is explained, so it gets fewer steps."""
-    mapper = Mapper(dict(FAST, backend="cpu", exposure=False, iters_per_keyframe=20, explained_iters_fraction=0.25))
+    mapper = Mapper(mapper_config(FAST, backend="cpu", exposure=False, iters_per_keyframe=20,
+                                  explained_iters_fraction=0.25))
     image, depth = view(pose())
     mapper.add_keyframe(0, image, depth, pose(), K)
     assert mapper.last_novelty == 1.0
@@ -228,7 +230,8 @@ def test_a_keyframe_the_map_explains_gets_the_reduced_budget():
 def test_the_refinement_goes_coarse_to_fine(fraction, full_steps):
     """`final_full_resolution`: the last steps of the refinement fit the full images, the ones before them the
     optimisation resolution; both improve the full-resolution render."""
-    mapper = Mapper(dict(FAST, backend="cpu", exposure=False, downsample=2, final_full_resolution=fraction), seed=1)
+    mapper = Mapper(mapper_config(FAST, backend="cpu", exposure=False, downsample=2, final_full_resolution=fraction),
+                    seed=1)
     image, depth = view(pose())
     mapper.add_keyframe(0, image, depth, pose(), K)
     before = render_psnr(mapper, pose())
@@ -247,7 +250,7 @@ def test_keyframe_keeps_only_what_its_steps_read():
     image, depth = view(pose())
     for hwc in (image.permute(1, 2, 0).contiguous(), (image.permute(1, 2, 0) * 255 + 0.5).to(torch.uint8)):
         for downsample in (1, 2):
-            mapper = Mapper(dict(FAST, backend="cpu", exposure=False, downsample=downsample))
+            mapper = Mapper(mapper_config(FAST, backend="cpu", exposure=False, downsample=downsample))
             mapper.add_keyframe(0, hwc.permute(2, 0, 1), depth, pose(), K)
             kf = mapper.keyframes[0]
             assert kf.stored_image.data_ptr() == hwc.data_ptr() and kf.stored_image.dtype == hwc.dtype

@@ -15,14 +15,13 @@ from factors import DepthTerms
 from factors.synthetic import make_window
 from fgslam.backend.incremental import IncrementalSolver
 from fgslam.backend.problem import build_problem, choose_gauge
-from fgslam.config import load_config
+from fgslam.config import ConfigError, load_config
 from fgslam.data import dataset_from_config
 from fgslam.data.errors import DatasetError
 from fgslam.geometry import Sim3
 from fgslam.keys import pose_key
 from fgslam.plugins import GraphPlugin, PluginError, PluginSet, RunView, load_plugins
-from fgslam.plugins.position_prior import PositionPrior
-from fgslam.plugins.sparse_depth import SparseDepth
+from fgslam.sections import check_config
 from fgslam.synth import generate
 from fgslam.tracking.graph import Edge, KeyframeGraph
 from fgslam.tracking.window import WindowOptimizer, WindowSettings
@@ -194,6 +193,26 @@ def test_a_plugin_answer_the_solvers_cannot_use_names_the_plugin(plugin, call, m
     assert message in str(error.value)
 
 
+def test_a_plugin_from_outside_receives_its_own_settings_from_its_section():
+    from plugin_fixtures import OdometrySettings, odometry
+
+    listed = "graph.plugins=[plugin_fixtures:odometry]"
+    cfg = load_config(None, [listed, "graph.odometry.sigma=0.3", "graph.odometry.log=wheel.csv"])
+    plugin = load_plugins(cfg["graph"]["plugins"], RunView(cfg, Dataset(3), STRIDE)).plugins[0][1]
+    assert plugin.settings == OdometrySettings(sigma=0.3, mode="3d", log="wheel.csv")
+    plugin = load_plugins(["plugin_fixtures:odometry"], RunView(load_config(), Dataset(3), STRIDE)).plugins[0][1]
+    assert plugin.settings == OdometrySettings()                  # no section: the plug-in's own defaults
+    with pytest.raises(ConfigError, match="graph.odometry.sigma=-1.0: must be > 0.0"):
+        load_plugins([odometry], RunView({"graph": {"odometry": {"sigma": -1.0}}}, Dataset(3), STRIDE))
+    cfg["graph"]["plugins"] = []                                  # a factory given in Python reads the same section
+    check_config(cfg, plugins=[odometry])
+    with pytest.raises(ConfigError, match="graph.odometry: no plug-in in graph.plugins reads these settings"):
+        check_config(cfg)
+    with pytest.raises(ConfigError, match="'plugin_fixtures:sparse_depth' would read its settings from "
+                                          "graph.sparse_depth"):
+        load_config(None, ["graph.plugins=[plugin_fixtures:sparse_depth]"])
+
+
 def test_loading_names_the_plugin_that_fails():
     run = RunView({}, Dataset(3), STRIDE)
     with pytest.raises(ValueError, match="plug-in 'no_such_module:factory' cannot be imported"):
@@ -218,9 +237,14 @@ def scene_view(scene, *overrides):
     return RunView(cfg, dataset, STRIDE), dataset
 
 
+def built_in(name: str, run: RunView) -> GraphPlugin:
+    """The built-in plug-in `name` as a run loads it, with its settings from the run's config."""
+    return load_plugins([name], run).plugins[0][1]
+
+
 def test_sparse_depth_samples_metric_inverse_depths_and_scales_the_world_to_them(scene):
     run, dataset = scene_view(scene, "graph.sparse_depth.samples=10")
-    plugin = SparseDepth(run)
+    plugin = built_in("sparse_depth", run)
     graph = KeyframeGraph((1.0, 1.0, 0.0, 0.0))
     for frame in (0, 4):
         depth = dataset[frame].depth.astype(np.float64)
@@ -241,10 +265,11 @@ def test_sparse_depth_reads_a_folder_of_depth_images_like_the_dataset_depth(scen
     run, dataset = scene_view(scene)
     for frame in (0, 5):
         np.save(tmp_path / f"depth_{frame:05d}.npy", dataset[frame].depth)
-    from_folder = SparseDepth(scene_view(scene, f"graph.sparse_depth.folder={tmp_path}")[0])
+    from_folder = built_in("sparse_depth", scene_view(scene, f"graph.sparse_depth.folder={tmp_path}")[0])
     graph = KeyframeGraph((1.0, 1.0, 0.0, 0.0))
     graph.add_keyframe(frame=5, timestamp=0.0, image=None, pose=np.eye(4), disparity=np.ones((15, 20)))
-    expected, found = SparseDepth(run).depth_terms(run.at(graph), 0), from_folder.depth_terms(run.at(graph), 0)
+    expected = built_in("sparse_depth", run).depth_terms(run.at(graph), 0)
+    found = from_folder.depth_terms(run.at(graph), 0)
     np.testing.assert_allclose(found.inverse_depth, expected.inverse_depth, rtol=1e-6)
     np.testing.assert_array_equal(found.weight > 0, expected.weight > 0)
 
@@ -253,7 +278,7 @@ def test_sparse_depth_needs_depth():
     dataset = Dataset(3)
     dataset.name, dataset.has_gt_depth = "video", False
     with pytest.raises(ValueError, match="dataset video has no depth: set graph.sparse_depth.folder"):
-        SparseDepth(RunView(load_config(), dataset, STRIDE))
+        built_in("sparse_depth", RunView(load_config(), dataset, STRIDE))
 
 
 # ------------------------------------------------------------------------------------------ position_prior
@@ -268,7 +293,7 @@ def test_position_prior_interpolates_fixes_and_aligns_the_world(scene, tmp_path)
                                            "5.0 0 0 0 0 0 0 1"])
     run, _ = scene_view(scene, f"graph.position_prior.file={fixes}", "graph.position_prior.sigma=0.1",
                         "graph.position_prior.max_gap=2.0", "graph.position_prior.min_spread=1.0")
-    plugin = PositionPrior(run)
+    plugin = built_in("position_prior", run)
     position, sigma = plugin.fix_at(0.25)
     np.testing.assert_allclose(position, [0.5, 0, 0])
     assert sigma == pytest.approx(0.1 * np.hypot(0.75, 0.25))

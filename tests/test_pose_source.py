@@ -15,6 +15,7 @@ from fgslam.data.trajectory import read_tum_trajectory, write_tum_trajectory
 from fgslam.session import Session
 from fgslam.synth import generate
 from fgslam.tracking.graph import Edge, KeyframeGraph
+from fgslam.tracking.settings import TrackerSettings
 from fgslam.tracking.window import WindowOptimizer, WindowSettings
 
 FRAMES = 20
@@ -135,10 +136,10 @@ def test_posed_depth_prior_keeps_depths_that_the_parallax_cannot_measure(weight)
 
 # ------------------------------------------------------------------------------------------ errors
 
-def tracking_section(**changes) -> dict:
+def tracking_section(**changes) -> TrackerSettings:
     section = dict(load_config(None)["tracking"])
     section.update(changes)
-    return section
+    return TrackerSettings.from_config(section)
 
 
 @pytest.fixture(scope="module")
@@ -149,10 +150,10 @@ def dataset(scene):
 
 def test_slam_source_gives_no_poses_and_unknown_sources_are_named(dataset):
     assert given_poses(tracking_section(), dataset) is None
-    with pytest.raises(ConfigError, match="tracking.source must be one of"):
-        given_poses(tracking_section(source="colmap"), dataset)
+    with pytest.raises(ConfigError, match=r"tracking.source='colmap': expected one of slam \| gt \| file"):
+        tracking_section(source="colmap")
     with pytest.raises(ConfigError, match="needs tracking.trajectory_file"):
-        given_poses(tracking_section(source="file"), dataset)
+        tracking_section(source="file")
 
 
 def test_missing_and_malformed_trajectory_files_are_named(dataset, tmp_path):

@@ -13,6 +13,7 @@ import yaml
 from conftest import PYDNET, REPO, TUM_SHARED, TUM_SUBSET, needs_tum_shared, tum_sources
 from scipy.stats import spearmanr
 
+from fgslam.config import ConfigError
 from fgslam.data.base import Frame
 from fgslam.priors import (
     CachedPrior,
@@ -274,9 +275,13 @@ def simulated_options() -> dict:
     return dict(BASE["mono"]["simulated"])
 
 
-def test_simulated_defaults_match_base_config():
-    assert SimulatedDistortion(**{k: tuple(v) if isinstance(v, list) else v
-                                  for k, v in simulated_options().items()}) == SimulatedDistortion()
+def test_simulated_options_are_the_base_config_section_checked():
+    params = make_prior("simulated", **simulated_options()).params
+    assert isinstance(params, SimulatedDistortion) and params.scale_range == tuple(simulated_options()["scale_range"])
+    with pytest.raises(ConfigError, match=r"mono.simulated.scale_range=\[5.0, 0.2\]: must be 0 < lo <= hi"):
+        make_prior("simulated", **{**simulated_options(), "scale_range": [5.0, 0.2]})
+    with pytest.raises(ConfigError, match="mono.simulated.noise=-0.1: must be >= 0"):
+        make_prior("simulated", **{**simulated_options(), "noise": -0.1})
 
 
 def test_simulated_is_deterministic_per_seed_and_frame():
@@ -341,7 +346,7 @@ class CountingPrior:
 
 
 def test_cached_prior_predicts_each_frame_once(tmp_path):
-    counting = CountingPrior(make_prior("simulated"))
+    counting = CountingPrior(make_prior("simulated", **simulated_options()))
     cached = CachedPrior(counting, tmp_path)
     f = room_frame(7)
     first = cached(f.image, f)
@@ -350,7 +355,7 @@ def test_cached_prior_predicts_each_frame_once(tmp_path):
     np.testing.assert_array_equal(first.value, again.value)
     assert again.simulated and again.kind == "disparity"
     with pytest.raises(ValueError, match="cache was made by"):
-        CachedPrior(make_prior("simulated", seed=5), tmp_path)
+        CachedPrior(make_prior("simulated", **{**simulated_options(), "seed": 5}), tmp_path)
     with pytest.raises(ValueError, match="frame"):
         cached(f.image)
 

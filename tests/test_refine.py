@@ -8,6 +8,7 @@ import math
 import numpy as np
 import pytest
 import torch
+from conftest import mapper_config
 
 from fgslam.cli import main
 from fgslam.config import CONFIG_DIR, ConfigError, load_config
@@ -35,7 +36,7 @@ def _pose(yaw_deg: float, x: float) -> np.ndarray:
 def _textured_wall_map(seed: int = 0) -> Mapper:
     """A mapper holding a wall of small, opaque, randomly coloured Gaussians 2 m in front of the cameras."""
     g = torch.Generator().manual_seed(seed)
-    mapper = Mapper({"exposure": True})
+    mapper = Mapper(mapper_config(exposure=True))
     n = 1500
     means = torch.cat([torch.rand(n, 2, generator=g) * torch.tensor([3.0, 2.4]) - torch.tensor([1.5, 1.2]),
                        2.0 + 0.3 * torch.rand(n, 1, generator=g)], dim=1)

@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
+from fgslam.config import load_config
 from fgslam.data.base import Camera, Frame
 from fgslam.data.rolling_shutter import (
     FlowAngularVelocities,
@@ -16,6 +17,7 @@ from fgslam.data.rolling_shutter import (
     flow_angular_velocities,
     rectified_dataset,
 )
+from fgslam.tracking.settings import TrackerSettings
 
 CAMERA = Camera(200.0, 200.0, 79.5, 59.5, 160, 120)
 OMEGA = np.array([0.4, -1.5, 0.3])          # rad/s, body frame: a fast handheld pan
@@ -114,10 +116,9 @@ class _Frames:
 
 def test_rectified_dataset_uses_given_poses_and_readout_zero_changes_nothing():
     frames = _Frames()
-    cfg = {"data": {"rolling_shutter": 0.0}, "tracking": {"source": "gt"}}
-    assert rectified_dataset(frames, cfg) is frames
-    cfg["data"]["rolling_shutter"] = READOUT
-    rectified = rectified_dataset(frames, cfg)
+    tracking = TrackerSettings.from_config({**load_config()["tracking"], "source": "gt"})
+    assert rectified_dataset(frames, 0.0, tracking) is frames
+    rectified = rectified_dataset(frames, READOUT, tracking)
     assert isinstance(rectified, RectifiedDataset) and len(rectified) == len(frames)
     np.testing.assert_allclose(rectified.omegas, np.tile(OMEGA, (len(frames), 1)), atol=1e-9)
     inner = (slice(12, -12), slice(12, -12))

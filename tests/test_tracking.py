@@ -5,7 +5,7 @@ import cv2
 import numpy as np
 import pytest
 
-from fgslam.config import load_config
+from fgslam.config import ConfigError, load_config
 from fgslam.data.base import Frame
 from fgslam.eval.trajectory import ate
 from fgslam.flow.dis import DISFlow
@@ -181,10 +181,12 @@ def test_mono_prior_modes_fit_scale_shift_and_track(mode):
 def test_settings_name_missing_and_bad_keys():
     section = load_config()["tracking"]
     del section["radius"]
-    with pytest.raises(KeyError, match="tracking.radius"):
+    with pytest.raises(ConfigError, match="tracking.radius is missing"):
         TrackerSettings.from_config(section)
-    with pytest.raises(ValueError, match="tracking.mode"):
+    with pytest.raises(ConfigError, match=r"tracking.mode='bogus': expected one of dba \| dspo \| joint"):
         _settings(mode="bogus")
+    with pytest.raises(ConfigError, match=r"tracking.fixed_keyframes=2: must be < tracking.window \(2\)"):
+        _settings(window=2)
 
 
 def _two_keyframe_graph(weight):

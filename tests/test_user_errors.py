@@ -142,29 +142,112 @@ if not torch.cuda.is_available():
               ([*RUN, "--data", "{scene}", "mapping.backend=gsplat"], "mapping.backend=gsplat")]
 
 
+# invalid config values, one section after another: (overrides, the key the message must name); each is refused
+# when the config is loaded, before the run folder is claimed
+ODOMETRY = "graph.plugins=[plugin_fixtures:odometry]"     # a plug-in from outside, settings of its own
+VALUE_CASES = [
+    (["seed=1.5"], "seed"),
+    (["device=tpu"], "device"),
+    (["data.kind=kinect"], "data.kind"),
+    (["data.pixels=0"], "data.pixels"),
+    (["data.size=[320]"], "data.size"),
+    (["data.size=[0, 240]"], "data.size"),
+    (["data.intrinsics=[500, 500, 160]"], "data.intrinsics"),
+    (["data.intrinsics=[0, 500, 160, 120]"], "data.intrinsics"),
+    (["data.distortion=[0.1, 0.2, 0.3]"], "data.distortion"),
+    (["data.depth_scale=0"], "data.depth_scale"),
+    (["data.frames='a:b'"], "data.frames"),
+    (["tracking.fixed_keyframes=3"], "tracking.fixed_keyframes=3: must be <= 2"),
+    (["tracking.window=2"], "tracking.fixed_keyframes=2: must be < tracking.window (2)"),
+    (["tracking.stride=0"], "tracking.stride"),
+    (["tracking.warmup=1"], "tracking.warmup"),
+    (["tracking.mode=bundle"], "tracking.mode"),
+    (["tracking.nonkeyframes=skip"], "tracking.nonkeyframes"),
+    (["tracking.warmup_init=random"], "tracking.warmup_init"),
+    (["tracking.flow_preset=ultra"], "tracking.flow_preset"),
+    (["tracking.flow_levels=7"], "tracking.flow_levels"),
+    (["tracking.flow_iters=0"], "tracking.flow_iters"),
+    (["tracking.min_confidence=1.5"], "tracking.min_confidence"),
+    (["tracking.robust=0"], "tracking.robust"),
+    (["tracking.motion_threshold=-1"], "tracking.motion_threshold"),
+    (["tracking.trajectory_max_diff=0"], "tracking.trajectory_max_diff"),
+    (["tracking.consistency_neighbours=[1, x]"], "tracking.consistency_neighbours"),
+    (["tracking.source=file"], "tracking.trajectory_file"),
+    (["mono.output=inverse"], "mono.output"),
+    (["mono.png_scale=0"], "mono.png_scale"),
+    (["mono.kind=files"], "mono.path"),
+    (["mono.kind=dpt"], "mono.weights"),
+    (["mono.simulated.warp_cells=0"], "mono.simulated.warp_cells"),
+    (["mono.simulated.scale_range=[5, 0.2]"], "mono.simulated.scale_range"),
+    (["fusion.weights=equal"], "fusion.weights"),
+    (["fusion.prior_align=none"], "fusion.prior_align"),
+    (["fusion.eta=0"], "fusion.eta"),
+    (["fusion.mode=mono"], "mono.kind"),
+    (["mapping.sh_degree=4"], "mapping.sh_degree"),
+    (["mapping.downsample=0"], "mapping.downsample"),
+    (["mapping.init_opacity=1.5"], "mapping.init_opacity"),
+    (["mapping.explained_iters_fraction=2"], "mapping.explained_iters_fraction"),
+    (["backend.window=1"], "backend.window"),
+    (["backend.loop_window=1"], "backend.loop_window"),
+    (["backend.min_gain=2"], "backend.min_gain"),
+    (["backend.every=0"], "backend.every"),
+    (["graph.sparse_depth.sigma=0"], "graph.sparse_depth.sigma"),
+    (["graph.position_prior.max_gap=-1"], "graph.position_prior.max_gap"),
+    (["graph.wheel.radius=0.3"], "graph.wheel"),
+    ([ODOMETRY, "graph.odometry.sigma=0"], "graph.odometry.sigma"),
+    ([ODOMETRY, "graph.odometry.mode=1d"], "graph.odometry.mode"),
+    ([ODOMETRY, "graph.odometry.gain=2"], "graph.odometry.gain"),
+    (["graph.odometry.sigma=0.2"], "graph.odometry"),
+    (["pipeline.mode=parallel"], "pipeline.mode"),
+    (["refine.poses=sometimes"], "refine.poses"),
+    (["refine.budget_s=0"], "refine.budget_s"),
+    (["viz.image_stride=0"], "viz.image_stride"),
+    (["eval.align=affine"], "eval.align"),
+    (["eval.lpips_net=resnet"], "eval.lpips_net"),
+    (["eval.mesh_samples=0"], "eval.mesh_samples"),
+]
+
+
+def _status(argv: list[str]) -> int:
+    try:
+        return main(argv)
+    except SystemExit as exc:                                     # argparse's own usage errors
+        return exc.code
+
+
 @pytest.mark.parametrize("argv, names", CASES, ids=[" ".join(a[:1] + a[-1:]) for a, _ in CASES])
 def test_a_user_error_is_one_line_with_status_2(files, tmp_path, capfd, monkeypatch, argv, names):
     monkeypatch.setenv("TORCH_HOME", str(tmp_path / "torch"))     # no RAFT weights cached: nothing to find
     values = {**{k: str(v) for k, v in files.items()}, "out": str(tmp_path / "out")}
-    argv = [a.format(**values) for a in argv]
-    try:
-        status = main(argv)
-    except SystemExit as exc:                                     # argparse's own usage errors
-        status = exc.code
+    status = _status([a.format(**values) for a in argv])
     err = capfd.readouterr().err.strip()
     assert status == 2, err
     assert "Traceback" not in err and len(err.splitlines()) <= 2, err     # argparse adds its usage line
     assert names.format(**values) in err.splitlines()[-1], err
 
 
-def test_the_table_is_large_enough():
-    assert len(CASES) >= 25
+@pytest.mark.parametrize("overrides, names", VALUE_CASES, ids=[" ".join(o) for o, _ in VALUE_CASES])
+def test_an_invalid_value_is_refused_before_the_run_folder_is_claimed(files, tmp_path, capfd, overrides, names):
+    out = tmp_path / "out"
+    status = _status([*RUN, "--data", str(files["scene"]), "--out", str(out), *overrides])
+    err = capfd.readouterr().err.strip()
+    assert status == 2, err
+    assert err.startswith("fgslam run: error: ") and "\n" not in err, err
+    assert names in err, err
+    assert not out.exists()
+
+
+def test_the_tables_are_large_enough():
+    assert len(CASES) >= 25 and len(VALUE_CASES) >= 40
+    assert {o[-1].split(".")[0] for o, _ in VALUE_CASES if "." in o[-1].split("=")[0]} >= {
+        "data", "tracking", "mono", "fusion", "mapping", "backend", "graph", "pipeline", "refine", "viz", "eval"}
 
 
 def test_a_run_that_failed_in_set_up_leaves_its_folder_free_for_the_next(files, tmp_path, capfd):
     out = tmp_path / "out"
-    assert main([*RUN, "--data", str(files["scene"]), "--out", str(out), "mono.kind=dpt"]) == 2
+    assert main([*RUN, "--data", str(files["scene"]), "--out", str(out), "graph.plugins=[position_prior]",
+                 f"graph.position_prior.file={files['fixes_late_txt']}"]) == 2
     info = yaml.safe_load((out / "run_info.json").read_text())
-    assert info["status"] == "failed" and info["stopped_at"] == "set-up" and "mono.weights" in info["error"]
+    assert info["status"] == "failed" and info["stopped_at"] == "set-up" and "fixes_late.txt" in info["error"]
     assert main([*RUN, "--data", str(files["scene"]), "--out", str(out), "--tracking-only",
                  "tracking.warmup=3"]) == 0

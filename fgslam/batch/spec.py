@@ -25,7 +25,8 @@ from typing import Any
 import yaml
 
 from fgslam.arguments import config_from_cli, parse_args
-from fgslam.config import ConfigError, config_path, parse_yaml
+from fgslam.config import config_path, parse_yaml
+from fgslam.errors import ConfigError
 
 SPEC_KEYS = {"datasets", "config", "overrides", "repeats", "vary_seed", "args", "num_cpus", "out", "table"}
 DATASET_KEYS = {"path", "synth", "frames", "name", "overrides"}

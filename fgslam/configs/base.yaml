@@ -1,5 +1,6 @@
 # fgslam base configuration. Dataset configs override this file; CLI key=value overrides both.
-# Every key that may be set must appear here: unknown keys are an error.
+# Every key that may be set must appear here: unknown keys are an error (but for a graph plug-in's own
+# graph.<name> keys, which its settings class declares: README "Extending the graph").
 seed: 0
 device: cpu            # cpu | cuda
 out: null              # run directory; default runs/<dataset>-<time>
@@ -228,7 +229,7 @@ refine:                # `fgslam refine RUN` (and pipeline.refine): the finished
                        # 1.20 cm either way; 1e-3 and 3e-3 cost 0.1 / 0.5 dB for 0.02 cm: docs/RESULTS.md)
   views: keyframes     # keyframes | all: every frame but the held-out ones (each with an exposure of its own)
   iterations_per_view: 10  # steps, times the number of views, at most ...
-  budget_s: 400        # ... and seconds of steps at most (TUM at 640x480: the whole command within 10 minutes)
+  budget_s: 400.0      # ... and seconds of steps at most (TUM at 640x480: the whole command within 10 minutes)
 
 viz:
   rerun: save          # off | save | spawn | connect ADDR

@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import get_args
 
 from fgslam.data.base import Camera, Dataset, Frame, Preprocessor, parse_frame_range, read_ahead
 from fgslam.data.errors import DatasetError
@@ -11,10 +12,13 @@ from fgslam.data.folder import IMAGE_SUFFIXES, VIDEO_SUFFIXES, ImageFolderDatase
 from fgslam.data.replica import ReplicaDataset
 from fgslam.data.rolling_shutter import rectified_dataset
 from fgslam.data.scannet import ScanNetDataset
+from fgslam.data.settings import DatasetKind, DataSettings
 from fgslam.data.trajectory import read_tum_trajectory, write_tum_trajectory
 from fgslam.data.tum import SyntheticDataset, TumDataset
+from fgslam.settings import settings_from
+from fgslam.tracking.settings import TrackerSettings
 
-KINDS = ("tum", "replica", "scannet", "folder", "synthetic")
+KINDS = get_args(DatasetKind)
 
 __all__ = [
     "KINDS", "Camera", "Dataset", "DatasetError", "Frame", "Preprocessor", "dataset_from_config", "dataset_info",
@@ -72,12 +76,14 @@ def dataset_from_config(cfg: dict, rectify: bool = True) -> Dataset:
     for `data.rolling_shutter` > 0 with rates from the poses `cfg["tracking"]` gives or from flow
     (`rectified_dataset`). A run and its evaluation both open it here, so the map is scored against the
     images it was fitted to. `rectify=False`: the frames as recorded (dataset summaries, the readout's own
-    calibration, methods compared on the raw video)."""
-    d = cfg["data"]
-    size = d.get("pixels") or d["size"]   # run folders written before data.pixels existed lack both keys
-    dataset = open_dataset(d["path"], kind=d["kind"], size=size, frames=d["frames"], intrinsics=d["intrinsics"],
-                           distortion=d["distortion"], depth_scale=d["depth_scale"], groundtruth=d.get("groundtruth"))
-    return rectified_dataset(dataset, cfg) if rectify else dataset
+    calibration, methods compared on the raw video). A run's saved config.yaml is read through
+    `fgslam.config.saved_config` first (keys it lacks take base.yaml's value)."""
+    d = settings_from(cfg["data"], DataSettings, "data")
+    dataset = open_dataset(d.path, kind=d.kind, size=d.pixels or d.size, frames=d.frames, intrinsics=d.intrinsics,
+                           distortion=d.distortion, depth_scale=d.depth_scale, groundtruth=d.groundtruth)
+    if not rectify or d.rolling_shutter == 0:
+        return dataset
+    return rectified_dataset(dataset, d.rolling_shutter, settings_from(cfg["tracking"], TrackerSettings, "tracking"))
 
 
 def dataset_info(ds: Dataset) -> dict:

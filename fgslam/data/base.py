@@ -88,6 +88,14 @@ def parse_frame_range(spec: str | None, count: int, source: str | Path) -> np.nd
     """Indices selected by ``"A:B[:S]"`` (Python slice rules, A and B optional, no negatives)."""
     if spec is None:
         return np.arange(count)
+    indices = np.arange(count)[frame_slice(spec)]
+    if len(indices) == 0:
+        raise DatasetError(f"data.frames={spec!r} selects no frames of {source} ({count} frames)")
+    return indices
+
+
+def frame_slice(spec: str) -> slice:
+    """The slice ``"A:B[:S]"`` means (DatasetError naming data.frames unless it is one, without negatives)."""
     parts = spec.split(":") if isinstance(spec, str) else []
     try:
         if not 2 <= len(parts) <= 3:
@@ -99,10 +107,7 @@ def parse_frame_range(spec: str | None, count: int, source: str | Path) -> np.nd
         ) from None
     if any(v is not None and v < 0 for v in (start, stop)) or (step is not None and step <= 0):
         raise DatasetError(f"data.frames={spec!r}: A and B must be >= 0 and S > 0")
-    indices = np.arange(count)[slice(start, stop, step)]
-    if len(indices) == 0:
-        raise DatasetError(f"data.frames={spec!r} selects no frames of {source} ({count} frames)")
-    return indices
+    return slice(start, stop, step)
 
 
 def read_rgb(path: Path) -> np.ndarray:

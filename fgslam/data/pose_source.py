@@ -10,35 +10,31 @@ rolling-shutter rectification (`fgslam.data.rolling_shutter`) takes its rates fr
 from __future__ import annotations
 
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 import numpy as np
 
-from fgslam.config import ConfigError
 from fgslam.data.errors import DatasetError
 from fgslam.data.trajectory import read_tum_trajectory
 from fgslam.data.tum import lookup_poses
 
-SOURCES = ("slam", "gt", "file")
+if TYPE_CHECKING:
+    from fgslam.tracking.settings import TrackerSettings
+
 SHOWN_MISSING = 5
 
 
-def given_poses(section: dict, dataset) -> np.ndarray | None:
-    """`T_wc` `(N, 4, 4)` for every frame of `dataset` from the `tracking:` config `section`; None for slam.
+def given_poses(tracking: TrackerSettings, dataset) -> np.ndarray | None:
+    """`T_wc` `(N, 4, 4)` for every frame of `dataset` from the `tracking:` settings; None for slam.
 
-    Raises ConfigError for a bad source or a missing `trajectory_file`, DatasetError when the dataset
-    has no GT, the file is missing or malformed, or a frame gets no pose.
+    Raises DatasetError when the dataset has no GT, the file is missing or malformed, or a frame gets no pose
+    (the settings themselves were checked when they were read: a file source names its file).
     """
-    source = section["source"]
-    if source not in SOURCES:
-        raise ConfigError(f"tracking.source must be one of {SOURCES}, got {source!r}")
-    if source == "slam":
+    if tracking.source == "slam":
         return None
-    if source == "gt":
+    if tracking.source == "gt":
         return _gt_poses(dataset)
-    if not section["trajectory_file"]:
-        raise ConfigError("tracking.source=file needs tracking.trajectory_file (a TUM trajectory: "
-                          "'timestamp tx ty tz qx qy qz qw' per line)")
-    return _file_poses(Path(section["trajectory_file"]), dataset, float(section["trajectory_max_diff"]))
+    return _file_poses(Path(tracking.trajectory_file), dataset, tracking.trajectory_max_diff)
 
 
 def _gt_poses(dataset) -> np.ndarray:
@@ -51,8 +47,6 @@ def _gt_poses(dataset) -> np.ndarray:
 
 
 def _file_poses(path: Path, dataset, max_diff: float) -> np.ndarray:
-    if max_diff < 0:
-        raise ConfigError(f"tracking.trajectory_max_diff must be >= 0 seconds, got {max_diff!r}")
     times, poses = read_tum_trajectory(path)
     found = lookup_poses(dataset.timestamps, times, poses, max_diff)
     stacked = np.stack([np.full((4, 4), np.nan) if p is None else p for p in found])

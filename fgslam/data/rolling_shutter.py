@@ -18,6 +18,7 @@ and it costs a few seconds per 200 frames instead of a second tracking pass.
 from __future__ import annotations
 
 import threading
+from typing import TYPE_CHECKING
 
 import cv2
 import numpy as np
@@ -25,11 +26,14 @@ from scipy.optimize import least_squares
 from scipy.spatial.transform import Rotation
 from tqdm import tqdm
 
-from fgslam.config import ConfigError
 from fgslam.data.base import Camera, Frame, WrappedDataset
 from fgslam.data.errors import DatasetError
 from fgslam.data.pose_source import given_poses
+from fgslam.errors import ConfigError
 from fgslam.flow.dis import DISFlow
+
+if TYPE_CHECKING:
+    from fgslam.tracking.settings import TrackerSettings
 
 
 def angular_velocities(timestamps: np.ndarray, poses: np.ndarray) -> np.ndarray:
@@ -240,22 +244,17 @@ class RectifiedDataset(WrappedDataset):
         return Frame(frame.index, frame.timestamp, self.rectifier.image(frame.image, omega), depth, frame.pose)
 
 
-def rectified_dataset(dataset, cfg: dict):
-    """`dataset` rectified for `data.rolling_shutter` (seconds; 0 returns it unchanged).
+def rectified_dataset(dataset, readout: float, tracking: TrackerSettings):
+    """`dataset` rectified for a rolling-shutter `readout` (`data.rolling_shutter`, seconds; 0 returns it
+    unchanged).
 
     The angular velocities come from the given poses when `tracking.source` is gt | file, otherwise
     from the flow between consecutive frames, as the frames are read (`FlowAngularVelocities`;
-    deterministic, so a run's evaluation re-derives the same ones). A config written before the key
-    existed means a global shutter."""
-    value = cfg["data"].get("rolling_shutter") or 0.0
-    try:
-        readout = float(value)
-    except (TypeError, ValueError):
-        raise ConfigError(f"data.rolling_shutter: expected a readout time in seconds, got {value!r}") from None
+    deterministic, so a run's evaluation re-derives the same ones)."""
     if readout == 0:
         return dataset
     RollingShutterRectifier(dataset.camera, dataset.native_camera, readout)   # validates the readout
-    poses = given_poses(cfg["tracking"], dataset)
+    poses = given_poses(tracking, dataset)
     if poses is None:
         omegas = FlowAngularVelocities(dataset)
     else:

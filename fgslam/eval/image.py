@@ -19,7 +19,7 @@ from pathlib import Path
 import numpy as np
 from skimage.metrics import structural_similarity
 
-from fgslam.config import ConfigError
+from fgslam.errors import ConfigError
 
 # lpips `net` name -> torchvision weights enum holding the backbone checkpoint's download URL.
 _LPIPS_BACKBONES = {"alex": "AlexNet_Weights", "vgg": "VGG16_Weights", "squeeze": "SqueezeNet1_1_Weights"}

@@ -24,9 +24,8 @@ from pathlib import Path
 import numpy as np
 import open3d as o3d
 
-from fgslam.config import ConfigError
 from fgslam.data.errors import DatasetError
-from fgslam.errors import MissingFileError
+from fgslam.errors import ConfigError, MissingFileError
 
 MeshInput = str | os.PathLike | o3d.geometry.TriangleMesh
 

@@ -19,10 +19,9 @@ from evo.core.geometry import GeometryException
 from evo.core.trajectory import PoseTrajectory3D
 from evo.tools import file_interface
 
-from fgslam.config import ConfigError
 from fgslam.data.errors import DatasetError
 from fgslam.data.trajectory import read_tum_trajectory
-from fgslam.errors import FgslamError, MissingFileError
+from fgslam.errors import ConfigError, FgslamError, MissingFileError
 from fgslam.geometry import Sim3, nearest_rotation
 
 ALIGN_MODES = ("sim3", "se3", "none")

@@ -34,13 +34,16 @@ All backends take ``fb_check`` (default True). The networks run on ``device``; D
 from __future__ import annotations
 
 import inspect
-from collections.abc import Mapping
+from typing import TYPE_CHECKING
 
-from fgslam.config import ConfigError
+from fgslam.errors import ConfigError
 from fgslam.flow.base import FlowEstimator, FlowResult
 from fgslam.flow.dis import DISFlow
 from fgslam.flow.raft import RaftFlow
 from fgslam.flow.spynet import SpyNetFlow
+
+if TYPE_CHECKING:
+    from fgslam.tracking.settings import TrackerSettings
 
 BACKENDS: dict[str, type[FlowEstimator]] = {"dis": DISFlow, "spynet": SpyNetFlow, "raft": RaftFlow}
 
@@ -73,9 +76,8 @@ def make_flow(name: str, weights: str | None = None, device: str = "cpu", **opti
     return cls(**options)
 
 
-def make_flow_from_config(tracking: Mapping, device: str = "cpu") -> FlowEstimator:
-    """The estimator the ``tracking`` config section asks for (``flow``, ``weights``, ``flow_*``)."""
-    name = tracking["flow"]
-    options = {option: tracking[key] for key, option in CONFIG_OPTIONS.get(name, {}).items()}
-    options["fb_check"] = tracking["flow_fb_check"]
-    return make_flow(name, tracking.get("weights"), device, **options)
+def make_flow_from_config(tracking: TrackerSettings, device: str = "cpu") -> FlowEstimator:
+    """The estimator the ``tracking`` settings ask for (``flow``, ``weights``, ``flow_*``)."""
+    options = {option: getattr(tracking, key) for key, option in CONFIG_OPTIONS.get(tracking.flow, {}).items()}
+    options["fb_check"] = tracking.flow_fb_check
+    return make_flow(tracking.flow, tracking.weights, device, **options)

@@ -5,7 +5,7 @@ from __future__ import annotations
 import cv2
 import numpy as np
 
-from fgslam.config import ConfigError
+from fgslam.errors import ConfigError
 from fgslam.flow.base import FlowEstimator
 from fgslam.pixels import to_pixels
 

@@ -15,8 +15,7 @@ import numpy as np
 import torch
 import torch.nn.functional as F
 
-from fgslam.config import ConfigError
-from fgslam.errors import MissingFileError
+from fgslam.errors import ConfigError, MissingFileError
 from fgslam.flow.base import ResidualNetworkFlow
 from fgslam.flow.torchvision_raft import raft_module
 

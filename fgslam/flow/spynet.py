@@ -34,8 +34,7 @@ import torch
 import torch.nn.functional as F
 from torch import nn
 
-from fgslam.config import ConfigError
-from fgslam.errors import MissingFileError
+from fgslam.errors import ConfigError, MissingFileError
 from fgslam.flow.base import FlowEstimator
 from fgslam.weights import find_weights
 

@@ -3,8 +3,9 @@
     graph.plugins: [sparse_depth, position_prior, "package.module:factory"]   # config, or
     fgslam.run(cfg, plugins=[factory, "sparse_depth"])                       # Python
 
-A factory is called once with a `RunView` and returns a `GraphPlugin` (base.py says what a plug-in
-contributes, and how one that fixes scale or position takes part in the gauge). Built-ins:
+A factory is called once with a `RunView` (and its `Settings`, from `graph.<name>`, if it declares them:
+loading.py) and returns a `GraphPlugin` (base.py says what a plug-in contributes, and how one that fixes
+scale or position takes part in the gauge). Built-ins:
 `sparse_depth` (metric depth samples -> metric scale) and `position_prior` (position fixes).
 """
 from fgslam.plugins.base import GraphPlugin, KeyframeView, RunView

@@ -95,7 +95,9 @@ class GraphPlugin:
     """Base class of graph plug-ins: override what the plug-in contributes (module docstring).
 
     A factory (`package.module:factory` in `graph.plugins`, or a callable passed to `fgslam.run`) is
-    called once, at set-up, with the `RunView` (no keyframes yet) and returns a `GraphPlugin`.
+    called once, at set-up, with the `RunView` (no keyframes yet) and returns a `GraphPlugin`. A factory that
+    declares `Settings` (a frozen dataclass of its keys) is called with them too, read from `graph.<name>`
+    (fgslam/plugins/loading.py).
     """
 
     def pose_factors(self, run: RunView, keyframes: list[int]) -> Iterable[gtsam.NonlinearFactor]:

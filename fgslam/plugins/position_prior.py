@@ -13,6 +13,7 @@ BA keeps keyframe 0's orientation as the rotation gauge. Before that the plug-in
 """
 from __future__ import annotations
 
+from dataclasses import dataclass
 from pathlib import Path
 
 import gtsam
@@ -23,15 +24,27 @@ from fgslam.data.errors import DatasetError
 from fgslam.data.trajectory import read_tum_trajectory
 from fgslam.geometry import Sim3
 from fgslam.plugins.base import GraphPlugin, RunView
+from fgslam.settings import bounded
+
+
+@dataclass(frozen=True)
+class PositionPriorSettings:
+    """`graph.position_prior:` (defaults and meanings: configs/base.yaml)."""
+
+    file: str | None
+    sigma: float = bounded(gt=0.0)
+    max_gap: float = bounded(gt=0.0)
+    min_spread: float = bounded(ge=0.0)
 
 
 class PositionPrior(GraphPlugin):
-    def __init__(self, run: RunView):
-        s = run.config["graph"]["position_prior"]
-        if not s["file"]:
+    Settings = PositionPriorSettings
+
+    def __init__(self, run: RunView, settings: PositionPriorSettings):
+        if not settings.file:
             raise DatasetError("graph.position_prior.file is not set (a TUM trajectory of position fixes)")
-        self.path = Path(s["file"])
-        self.sigma, self.max_gap, self.min_spread = float(s["sigma"]), float(s["max_gap"]), float(s["min_spread"])
+        self.path = Path(settings.file)
+        self.sigma, self.max_gap, self.min_spread = settings.sigma, settings.max_gap, settings.min_spread
         self.times, poses = read_tum_trajectory(self.path)
         self.positions = poses[:, :3, 3]
         self.aligned = False

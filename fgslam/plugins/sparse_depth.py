@@ -18,26 +18,41 @@ the samples instead: by the median ratio of the keyframes' inverse depths to the
 """
 from __future__ import annotations
 
+from dataclasses import dataclass
+
 import cv2
 import numpy as np
 
 from factors import DepthTerms
-from fgslam.config import ConfigError
+from fgslam.errors import ConfigError
 from fgslam.geometry import Sim3
 from fgslam.plugins.base import GraphPlugin, RunView
+from fgslam.settings import bounded
 
 CELL_SPREAD = 0.1
 
 
+@dataclass(frozen=True)
+class SparseDepthSettings:
+    """`graph.sparse_depth:` (defaults and meanings: configs/base.yaml)."""
+
+    samples: int = bounded(ge=1)
+    sigma: float = bounded(gt=0.0)
+    folder: str | None
+    png_scale: float = bounded(gt=0.0)
+    seed: int
+
+
 class SparseDepth(GraphPlugin):
-    def __init__(self, run: RunView):
-        s = run.config["graph"]["sparse_depth"]
-        self.samples, self.sigma, self.seed = int(s["samples"]), float(s["sigma"]), int(s["seed"])
+    Settings = SparseDepthSettings
+
+    def __init__(self, run: RunView, settings: SparseDepthSettings):
+        self.samples, self.sigma, self.seed = settings.samples, settings.sigma, settings.seed
         self.stride = run.stride
         self._files = None
-        if s["folder"]:
+        if settings.folder:
             from fgslam.priors.files import FilesPrior
-            self._files = FilesPrior(s["folder"], "depth", metric=True, png_scale=float(s["png_scale"]))
+            self._files = FilesPrior(settings.folder, "depth", metric=True, png_scale=settings.png_scale)
         elif not run.dataset.has_gt_depth:
             raise ConfigError(f"graph.sparse_depth: dataset {run.dataset.name} has no depth: set "
                               "graph.sparse_depth.folder to a folder of depth images")

@@ -29,20 +29,48 @@ Errors name the missing file and the config key, a wrong model type, or the extr
 """
 from __future__ import annotations
 
+import dataclasses
+from dataclasses import dataclass
 from pathlib import Path
+from typing import Literal, get_args
 
-from fgslam.config import ConfigError
+from fgslam.errors import ConfigError
+from fgslam.settings import bounded, settings_from
 
 from .align import align_to_depth, best_constant_depth, depth_errors, fit_scale_shift
 from .base import MissingPackageError, MonoPrior, PriorOutput
 from .cache import CachedPrior
+from .simulated import SimulatedDistortion
 from .stability import temporal_stability
 
-KINDS = ("none", "pydnet", "dpt", "depth_anything", "files", "simulated")
+Kind = Literal["none", "pydnet", "dpt", "depth_anything", "files", "simulated"]
+KINDS = get_args(Kind)
 
-__all__ = ["KINDS", "CachedPrior", "MissingPackageError", "MonoPrior", "PriorOutput",
+__all__ = ["KINDS", "CachedPrior", "MissingPackageError", "MonoPrior", "MonoSettings", "PriorOutput",
            "align_to_depth", "best_constant_depth", "depth_errors", "fit_scale_shift",
            "make_prior", "prior_from_config", "temporal_stability"]
+
+
+@dataclass(frozen=True)
+class MonoSettings:
+    """The `mono:` config section (keys, defaults and meanings: configs/base.yaml)."""
+
+    kind: Kind
+    weights: str | None
+    path: str | None
+    cache: bool
+    allow_download: bool
+    output: Literal["depth", "disparity"] | None
+    metric: bool
+    png_scale: float = bounded(gt=0.0)
+    simulated: SimulatedDistortion
+
+    def check(self, prefix: str) -> None:
+        if self.kind == "files" and not self.path:
+            raise ConfigError(f"{prefix}.kind=files needs {prefix}.path: the folder of per-frame priors")
+        if self.kind in ("dpt", "depth_anything") and not self.weights:
+            raise ConfigError(f"{prefix}.kind={self.kind} needs {prefix}.weights: a local checkpoint directory or "
+                              "a hub id")
 
 
 def make_prior(kind: str, weights: str | Path | None = None, device: str = "cpu",
@@ -67,20 +95,15 @@ def make_prior(kind: str, weights: str | Path | None = None, device: str = "cpu"
 
 def prior_from_config(cfg: dict, run_dir: str | Path | None = None):
     """The prior a resolved config asks for, cached in `run_dir` when given and mono.cache."""
-    mono = cfg["mono"]
-    kind = mono["kind"]
+    mono = settings_from(cfg["mono"], MonoSettings, "mono")
     options = {
         "none": {}, "pydnet": {},
-        "dpt": {"allow_download": mono["allow_download"], "output": mono["output"]},
-        "files": {"path": mono["path"], "output": mono["output"], "metric": mono["metric"],
-                  "png_scale": mono["png_scale"]},
-        "simulated": dict(mono["simulated"]),
+        "dpt": {"allow_download": mono.allow_download, "output": mono.output},
+        "files": {"path": mono.path, "output": mono.output, "metric": mono.metric, "png_scale": mono.png_scale},
+        "simulated": dataclasses.asdict(mono.simulated),
     }
     options["depth_anything"] = options["dpt"]
-    if kind not in options:
-        raise ConfigError(f"mono.kind must be one of {KINDS}, got {kind!r}")
-    prior = make_prior(kind, weights=mono["weights"], device=cfg.get("device", "cpu"),
-                       **options[kind])
-    if prior is not None and run_dir is not None and mono["cache"]:
+    prior = make_prior(mono.kind, weights=mono.weights, device=cfg.get("device", "cpu"), **options[mono.kind])
+    if prior is not None and run_dir is not None and mono.cache:
         return CachedPrior(prior, run_dir)
     return prior

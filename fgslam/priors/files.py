@@ -13,9 +13,8 @@ from pathlib import Path
 import cv2
 import numpy as np
 
-from fgslam.config import ConfigError
 from fgslam.data.errors import DatasetError
-from fgslam.errors import MissingFileError
+from fgslam.errors import ConfigError, MissingFileError
 
 from .base import VALUE_KINDS, MonoPrior
 

@@ -20,8 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from fgslam.config import ConfigError
-from fgslam.errors import MissingFileError
+from fgslam.errors import ConfigError, MissingFileError
 
 from .base import VALUE_KINDS, MonoPrior, require_package
 

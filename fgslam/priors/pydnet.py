@@ -24,8 +24,7 @@ from pathlib import Path
 
 import numpy as np
 
-from fgslam.config import ConfigError
-from fgslam.errors import MissingFileError
+from fgslam.errors import ConfigError, MissingFileError
 from fgslam.weights import find_weights
 
 from .base import MonoPrior, require_package, resize_image

@@ -21,35 +21,33 @@ import cv2
 import numpy as np
 from scipy import ndimage
 
-from fgslam.config import ConfigError
 from fgslam.data.errors import DatasetError
+from fgslam.errors import ConfigError
+from fgslam.settings import bounded, settings_from
 
 from .base import MonoPrior
 
 
 @dataclass(frozen=True)
 class SimulatedDistortion:
-    seed: int = 0
-    scale_range: tuple[float, float] = (0.2, 5.0)
-    max_shift: float = 0.3          # t up to this fraction of the median inverse depth
-    warp: float = 0.08              # std of the low-frequency log warp
-    warp_cells: int = 3             # coarse grid rows (columns follow the aspect ratio)
-    noise: float = 0.03             # std of the per-pixel log noise
-    edge_blur: float = 0.005        # Gaussian sigma as a fraction of the image width
-    planes: int = 2                 # wrong planar regions per frame
-    plane_size: tuple[float, float] = (0.06, 0.15)  # ellipse semi-axes, fraction of the width
-    plane_error: float = 0.3        # the plane's inverse depth is off by up to this fraction
-    absrel_target: tuple[float, float] = (0.04, 0.12)
+    """The `mono.simulated:` config section (defaults: configs/base.yaml)."""
 
-    def __post_init__(self):
+    seed: int
+    scale_range: tuple[float, float]
+    max_shift: float = bounded(ge=0.0)      # t up to this fraction of the median inverse depth
+    warp: float = bounded(ge=0.0)           # std of the low-frequency log warp
+    warp_cells: int = bounded(ge=1)         # coarse grid rows (columns follow the aspect ratio)
+    noise: float = bounded(ge=0.0)          # std of the per-pixel log noise
+    edge_blur: float = bounded(ge=0.0)      # Gaussian sigma as a fraction of the image width
+    planes: int = bounded(ge=0)             # wrong planar regions per frame
+    plane_size: tuple[float, float]         # ellipse semi-axes, fraction of the width
+    plane_error: float = bounded(ge=0.0)    # the plane's inverse depth is off by up to this fraction
+    absrel_target: tuple[float, float]
+
+    def check(self, prefix: str) -> None:
         lo, hi = self.scale_range
         if not 0 < lo <= hi:
-            raise ValueError(f"mono.simulated.scale_range must be 0 < lo <= hi, got {self.scale_range}")
-        for key in ("max_shift", "warp", "noise", "edge_blur", "plane_error"):
-            if getattr(self, key) < 0:
-                raise ValueError(f"mono.simulated.{key} must be >= 0, got {getattr(self, key)}")
-        if self.warp_cells < 1 or self.planes < 0:
-            raise ValueError("mono.simulated.warp_cells must be >= 1 and planes >= 0")
+            raise ConfigError(f"{prefix}.scale_range={list(self.scale_range)}: must be 0 < lo <= hi")
 
 
 def fill_holes(depth: np.ndarray) -> np.ndarray:
@@ -70,10 +68,8 @@ class SimulatedPrior(MonoPrior):
     name = "simulated"
 
     def __init__(self, **options):
-        for key in ("scale_range", "plane_size", "absrel_target"):  # YAML gives lists
-            if key in options:
-                options[key] = tuple(options[key])
-        self.params = SimulatedDistortion(**options)
+        """`options`: every key of the `mono.simulated:` section."""
+        self.params = settings_from(options, SimulatedDistortion, "mono.simulated")
 
     def predict(self, image: np.ndarray, frame) -> np.ndarray:
         if frame is None or frame.depth is None:

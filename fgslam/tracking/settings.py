@@ -1,74 +1,74 @@
-"""The `tracking:` config section as a typed object (keys and meanings: configs/base.yaml)."""
+"""The `tracking:` config section as a typed object (keys, defaults and meanings: configs/base.yaml).
+
+The tracker reads its own keys; the pose source (`source`, `trajectory_*`), the flow backend (`flow`,
+`weights`, `flow_*`, `allow_download`) and self-calibration (`refine_intrinsics`) read theirs from the same
+object. Read through `fgslam.settings.settings_from(section, TrackerSettings, "tracking")`.
+"""
 from __future__ import annotations
 
-from dataclasses import dataclass, fields
+from dataclasses import dataclass
+from typing import Literal
 
-MODES = ("dba", "dspo", "joint")
-NONKEYFRAME_MODES = ("smooth", "refine", "interpolate")
-WARMUP_INITS = ("flow", "essential", "auto")
+from fgslam.errors import ConfigError
+from fgslam.settings import bounded, settings_from
 
 
 @dataclass(frozen=True)
 class TrackerSettings:
-    stride: int
-    flow_border: int
-    motion_threshold: float
-    min_confidence: float
+    refine_intrinsics: bool
+    source: Literal["slam", "gt", "file"]
+    trajectory_file: str | None
+    trajectory_max_diff: float = bounded(gt=0.0)
+    flow: Literal["dis", "spynet", "raft"]
+    weights: str | None
+    flow_preset: Literal["ultrafast", "fast", "medium", "fine"]
+    flow_levels: int | None = bounded(ge=1, le=6)
+    flow_model: Literal["small", "large"]
+    allow_download: bool
+    flow_iters: int = bounded(ge=1)
+    flow_fb_check: bool
+    stride: int = bounded(ge=1)
+    flow_border: int = bounded(ge=0)
+    motion_threshold: float = bounded(gt=0.0)
+    warmup: int = bounded(ge=2)
+    warmup_init: Literal["flow", "essential", "auto"]
+    window: int = bounded(ge=2)
+    mode: Literal["dba", "dspo", "joint"]
+    min_confidence: float = bounded(ge=0.0, le=1.0)
     keyframe_before_loss: bool
-    warmup: int
-    warmup_init: str
-    window: int
-    mode: str
-    radius: int
-    proximity_max_flow: float
-    proximity_nms: int
-    max_proximity_edges: int
-    parallax_edges: int
-    refine_rounds: int
-    warmup_rounds: int
-    iterations: int
-    warmup_iterations: int
-    dspo_rounds: int
-    fixed_keyframes: int
-    depth_anchor: float
-    depth_damping: float
-    posed_depth_prior: float
-    robust: float
-    alpha1: float
-    alpha2: float
-    consistency_eta: float
-    consistency_min: int
+    radius: int = bounded(ge=1)
+    proximity_max_flow: float = bounded(gt=0.0)
+    proximity_nms: int = bounded(ge=0)
+    max_proximity_edges: int = bounded(ge=0)
+    parallax_edges: int = bounded(ge=0)
+    refine_rounds: int = bounded(ge=0)
+    warmup_rounds: int = bounded(ge=0)
+    iterations: int = bounded(ge=1)
+    warmup_iterations: int = bounded(ge=1)
+    dspo_rounds: int = bounded(ge=1)
+    fixed_keyframes: int = bounded(ge=1, le=2)
+    depth_anchor: float = bounded(ge=0.0)
+    depth_damping: float = bounded(ge=0.0)
+    posed_depth_prior: float = bounded(ge=0.0)
+    robust: float = bounded(gt=0.0)
+    alpha1: float = bounded(ge=0.0)
+    alpha2: float = bounded(ge=0.0)
+    consistency_eta: float = bounded(gt=0.0)
+    consistency_min: int = bounded(ge=0)
     consistency_neighbours: tuple[int, ...]
-    min_valid_fraction: float
-    max_cost_ratio: float
-    nonkeyframes: str
+    min_valid_fraction: float = bounded(ge=0.0, le=1.0)
+    max_cost_ratio: float = bounded(gt=0.0)
+    nonkeyframes: Literal["smooth", "refine", "interpolate"]
 
     @classmethod
     def from_config(cls, section: dict) -> TrackerSettings:
-        """Pick the tracker's keys from the `tracking:` section (source, flow and flow_* keys belong to the
-        pipeline and the flow backend); a missing or bad key names itself."""
-        values = {}
-        for f in fields(cls):
-            if f.name not in section:
-                raise KeyError(f"tracking.{f.name} is missing from the config (see configs/base.yaml)")
-            values[f.name] = tuple(section[f.name]) if f.name == "consistency_neighbours" else section[f.name]
-        settings = cls(**values)
-        settings._validate()
-        return settings
+        """The `tracking:` section read and checked (ConfigError naming the key)."""
+        return settings_from(section, cls, "tracking")
 
-    def _validate(self) -> None:
-        if self.mode not in MODES:
-            raise ValueError(f"tracking.mode must be one of {MODES}, got {self.mode!r}")
-        if self.nonkeyframes not in NONKEYFRAME_MODES:
-            raise ValueError(f"tracking.nonkeyframes must be one of {NONKEYFRAME_MODES}, got {self.nonkeyframes!r}")
-        if self.warmup_init not in WARMUP_INITS:
-            raise ValueError(f"tracking.warmup_init must be one of {WARMUP_INITS}, got {self.warmup_init!r}")
-        if self.flow_border < 0:
-            raise ValueError(f"tracking.flow_border must be >= 0, got {self.flow_border!r}")
-        for name in ("stride", "warmup", "window", "radius", "iterations", "warmup_iterations"):
-            if getattr(self, name) < 1:
-                raise ValueError(f"tracking.{name} must be >= 1, got {getattr(self, name)!r}")
-        if self.warmup < 2 or self.window < self.fixed_keyframes + 1:
-            raise ValueError("tracking.warmup must be >= 2 and tracking.window > tracking.fixed_keyframes")
-        if not 1 <= self.fixed_keyframes <= 2:
-            raise ValueError(f"tracking.fixed_keyframes must be 1 or 2, got {self.fixed_keyframes!r}")
+    def check(self, prefix: str) -> None:
+        if self.fixed_keyframes >= self.window:
+            raise ConfigError(f"{prefix}.fixed_keyframes={self.fixed_keyframes}: must be < {prefix}.window "
+                              f"({self.window})")
+        if self.source == "file" and not self.trajectory_file:
+            raise ConfigError(f"{prefix}.source=file needs {prefix}.trajectory_file (a TUM trajectory: "
+                              "'timestamp tx ty tz qx qy qz qw' per line)")
