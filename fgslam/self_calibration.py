@@ -156,7 +156,7 @@ def calibrated_dataset(cfg: dict, progress: bool = False):
     first = None
     if raw.camera.estimated:
         _, first = estimate_intrinsics(cfg, raw, progress=progress)
-        write_intrinsics(cfg, first)
+        write_intrinsics(cfg, first, raw.distortion)
         if not (cfg["data"]["rolling_shutter"] > 0 and first["determined"]):
             return dataset_from_config(cfg), first
         cfg["tracking"]["refine_intrinsics"] = True
@@ -164,12 +164,16 @@ def calibrated_dataset(cfg: dict, progress: bool = False):
     if first is not None:       # the estimate from nothing given, refined (or, where that fails, as it was)
         record = ({**record, "source": "auto", "start_native": first["start_native"], "raw_frames": first}
                   if record["determined"] else {**first, "rectified_frames": record})
-    write_intrinsics(cfg, record)
+    write_intrinsics(cfg, record, raw.distortion)
     return dataset_from_config(cfg), record
 
 
-def write_intrinsics(cfg: dict, record: dict) -> None:
+def write_intrinsics(cfg: dict, record: dict, distortion) -> None:
     """Write the native intrinsics the run uses into `cfg` (in place; `config.yaml`: evaluation and export
-    reopen the dataset through them), refinement off: they are now the calibration."""
+    reopen the dataset through them), refinement off: they are now the calibration. Given intrinsics replace
+    a dataset's own calibration whole, so its lens `distortion` (a `Distortion`, or None) is written with them."""
     cfg["data"]["intrinsics"] = [round(float(v), 4) for v in record["native"]]
+    if distortion is not None:
+        cfg["data"]["distortion"] = [float(v) for v in distortion.coefficients]
+        cfg["data"]["camera_model"] = distortion.model
     cfg["tracking"]["refine_intrinsics"] = False

@@ -7,6 +7,7 @@ import pytest
 from fgslam.config import CONFIG_DIR, load_config
 from fgslam.data import dataset_from_config
 from fgslam.pipeline import run
+from fgslam.self_calibration import write_intrinsics
 from fgslam.synth import generate
 from fgslam.tracking.tracker import is_forward_step
 
@@ -49,6 +50,20 @@ def test_a_given_focal_length_can_be_refined_from_the_footage(wide_scene, tmp_pa
     record = json.loads((out / "run_info.json").read_text())["intrinsics"]
     assert record["source"] == "refined" and record["start_native"][0] == pytest.approx(wrong[0])
     assert record["native"][0] == pytest.approx(FOCAL * 192, rel=0.025)
+
+
+def test_written_intrinsics_keep_the_lens_distortion_they_were_refined_under(wide_scene):
+    cfg = load_config(CONFIG_DIR / "synthetic.yaml", [f"data.path={wide_scene}", "data.distortion=[0.05,0,0,0,0]"])
+    raw = dataset_from_config(cfg, rectify=False)
+    refined = raw.with_native_camera(raw.native_camera.with_focal_scale(1.1))
+    c = refined.native_camera
+    write_intrinsics(cfg, {"native": [c.fx, c.fy, c.cx, c.cy]}, raw.distortion)
+    reopened = dataset_from_config(cfg)          # as evaluation and export reopen it from config.yaml
+    assert reopened.camera.intrinsics == pytest.approx(refined.camera.intrinsics, rel=1e-5)
+    assert np.abs(reopened[5].image - refined[5].image).mean() < 1e-3
+    undistorted = raw.with_native_camera(c)
+    assert np.abs(dataset_from_config({**cfg, "data": {**cfg["data"], "distortion": None}})[5].image
+                  - undistorted[5].image).mean() > 1e-3      # dropping the distortion would show
 
 
 def test_a_step_along_the_optical_axis_is_forward_and_a_sideways_one_is_not():
