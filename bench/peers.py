@@ -202,7 +202,7 @@ def run_colmap(pycolmap, scratch: Path, camera, seed: int, mapper_options: dict)
     reader = pycolmap.ImageReaderOptions()
     reader.camera_model = "PINHOLE" if camera is not None else "SIMPLE_RADIAL"
     if camera is not None:
-        from fgslam.export.frames import pixel_corner_intrinsics      # COLMAP's pixel centres are at +0.5
+        from fgslam.export.frames import pixel_corner_intrinsics  # COLMAP's pixel centres are at +0.5
         reader.camera_params = ",".join(f"{v:.6f}" for v in pixel_corner_intrinsics(camera))
     pycolmap.extract_features(database, images, camera_mode=pycolmap.CameraMode.SINGLE, reader_options=reader,
                               device=pycolmap.Device.cpu)
