@@ -13,11 +13,12 @@ class Exposures:
     def __init__(self):
         self.params: dict[int, torch.Tensor] = {}   # kf_id -> (3, 4) = [A | b]
 
-    def add(self, kf_id: int, trainable: bool) -> torch.Tensor:
-        """Create an identity correction for `kf_id` and return its parameter tensor."""
+    def add(self, kf_id: int, trainable: bool, value: torch.Tensor | None = None) -> torch.Tensor:
+        """Create the correction of `kf_id`, `value` (3, 4) or the identity, and return its parameter tensor."""
         if kf_id in self.params:
             raise ValueError(f"exposure for keyframe {kf_id} already exists")
-        param = torch.cat([torch.eye(3), torch.zeros(3, 1)], dim=1).requires_grad_(trainable)
+        start = torch.cat([torch.eye(3), torch.zeros(3, 1)], dim=1) if value is None else value
+        param = start.detach().to(torch.float32).clone().requires_grad_(trainable)
         self.params[kf_id] = param
         return param
 

@@ -17,6 +17,7 @@ from dataclasses import dataclass
 import numpy as np
 import torch
 
+from mapping.atomic import atomic_path
 from mapping.config import MapperConfig
 from mapping.deform import deform_keyframe
 from mapping.densify import densify_and_prune, reset_opacity, view_space_gradient
@@ -25,6 +26,7 @@ from mapping.gaussians import GaussianModel
 from mapping.initialize import seed_from_depth, unexplained_mask
 from mapping.losses import colour_loss, depth_loss, isotropic_loss
 from mapping.optim import MapOptimizer
+from mapping.ply import load_ply, save_ply
 from mapping.rasterize import DEFAULT_FAR, RenderOutput, rasterize, visible_rows
 
 
@@ -222,6 +224,37 @@ class Mapper:
     @property
     def num_gaussians(self) -> int:
         return len(self.model)
+
+    def save(self, path, state_path) -> None:
+        """The map as a 3DGS PLY at `path` (mapping/ply.py) and what its renders need besides, at `state_path`
+        (.npz: scene scale, SH degree, each keyframe's exposure). The state is written first, so a PLY always
+        has its state beside it."""
+        if self.scene_scale is None:
+            raise RuntimeError("Mapper.save: the map is empty (add a keyframe first)")
+        ids = sorted(self.exposures.params)
+        exposures = (np.stack([self.exposures.params[k].detach().numpy() for k in ids]) if ids
+                     else np.zeros((0, 3, 4), np.float32))
+        with atomic_path(state_path) as tmp:
+            with open(tmp, "wb") as fh:
+                np.savez(fh, scene_scale=self.scene_scale, sh_degree=self.model.sh_degree,
+                         exposure_ids=np.array(ids, np.int64), exposures=exposures)
+        save_ply(path, self.model)
+
+    @classmethod
+    def load(cls, path, state_path, config: MapperConfig | dict | None = None, seed: int = 0) -> Mapper:
+        """A mapper holding the map `save` wrote, rendering as the saved one did (same `config`), with no
+        keyframes (their images and depths are the caller's); its exposures are fixed until a refinement
+        trains them. A state without an SH degree (written before it was kept) takes the PLY's."""
+        with np.load(state_path) as state:
+            degree = int(state["sh_degree"]) if "sh_degree" in state.files else None
+            scene_scale = float(state["scene_scale"])
+            exposures = dict(zip(state["exposure_ids"].tolist(), state["exposures"]))
+        mapper = cls(config, seed)
+        mapper.model = load_ply(path, degree)
+        mapper.scene_scale = scene_scale
+        for kf_id, exposure in exposures.items():
+            mapper.exposures.add(int(kf_id), trainable=False, value=torch.from_numpy(exposure))
+        return mapper
 
     # -------------------------------------------------------------------------------- internals
     def make_optimizer(self) -> MapOptimizer:

@@ -6,9 +6,10 @@ is channel-major (all 15 R coefficients, then G, then B), as 3DGS writes it. Not
 take fixed-size records (the original 3DGS viewer reads 62 floats per Gaussian) and the original
 `load_ply` (which asserts 45 `f_rest`) need exactly these, so a map of a lower SH degree (the mapper's
 default is 0) is written padded with zero coefficients up to degree 3. `load_ply` gives the map back
-at the degree of its highest band holding a nonzero coefficient: a padded file reads back as the map it
-was written from (a band of zeros adds nothing to a colour). Each Gaussian's keyframe (its anchor) goes
-to the sidecar `<name>.anchor.npy` (int32, vertex order), which `load_ply` reads back.
+at the degree it is asked for, by default at that of its highest band holding a nonzero coefficient: a
+padded file reads back as the map it was written from (a band of zeros adds nothing to a colour). Each
+Gaussian's keyframe (its anchor) goes to the sidecar `<name>.anchor.npy` (int32, vertex order), which
+`load_ply` reads back. `save_points` writes coloured points (the sparse cloud trainers start from).
 """
 from __future__ import annotations
 
@@ -56,6 +57,19 @@ def save_ply(path: str | Path, model: GaussianModel, sh_degree: int = MAX_DEGREE
     return path
 
 
+def save_points(path: str | Path, points: np.ndarray, colors: np.ndarray) -> Path:
+    """Points (N, 3) with uint8 colours (N, 3) as a binary PLY of `x y z red green blue` vertices."""
+    vertices = np.empty(len(points), dtype=[("x", "f4"), ("y", "f4"), ("z", "f4"),
+                                            ("red", "u1"), ("green", "u1"), ("blue", "u1")])
+    for i, axis in enumerate("xyz"):
+        vertices[axis] = points[:, i]
+    for i, channel in enumerate(("red", "green", "blue")):
+        vertices[channel] = colors[:, i]
+    with atomic_path(path) as tmp:
+        PlyData([PlyElement.describe(vertices, "vertex")], text=False).write(str(tmp))
+    return Path(path)
+
+
 def anchor_path(ply_path: str | Path) -> Path:
     """The sidecar holding the anchors of the Gaussians in `ply_path` (gaussians.ply -> gaussians.anchor.npy)."""
     ply_path = Path(ply_path)
@@ -75,9 +89,10 @@ def _anchors(path: Path, vertex, n: int) -> torch.Tensor:
     return torch.full((n,), -1, dtype=torch.int64)
 
 
-def load_ply(path: str | Path) -> GaussianModel:
-    """Read a 3DGS PLY (ours or another tool's: anchors are -1 without a sidecar) at the degree of its
-    highest nonzero SH band."""
+def load_ply(path: str | Path, sh_degree: int | None = None) -> GaussianModel:
+    """Read a 3DGS PLY (ours or another tool's: anchors are -1 without a sidecar) at `sh_degree` (the map's
+    own, which its zero padding does not tell when its top bands are zero too), by default at the degree of
+    its highest nonzero SH band."""
     path = Path(path)
     try:
         vertex = PlyData.read(str(path))["vertex"]
@@ -102,8 +117,15 @@ def load_ply(path: str | Path) -> GaussianModel:
     n = len(vertex.data)
     rest = (stack([f"f_rest_{i}" for i in range(3 * num_rest)]) if num_rest
             else torch.zeros(n, 0)).reshape(n, 3, num_rest)
-    while degree > 0 and not rest[:, :, num_coefficients(degree - 1) - 1:].any():   # zero padding
-        degree -= 1
+    needed = degree                                  # the highest band holding a nonzero coefficient
+    while needed > 0 and not rest[:, :, num_coefficients(needed - 1) - 1:].any():   # zero padding
+        needed -= 1
+    if sh_degree is None:
+        sh_degree = needed
+    if not needed <= sh_degree <= degree:
+        raise ValueError(f"{path}: SH bands 0..{degree}, nonzero up to band {needed}: cannot be read at "
+                         f"degree {sh_degree}")
+    degree = sh_degree
     rest = rest[:, :, :num_coefficients(degree) - 1]
     model = GaussianModel(sh_degree=degree)
     params = {"means": stack(["x", "y", "z"]),

@@ -121,3 +121,13 @@ def test_tsdf_mesh_skips_views_that_touch_no_voxel(tmp_path):
     both = tsdf_mesh([(color, flat, np.eye(4)), (color, speck, np.eye(4))], intrinsics, width, height, 0.05)
     alone = tsdf_mesh([(color, flat, np.eye(4))], intrinsics, width, height, 0.05)
     assert len(both.triangles) == len(alone.triangles) > 0
+
+
+def test_load_ply_at_a_given_degree(tmp_path):
+    """Zero bands read back at the degree asked for; a degree that would drop nonzero bands is refused."""
+    path = save_ply(tmp_path / "g.ply", random_model(4, 1))
+    padded = load_ply(path, sh_degree=3)
+    assert padded.sh_degree == 3 and not padded.params["sh_rest"][:, 3:].any()
+    assert torch.equal(padded.params["sh_rest"][:, :3], load_ply(path).params["sh_rest"])
+    with pytest.raises(ValueError, match="g.ply: SH bands 0..3, nonzero up to band 1: cannot be read at degree 0"):
+        load_ply(path, sh_degree=0)

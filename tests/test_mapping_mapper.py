@@ -257,3 +257,38 @@ def test_keyframe_keeps_only_what_its_steps_read():
             assert kf.view.depth.shape == (H // downsample, W // downsample)
             mapper.optimize(4)
             assert np.isfinite(mapper.finalize(4))
+
+
+def test_save_then_load_renders_identically(tmp_path):
+    """A map of two keyframes with trained exposures and degree-1 SH: the loaded mapper renders every keyframe
+    (its exposure applied) and a novel view bit for bit as the saved one."""
+    mapper = Mapper(dict(FAST, backend="cpu", sh_degree=1, iters_per_keyframe=10, lr_exposure=0.05), seed=2)
+    for kf_id, T in enumerate([pose(), pose(tx=0.3, yaw=0.1)]):
+        image, depth = view(T)
+        mapper.add_keyframe(kf_id, image * (1.0 + 0.3 * kf_id), depth, T, K)   # keyframe 1 brighter
+        mapper.optimize()
+    identity = torch.cat([torch.eye(3), torch.zeros(3, 1)], dim=1)
+    assert not torch.equal(mapper.exposures.params[1].detach(), identity)       # it was trained: saving it matters
+    assert mapper.model.params["sh_rest"].detach().any()
+    mapper.save(tmp_path / "g.ply", tmp_path / "state.npz")
+    loaded = Mapper.load(tmp_path / "g.ply", tmp_path / "state.npz", mapper.config)
+    assert loaded.num_gaussians == mapper.num_gaussians and loaded.model.sh_degree == 1
+    assert sorted(loaded.exposures.params) == [0, 1] and not loaded.keyframes
+    novel = pose(tx=0.15, ty=0.1, pitch=0.1)
+    for T, kf_id in [(pose(), 0), (pose(tx=0.3, yaw=0.1), 1), (novel, None)]:
+        before, after = mapper.render(T, K, W, H, kf_id=kf_id), loaded.render(T, K, W, H, kf_id=kf_id)
+        for name in ("color", "depth", "alpha"):
+            assert torch.equal(getattr(before, name), getattr(after, name)), (kf_id, name)
+
+
+def test_load_keeps_the_sh_degree_of_a_map_whose_top_bands_are_zero(tmp_path):
+    """A fresh degree-3 map holds only zeros above its DC term: the state, not the PLY, says its degree (the
+    refinement trains those bands)."""
+    mapper = Mapper(dict(FAST, backend="cpu", sh_degree=3, exposure=False))
+    image, depth = view(pose())
+    mapper.add_keyframe(0, image, depth, pose(), K)
+    mapper.save(tmp_path / "g.ply", tmp_path / "state.npz")
+    loaded = Mapper.load(tmp_path / "g.ply", tmp_path / "state.npz", mapper.config)
+    assert loaded.model.sh_degree == 3 and loaded.model.params["sh_rest"].shape == (mapper.num_gaussians, 15, 3)
+    with pytest.raises(RuntimeError, match="Mapper.save: the map is empty"):
+        Mapper().save(tmp_path / "empty.ply", tmp_path / "empty.npz")

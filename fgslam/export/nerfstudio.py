@@ -4,10 +4,10 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
-from plyfile import PlyData, PlyElement
 
 from fgslam.export.frames import pixel_corner_intrinsics
-from fgslam.runio import atomic_path, write_json
+from fgslam.runio import write_json
+from mapping.ply import save_points
 
 OPENCV_TO_OPENGL = np.diag([1.0, -1.0, -1.0, 1.0])   # flip the camera's y and z axes
 
@@ -15,14 +15,7 @@ OPENCV_TO_OPENGL = np.diag([1.0, -1.0, -1.0, 1.0])   # flip the camera's y and z
 def write_nerfstudio(folder: Path, camera, poses: np.ndarray, names: list[str], points, colors) -> None:
     """transforms.json (OPENCV model with zero distortion: the frames are undistorted) and the sparse points."""
     fx, fy, cx, cy = pixel_corner_intrinsics(camera)
-    vertices = np.empty(len(points), dtype=[("x", "f4"), ("y", "f4"), ("z", "f4"),
-                                            ("red", "u1"), ("green", "u1"), ("blue", "u1")])
-    for i, axis in enumerate("xyz"):
-        vertices[axis] = points[:, i]
-    for i, channel in enumerate(("red", "green", "blue")):
-        vertices[channel] = colors[:, i]
-    with atomic_path(folder / "sparse_pc.ply") as tmp:
-        PlyData([PlyElement.describe(vertices, "vertex")], text=False).write(str(tmp))
+    save_points(folder / "sparse_pc.ply", points, colors)
     frames = [{"file_path": f"images/{name}", "transform_matrix": (T_wc @ OPENCV_TO_OPENGL).tolist()}
               for T_wc, name in zip(poses, names)]
     write_json(folder / "transforms.json", {
