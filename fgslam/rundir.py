@@ -1,5 +1,8 @@
 """Output folders: one run per folder, never mixed with another run, never written into data.
 
+`RunDir` is a run's folder: the one place the names of its files (DESIGN "CLI and outputs") are spelled,
+and the readers and writers of the structured ones (config, run_info, trajectory, keyframes, metrics, map).
+
 `claim_run_dir` takes a run's folder before anything is written: a new or empty folder, or, with
 `overwrite`, one that holds only what an earlier run wrote (emptied first, so nothing of the old run
 survives beside the new one); a run that stopped before its first frame is replaced without asking. A
@@ -18,15 +21,118 @@ import shutil
 import time
 from pathlib import Path
 
-from fgslam.runio import write_json
+import yaml
 
-# every entry a run (or `fgslam eval` / `export` / `refine` after it, `fgslam batch` around it) writes into its folder
-RUN_ENTRIES = frozenset({
-    "config.yaml", "run_info.json", "run.log", "trajectory.txt", "keyframes.txt", "gaussians.ply",
-    "gaussians.anchor.npy", "map_state.npz", "mesh.ply", "proxy_depth", "renders", "recording.rrd",
-    "mono_priors", "metrics.json", "report.md", "trajectory.png", "batch.json", "batch_traceback.txt",
-    "refined", "refine.json"})
-EXPORT_PREFIX = "export-"
+from fgslam.config import dump
+from fgslam.runio import write_json, write_text
+
+
+class _Entry:
+    """One file or folder of a run: its name on the class (`RunDir.trajectory == "trajectory.txt"`), its path
+    on a run (`RunDir(folder).trajectory == folder / "trajectory.txt"`)."""
+
+    def __init__(self, name: str):
+        self.name = name
+
+    def __get__(self, run, owner=None):
+        return self.name if run is None else run.path / self.name
+
+
+class RunDir:
+    """A run's folder: every entry a run (or `fgslam eval` / `export` / `refine` after it, `fgslam batch`
+    around it) writes into it, and one reader and one writer per structured file. Writes are atomic."""
+
+    config = _Entry("config.yaml")              # the resolved config
+    run_info = _Entry("run_info.json")          # status, timings, counters (fgslam/outputs.py)
+    log = _Entry("run.log")
+    trajectory = _Entry("trajectory.txt")       # TUM format, every input frame
+    keyframes = _Entry("keyframes.txt")         # TUM format, the keyframes
+    map = _Entry("gaussians.ply")               # standard 3DGS PLY (mapping/ply.py) ...
+    map_anchors = _Entry("gaussians.anchor.npy")    # ... its anchors' sidecar (mapping.ply.anchor_path names it)
+    map_state = _Entry("map_state.npz")         # ... and what rendering it needs (mapping.mapper.Mapper.save)
+    mesh = _Entry("mesh.ply")
+    proxy_depth = _Entry("proxy_depth")         # NNNNN.npy per keyframe index
+    renders = _Entry("renders")                 # kf_NNNNN_<kind>.png
+    recording = _Entry("recording.rrd")
+    mono_priors = _Entry("mono_priors")         # fgslam/priors/cache.py
+    metrics = _Entry("metrics.json")
+    report = _Entry("report.md")
+    trajectory_plot = _Entry("trajectory.png")
+    batch_record = _Entry("batch.json")
+    batch_traceback = _Entry("batch_traceback.txt")
+    refined = _Entry("refined")                 # `fgslam refine`'s run directory
+    refine_record = _Entry("refine.json")
+    EXPORT_PREFIX = "export-"                   # `fgslam export`'s folders: export-<format>
+    RENDER, PROXY_RENDER = "render", "proxy_wmv"    # renders/: render | input, proxy depth | w_mv
+
+    def __init__(self, path: str | Path):
+        self.path = Path(path)
+
+    def export(self, to: str) -> Path:
+        return self.path / f"{self.EXPORT_PREFIX}{to}"
+
+    def proxy_depth_file(self, kf: int) -> Path:
+        return self.proxy_depth / f"{kf:05d}.npy"
+
+    def proxy_depths(self) -> dict[int, Path]:
+        """The saved proxy depths by keyframe index, in keyframe order."""
+        return {int(p.stem): p for p in sorted(self.proxy_depth.glob("*.npy"))}
+
+    def render_file(self, kf: int, kind: str = RENDER) -> Path:
+        return self.renders / f"kf_{kf:05d}_{kind}.png"
+
+    def render_files(self, kind: str = RENDER) -> dict[int, Path]:
+        """The renders of `kind` by keyframe index, in keyframe order."""
+        return {int(p.name.split("_")[1]): p for p in sorted(self.renders.glob(f"kf_*_{kind}.png"))}
+
+    def read_config(self) -> dict:
+        return yaml.safe_load(self.config.read_text())
+
+    def write_config(self, cfg: dict) -> Path:
+        return write_text(self.config, dump(cfg))
+
+    def read_run_info(self) -> dict:
+        return json.loads(self.run_info.read_text())
+
+    def write_run_info(self, info: dict) -> Path:
+        return write_json(self.run_info, info)
+
+    def read_trajectory(self):
+        """(timestamps (N,), camera-to-world poses (N, 4, 4)) of every frame tracked."""
+        from fgslam.data.trajectory import read_tum_trajectory
+        return read_tum_trajectory(self.trajectory)
+
+    def write_trajectory(self, timestamps, poses) -> Path:
+        from fgslam.data.trajectory import write_tum_trajectory
+        return write_tum_trajectory(self.trajectory, timestamps, poses)
+
+    def read_keyframes(self):
+        """(timestamps (K,), camera-to-world poses (K, 4, 4)) of the keyframes."""
+        from fgslam.data.trajectory import read_tum_trajectory
+        return read_tum_trajectory(self.keyframes)
+
+    def write_keyframes(self, timestamps, poses) -> Path:
+        from fgslam.data.trajectory import write_tum_trajectory
+        return write_tum_trajectory(self.keyframes, timestamps, poses)
+
+    def read_metrics(self) -> dict:
+        return json.loads(self.metrics.read_text())
+
+    def write_metrics(self, metrics: dict) -> Path:
+        return write_json(self.metrics, metrics)
+
+    def read_map(self, mapping_cfg: dict | None = None):
+        """A `mapping.mapper.Mapper` holding the saved map (the run's `mapping:` section renders it as the
+        run did)."""
+        from mapping.mapper import Mapper
+        return Mapper.load(self.map, self.map_state, mapping_cfg)
+
+    def write_map(self, mapper) -> None:
+        mapper.save(self.map, self.map_state)
+
+
+# the names of RunDir's entries: a folder holding only these (and exports) is a run's
+RUN_ENTRIES = frozenset(entry.name for entry in vars(RunDir).values() if isinstance(entry, _Entry))
 RUNNING, COMPLETE, INTERRUPTED, FAILED = "running", "complete", "interrupted", "failed"
 
 
@@ -40,7 +146,7 @@ class RunFailed(RuntimeError):
 
     def __init__(self, run_dir: Path, where: str, error: BaseException):
         super().__init__(f"failed during {where}: {one_line(error)} (what was finished is in {run_dir}, "
-                         f"the traceback in {run_dir / 'run.log'})")
+                         f"the traceback in {RunDir(run_dir).log})")
         self.run_dir, self.where = run_dir, where
 
 
@@ -51,7 +157,7 @@ def one_line(error: BaseException) -> str:
 
 def _ours(name: str) -> bool:
     """Written by a run: a known entry, an export, or a temporary file of an atomic write (`.NAME.*`)."""
-    return name in RUN_ENTRIES or name.startswith(EXPORT_PREFIX) or name.startswith(".")
+    return name in RUN_ENTRIES or name.startswith(RunDir.EXPORT_PREFIX) or name.startswith(".")
 
 
 def _listing(names: list[str], limit: int = 4) -> str:
@@ -66,7 +172,7 @@ def _inside(path: Path, folder: Path) -> bool:
 def read_status(run_dir: Path) -> dict:
     """The folder's `run_info.json` (status, stage, error ...); {} when it has none or it is unreadable."""
     try:
-        return json.loads((Path(run_dir) / "run_info.json").read_text())
+        return RunDir(run_dir).read_run_info()
     except (OSError, ValueError):
         return {}
 
@@ -96,8 +202,8 @@ def claim_run_dir(out: str | Path, data_path: str | Path | None, overwrite: bool
             target = out / name
             shutil.rmtree(target) if target.is_dir() and not target.is_symlink() else target.unlink()
     out.mkdir(parents=True, exist_ok=True)
-    write_json(out / "run_info.json", {"status": RUNNING, "stage": "start-up", "pid": os.getpid(),
-                                       "started": time.strftime("%Y-%m-%dT%H:%M:%S%z")})
+    RunDir(out).write_run_info({"status": RUNNING, "stage": "start-up", "pid": os.getpid(),
+                                "started": time.strftime("%Y-%m-%dT%H:%M:%S%z")})
     return out
 
 

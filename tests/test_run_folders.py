@@ -5,13 +5,18 @@ import json
 import os
 import stat
 
+import numpy as np
 import pytest
+import torch
+from scipy.spatial.transform import Rotation
 
 from fgslam.cli import main
 from fgslam.pipeline import default_run_dir
-from fgslam.rundir import RunDirError, claim_run_dir, new_folder, read_status
+from fgslam.rundir import RUN_ENTRIES, RunDir, RunDirError, claim_run_dir, new_folder, read_status
 from fgslam.runio import write_text
 from fgslam.synth import generate
+from mapping.mapper import Mapper
+from mapping.ply import anchor_path
 
 RUN = ["run", "--config", "synthetic", "-q", "tracking.warmup=3", "tracking.motion_threshold=0.7", "viz.rerun=off",
        "mapping.iters_per_keyframe=3", "mapping.final_iters=10", "eval.mesh_samples=5000",
@@ -121,3 +126,64 @@ def test_outputs_follow_the_umask(scene, tmp_path):
     for path in (tmp_path / "run").rglob("*"):
         if path.is_file():
             assert stat.S_IMODE(path.stat().st_mode) == 0o644, path
+
+
+# the run directory's files as README "Outputs" and DESIGN "CLI and outputs" name them
+CONTRACT = {"config": "config.yaml", "run_info": "run_info.json", "log": "run.log", "trajectory": "trajectory.txt",
+            "keyframes": "keyframes.txt", "map": "gaussians.ply", "map_anchors": "gaussians.anchor.npy",
+            "map_state": "map_state.npz", "mesh": "mesh.ply", "proxy_depth": "proxy_depth", "renders": "renders",
+            "recording": "recording.rrd", "mono_priors": "mono_priors", "metrics": "metrics.json",
+            "report": "report.md", "trajectory_plot": "trajectory.png", "batch_record": "batch.json",
+            "batch_traceback": "batch_traceback.txt", "refined": "refined", "refine_record": "refine.json"}
+
+
+def test_run_dir_names_the_contract(tmp_path):
+    run = RunDir(tmp_path)
+    for attribute, name in CONTRACT.items():
+        assert getattr(RunDir, attribute) == name and getattr(run, attribute) == tmp_path / name, attribute
+    assert RUN_ENTRIES == set(CONTRACT.values())
+    assert anchor_path(run.map) == run.map_anchors                 # the name mapping/ply.py gives the sidecar
+    assert run.export("colmap") == tmp_path / "export-colmap"
+    assert run.proxy_depth_file(3) == tmp_path / "proxy_depth" / "00003.npy"
+    assert run.render_file(12, RunDir.PROXY_RENDER) == tmp_path / "renders" / "kf_00012_proxy_wmv.png"
+
+
+def test_run_dir_reads_back_what_it_writes(tmp_path):
+    run = RunDir(tmp_path / "run")
+    cfg = {"data": {"path": "/data/scene", "size": [320, 240]}, "seed": 3, "out": str(run.path)}
+    run.write_config(cfg)
+    assert run.read_config() == cfg
+    run.write_run_info({"status": "complete", "frames_processed": np.int64(7), "keyframe_frames": np.arange(3)})
+    assert run.read_run_info() == {"status": "complete", "frames_processed": 7, "keyframe_frames": [0, 1, 2]}
+    run.write_metrics({"ate_rmse_m": np.float32(0.5), "psnr_kf": None})
+    assert run.read_metrics() == {"ate_rmse_m": 0.5, "psnr_kf": None}
+    rng = np.random.default_rng(0)
+    poses = np.tile(np.eye(4), (5, 1, 1))
+    poses[:, :3, :3] = Rotation.random(5, random_state=1).as_matrix()
+    poses[:, :3, 3] = rng.normal(size=(5, 3))
+    times = 100.0 + np.arange(5) / 30
+    run.write_trajectory(times, poses)
+    run.write_keyframes(times[::2], poses[::2])
+    for (read_times, read_poses), (t, T) in ((run.read_trajectory(), (times, poses)),
+                                             (run.read_keyframes(), (times[::2], poses[::2]))):
+        assert np.allclose(read_times, t, atol=1e-6) and np.allclose(read_poses, T, atol=1e-8)
+    mapper = Mapper({"backend": "cpu", "init_stride": 4})
+    mapper.add_keyframe(0, torch.rand(3, 12, 16), torch.full((12, 16), 2.0), np.eye(4), (14.0, 14.0, 7.5, 5.5))
+    run.write_map(mapper)
+    loaded = run.read_map({"backend": "cpu"})
+    assert loaded.num_gaussians == mapper.num_gaussians > 0 and loaded.scene_scale == mapper.scene_scale == 2.0
+    assert torch.equal(loaded.model.params["means"], mapper.model.params["means"].detach())
+    assert sorted(p.name for p in run.path.iterdir()) == sorted(    # every write atomic: no temporary left
+        CONTRACT[k] for k in ("config", "run_info", "metrics", "trajectory", "keyframes", "map", "map_anchors",
+                              "map_state"))
+
+
+def test_run_dir_lists_proxy_depths_and_renders_by_keyframe(tmp_path):
+    run = RunDir(tmp_path)
+    for k in (10, 2):
+        write_text(run.proxy_depth_file(k), "")
+        write_text(run.render_file(k), "")
+    write_text(run.render_file(2, RunDir.PROXY_RENDER), "")
+    assert run.proxy_depths() == {2: run.proxy_depth_file(2), 10: run.proxy_depth_file(10)}
+    assert list(run.render_files()) == [2, 10]
+    assert run.render_files(RunDir.PROXY_RENDER) == {2: run.render_file(2, RunDir.PROXY_RENDER)}
