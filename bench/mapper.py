@@ -26,12 +26,11 @@ from pathlib import Path
 
 import numpy as np
 import torch
-import yaml
 
 from fgslam.config import load_config
 from fgslam.data import dataset_from_config, open_dataset
-from fgslam.data.trajectory import read_tum_trajectory
 from fgslam.evaluate import HELDOUT_EVERY
+from fgslam.rundir import RunDir
 from fgslam.synth import generate
 from mapping.losses import psnr, ssim
 from mapping.mapper import Mapper
@@ -73,15 +72,15 @@ def synthetic_views(args, tmp: str) -> Views:
 
 def run_views(run_dir: Path) -> Views:
     """The keyframes of a run that have a saved proxy depth, with their final poses."""
-    cfg = yaml.safe_load((run_dir / "config.yaml").read_text())
-    info = json.loads((run_dir / "run_info.json").read_text())
-    ds = dataset_from_config(cfg)
-    _, kf_poses = read_tum_trajectory(run_dir / "keyframes.txt")
-    _, poses = read_tum_trajectory(run_dir / "trajectory.txt")
+    run = RunDir(run_dir)
+    info = run.read_run_info()
+    ds = dataset_from_config(run.read_config())
+    _, kf_poses = run.read_keyframes()
+    _, poses = run.read_trajectory()
     kf_frames = info["keyframe_frames"]
     keyframes = []
     for k, frame in enumerate(kf_frames):
-        path = run_dir / "proxy_depth" / f"{k:05d}.npy"
+        path = run.proxy_depth_file(k)
         if path.exists():
             keyframes.append((frame, kf_poses[k], np.load(path).astype(np.float32)))
     last = keyframes[-1][0]
@@ -109,7 +108,7 @@ def main() -> None:
         views.keyframes = views.keyframes[:args.keyframes]
         views.held_out = [(i, pose) for i, pose in views.held_out if i < views.keyframes[-1][0]]
         ds, camera = views.dataset, views.dataset.camera
-        base = yaml.safe_load((args.run / "config.yaml").read_text())["mapping"] if args.run else None
+        base = RunDir(args.run).read_config()["mapping"] if args.run else None
         overrides = [f"mapping.{kv}" for kv in args.set]
         section = load_config(None, overrides)["mapping"] if base is None else {**base, **_explicit(overrides)}
         mapper = Mapper(section, seed=0)

@@ -135,14 +135,14 @@ def prepare_full(cfg: dict, scratch: Path, tracking_only: bool = False) -> Calla
     """`fgslam run` end to end (mapping, exports and evaluation included; with `tracking_only`, as
     `--tracking-only`: no mapping), rerun logging off."""
     from fgslam.config import merge
-    from fgslam.data import read_tum_trajectory
     from fgslam.pipeline import run as run_pipeline
+    from fgslam.rundir import RunDir
 
     run_cfg = merge(cfg, {"out": str(scratch / "run"), "viz": {"rerun": "off"}}, "bench/peers.py")
 
     def run() -> Estimate:
         run_dir = run_pipeline(run_cfg, tracking_only=tracking_only, progress=False)
-        stamps, poses = read_tum_trajectory(run_dir / "trajectory.txt")
+        stamps, poses = RunDir(run_dir).read_trajectory()
         mapping = "no mapping" if tracking_only else f"mapping {cfg['mapping']['backend']}"
         return Estimate(stamps, poses, f"flow {cfg['tracking']['flow']}, {mapping}")
     return run

@@ -17,9 +17,9 @@ import time
 from pathlib import Path
 
 import torch
-import yaml
 
 from bench.mapper import evaluate, run_views, to_torch
+from fgslam.rundir import RunDir
 from mapping.mapper import Mapper
 
 
@@ -42,7 +42,7 @@ def main() -> None:
     views.keyframes = views.keyframes[:args.keyframes]
     views.held_out = [(i, pose) for i, pose in views.held_out if i < views.keyframes[-1][0]]
     ds, camera = views.dataset, views.dataset.camera
-    mapper = Mapper(yaml.safe_load((args.run / "config.yaml").read_text())["mapping"], seed=0)
+    mapper = Mapper(RunDir(args.run).read_config()["mapping"], seed=0)
     start = time.perf_counter()
     for kf_id, (i, pose, depth) in enumerate(views.keyframes):
         mapper.add_keyframe(kf_id, to_torch(ds[i].image), torch.from_numpy(depth), pose, camera.intrinsics)

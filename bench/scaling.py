@@ -29,6 +29,8 @@ from pathlib import Path
 
 import numpy as np
 
+from fgslam.rundir import RunDir
+
 STAGES = ("loading", "tracking", "backend", "fusion", "mapping", "deformation", "refit")
 
 
@@ -42,8 +44,8 @@ def run_fgslam(data: str, config: str, out: Path, frames: int | None, tracking_o
     command += ["viz.rerun=off", *overrides]
     print("+", " ".join(command), file=sys.stderr, flush=True)
     subprocess.run(command, check=True, stdout=sys.stderr)   # keep our stdout for the table or --json
-    info = json.loads((out / "run_info.json").read_text())
-    metrics = json.loads((out / "metrics.json").read_text())
+    run = RunDir(out)
+    info, metrics = run.read_run_info(), run.read_metrics()
     info["metrics"] = {k: metrics.get(k) for k in ("ate_rmse_m", "are_orient_rmse_deg", "psnr_kf", "psnr_heldout",
                                                    "num_gaussians")}
     return info

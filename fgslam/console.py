@@ -17,6 +17,7 @@ from pathlib import Path
 
 from tqdm import tqdm
 
+from fgslam.rundir import RunDir
 from fgslam.stop import STOP
 
 LOG = logging.getLogger("fgslam")
@@ -67,7 +68,7 @@ def run_log(run_dir: Path):
     """Append fgslam's log records (at the verbose level), other libraries' warnings and Python warnings
     of the block to `run_dir/run.log`; an exception that ends the block is written there with its
     traceback before it propagates."""
-    handler = logging.FileHandler(Path(run_dir) / "run.log", encoding="utf-8")
+    handler = logging.FileHandler(RunDir(run_dir).log, encoding="utf-8")
     handler.setFormatter(logging.Formatter(_FORMAT))
     root = logging.getLogger()
     root.addHandler(handler)

@@ -7,23 +7,19 @@ reproduces the run's numbers: the trajectory, keyframes, Gaussian map (`gaussian
 """
 from __future__ import annotations
 
-import json
 from pathlib import Path
 
 import numpy as np
-import torch
 import yaml
 
 from fgslam.console import progress_enabled, stage
 from fgslam.data import DatasetError, dataset_from_config, read_ahead
-from fgslam.data.trajectory import read_tum_trajectory
 from fgslam.eval import depth as depth_metrics
 from fgslam.eval.image import lpips_or_none, psnr, ssim
 from fgslam.eval.relative import relative_errors
 from fgslam.eval.trajectory import align_trajectories, ate
 from fgslam.report import write_report
-from fgslam.rundir import COMPLETE, INTERRUPTED, RUNNING, RunDirError, read_status
-from fgslam.runio import write_json
+from fgslam.rundir import COMPLETE, INTERRUPTED, RUNNING, RunDir, RunDirError, read_status
 
 METRIC_KEYS = ("ate_rmse_m", "ate_rmse_kf_m", "ate_static_m", "are_rmse_deg", "are_orient_rmse_deg", "rpe_trans_m_s",
                "rpe_rot_deg_s", "rpe_frame_trans_m", "jitter_ratio", "psnr_kf",
@@ -34,26 +30,11 @@ METRIC_KEYS = ("ate_rmse_m", "ate_rmse_kf_m", "ate_static_m", "are_rmse_deg", "a
 HELDOUT_EVERY = 5
 
 
-def load_map(run_dir: Path, mapping_cfg: dict):
-    """A Mapper holding the saved map (for rendering only)."""
-    from mapping.mapper import Mapper
-    from mapping.ply import load_ply
-
-    mapper = Mapper(mapping_cfg)
-    mapper.model = load_ply(run_dir / "gaussians.ply")
-    state = np.load(run_dir / "map_state.npz")
-    mapper.scene_scale = float(state["scene_scale"])
-    for k, exposure in zip(state["exposure_ids"].tolist(), state["exposures"]):
-        mapper.exposures.add(int(k), trainable=False)
-        mapper.exposures.params[int(k)] = torch.from_numpy(exposure)
-    return mapper
-
-
 class Evaluation:
     def __init__(self, run_dir: Path, progress: bool, dataset=None):
-        self.run_dir, self.progress = run_dir, progress
-        self.cfg = yaml.safe_load((run_dir / "config.yaml").read_text())
-        self.info = json.loads((run_dir / "run_info.json").read_text())
+        self.rundir, self.progress = RunDir(run_dir), progress
+        self.cfg = self.rundir.read_config()
+        self.info = self.rundir.read_run_info()
         self.dataset = dataset_from_config(self.cfg) if dataset is None else dataset
         self.metrics: dict = {key: None for key in METRIC_KEYS}
         self.reasons: dict[str, str] = {}
@@ -80,15 +61,15 @@ class Evaluation:
                 s.note(f"ATE {100 * m['ate_rmse_m']:.2f} cm")
         with stage("eval proxy depth", self.progress):
             self.proxy_depth()
-        if (self.run_dir / "gaussians.ply").exists():
+        if self.rundir.map.exists():
             self.rendering()
             with stage("eval mesh", self.progress):
                 self.mesh()
         else:
             self.null(["psnr_kf", "ssim_kf", "lpips_kf", "psnr_heldout", "ssim_heldout", "lpips_heldout",
                        "depth_l1_m", "mesh_acc_m", "mesh_comp_m", "mesh_comp_ratio", "num_gaussians",
-                       "map_size_mb"], "mapping was disabled (no gaussians.ply)" if not self.cfg["mapping"]["enabled"]
-                      else "the run stopped before it had a map (no gaussians.ply)")
+                       "map_size_mb"], f"mapping was disabled (no {RunDir.map})" if not self.cfg["mapping"]["enabled"]
+                      else f"the run stopped before it had a map (no {RunDir.map})")
         m["backend"] = self.info.get("backend", {})
         m["intrinsics"] = intrinsics_summary(self.info.get("intrinsics"))
         m["null_reasons"] = {k: v for k, v in self.reasons.items() if m.get(k) is None}
@@ -105,7 +86,7 @@ class Evaluation:
             return
         gt = self._gt_trajectory()
         align, max_diff = self.cfg["eval"]["align"], self.cfg["eval"]["max_diff"]
-        est_file = self.run_dir / "trajectory.txt"
+        est_file = self.rundir.trajectory
         try:
             result = ate(str(est_file), gt, align=align, max_diff=max_diff)
         except DatasetError:
@@ -122,7 +103,7 @@ class Evaluation:
         self.metrics.update(relative)
         self.reasons.update(reasons)
         if len(self.kf_frames) >= 3:
-            self.metrics["ate_rmse_kf_m"] = ate(str(self.run_dir / "keyframes.txt"), gt, align=align,
+            self.metrics["ate_rmse_kf_m"] = ate(str(self.rundir.keyframes), gt, align=align,
                                                 max_diff=max_diff)["ate_rmse_m"]
         else:
             self.null(["ate_rmse_kf_m"], "fewer than 3 keyframes")
@@ -134,30 +115,28 @@ class Evaluation:
 
     # ---------------------------------------------------------------------------------- depth
     def proxy_depth(self) -> None:
-        files = sorted((self.run_dir / "proxy_depth").glob("*.npy"))
+        files = self.rundir.proxy_depths()
         if not files:
-            self.null(["proxy_depth_l1_m"], "no proxy_depth/ in the run directory (mapping disabled, or a "
+            self.null(["proxy_depth_l1_m"], f"no {RunDir.proxy_depth}/ in the run directory (mapping disabled, or a "
                       "refined map's folder: the run's own holds them)")
             return
         if not self.dataset.has_gt_depth or self.scale is None:
             self.null(["proxy_depth_l1_m"], "needs GT depth and a Sim(3) scale from GT poses")
             return
         errors = []
-        for path, frame in zip(files, read_ahead(self.dataset, [self.kf_frames[int(p.stem)] for p in files])):
+        for path, frame in zip(files.values(), read_ahead(self.dataset, [self.kf_frames[k] for k in files])):
             if frame.depth is not None:
                 errors.append(_masked_l1(np.load(path).astype(np.float32), frame.depth, self.scale))
         self.metrics["proxy_depth_l1_m"] = float(np.mean(errors)) if errors else None
 
     # ------------------------------------------------------------------------------ rendering
     def rendering(self) -> None:
-        from plyfile import PlyData
-
-        mapper = load_map(self.run_dir, self.cfg["mapping"])
+        mapper = self.rundir.read_map(self.cfg["mapping"])
         self.mapper = mapper
-        self.metrics["num_gaussians"] = int(PlyData.read(str(self.run_dir / "gaussians.ply"))["vertex"].count)
-        self.metrics["map_size_mb"] = (self.run_dir / "gaussians.ply").stat().st_size / 2 ** 20
-        kf_ts, kf_poses = read_tum_trajectory(self.run_dir / "keyframes.txt")
-        ts, poses = read_tum_trajectory(self.run_dir / "trajectory.txt")
+        self.metrics["num_gaussians"] = mapper.num_gaussians
+        self.metrics["map_size_mb"] = self.rundir.map.stat().st_size / 2 ** 20
+        kf_ts, kf_poses = self.rundir.read_keyframes()
+        ts, poses = self.rundir.read_trajectory()
         heldout = heldout_frames(len(ts), self.kf_frames)
         mapped = mapper.exposures.params   # an interrupted run has keyframes it never mapped
         kf_scores = self._score([(f, kf_poses[k], k) for k, f in enumerate(self.kf_frames) if k in mapped],
@@ -199,8 +178,8 @@ class Evaluation:
     def mesh(self) -> None:
         keys = ["mesh_acc_m", "mesh_comp_m", "mesh_comp_ratio"]
         gt_mesh = getattr(self.dataset, "gt_mesh", None)
-        if gt_mesh is None or not (self.run_dir / "mesh.ply").exists():
-            self.null(keys, "the dataset ships no GT mesh" if gt_mesh is None else "no mesh.ply was written")
+        if gt_mesh is None or not self.rundir.mesh.exists():
+            self.null(keys, "the dataset ships no GT mesh" if gt_mesh is None else f"no {RunDir.mesh} was written")
             return
         if self.scale is None:
             self.null(keys, "needs a Sim(3) alignment from GT poses")
@@ -209,7 +188,7 @@ class Evaluation:
 
         from fgslam.eval.mesh import mesh_metrics
 
-        mesh = o3d.io.read_triangle_mesh(str(self.run_dir / "mesh.ply"))
+        mesh = o3d.io.read_triangle_mesh(str(self.rundir.mesh))
         if len(mesh.triangles) == 0:
             self.null(keys, "the TSDF mesh is empty")
             return
@@ -258,27 +237,28 @@ def check_run_dir(run_dir: Path) -> None:
     or stopped (interrupted, failed) after tracking at least one frame."""
     if not run_dir.is_dir():
         raise RunDirError(f"{run_dir}: no such run directory")
-    for name in ("config.yaml", "run_info.json"):
-        if not (run_dir / name).is_file():
-            raise RunDirError(f"{run_dir / name}: missing, not an fgslam run directory")
+    run = RunDir(run_dir)
+    for path in (run.config, run.run_info):
+        if not path.is_file():
+            raise RunDirError(f"{path}: missing, not an fgslam run directory")
     info = read_status(run_dir)
     if not info:
-        raise RunDirError(f"{run_dir / 'run_info.json'}: not valid JSON (a damaged run directory)")
+        raise RunDirError(f"{run.run_info}: not valid JSON (a damaged run directory)")
     if info.get("status") == RUNNING:
         raise RunDirError(f"{run_dir}: the run never finished (killed, or still running, during "
                           f"{info.get('stage', 'start-up')}, pid {info.get('pid')}): nothing to evaluate")
-    if not (run_dir / "trajectory.txt").is_file():
+    if not run.trajectory.is_file():
         reason = partial_note(info) if run_status(info) != COMPLETE else "missing"
-        raise RunDirError(f"{run_dir / 'trajectory.txt'}: {reason}; no trajectory to evaluate")
+        raise RunDirError(f"{run.trajectory}: {reason}; no trajectory to evaluate")
     try:
-        cfg = yaml.safe_load((run_dir / "config.yaml").read_text())
+        cfg = run.read_config()
     except yaml.YAMLError as exc:
-        raise RunDirError(f"{run_dir / 'config.yaml'}: not valid YAML ({' '.join(str(exc).split())})") from None
+        raise RunDirError(f"{run.config}: not valid YAML ({' '.join(str(exc).split())})") from None
     if not isinstance(cfg, dict) or not isinstance(cfg.get("data"), dict):
-        raise RunDirError(f"{run_dir / 'config.yaml'}: not the config of an fgslam run (no data section)")
+        raise RunDirError(f"{run.config}: not the config of an fgslam run (no data section)")
     missing = [key for key in ("keyframe_frames", "frames_processed", "runtime_s") if key not in info]
     if missing:
-        raise RunDirError(f"{run_dir / 'run_info.json'}: lacks {', '.join(missing)} (a damaged run directory)")
+        raise RunDirError(f"{run.run_info}: lacks {', '.join(missing)} (a damaged run directory)")
 
 
 def evaluate_run_dir(run_dir: Path, progress: bool = True, dataset=None) -> dict:
@@ -291,6 +271,6 @@ def evaluate_run_dir(run_dir: Path, progress: bool = True, dataset=None) -> dict
     check_run_dir(run_dir)
     evaluation = Evaluation(run_dir, progress_enabled(progress), dataset)
     metrics = evaluation.run()
-    write_json(run_dir / "metrics.json", metrics)
+    RunDir(run_dir).write_metrics(metrics)
     write_report(run_dir, metrics, evaluation)
     return metrics

@@ -1,7 +1,7 @@
 """Everything a session writes into its run directory (DESIGN "CLI and outputs").
 
 The trajectory and keyframes in TUM format, the Gaussian map as a standard 3DGS PLY plus the small
-`map_state.npz` (scene scale, per-keyframe exposure) that re-rendering it needs, a TSDF mesh, the
+`map_state.npz` (scene scale, SH degree, per-keyframe exposure) that re-rendering it needs, a TSDF mesh, the
 proxy depths, sample renders, the rerun recording and `run_info.json` (timings and counters that
 `fgslam eval` cannot recompute). Each file is written atomically.
 """
@@ -14,10 +14,10 @@ import cv2
 import numpy as np
 
 from fgslam.console import LOG, stage
-from fgslam.data.trajectory import write_tum_trajectory
 from fgslam.pixels import to_pixels
 from fgslam.profiling import peak_rss_mb
-from fgslam.runio import atomic_path, save_npy, write_json
+from fgslam.rundir import RunDir
+from fgslam.runio import atomic_path, save_npy
 
 SAMPLE_RENDERS = 6
 
@@ -61,20 +61,19 @@ def write_partial(session, result, status: dict, outputs: bool = True) -> dict:
 
 
 def write_trajectory(session, result) -> None:
-    run_dir = session.run_dir
-    write_tum_trajectory(run_dir / "trajectory.txt", result.timestamps, result.poses)
-    write_tum_trajectory(run_dir / "keyframes.txt", session.dataset.timestamps[result.keyframe_indices],
-                         result.keyframe_poses)
+    run = RunDir(session.run_dir)
+    run.write_trajectory(result.timestamps, result.poses)
+    run.write_keyframes(session.dataset.timestamps[result.keyframe_indices], result.keyframe_poses)
 
 
 def write_proxy_depths(session) -> None:
     for k, fused in list(session.fused.items()):
-        save_npy(session.run_dir / "proxy_depth" / f"{k:05d}.npy", fused.depth)
+        save_npy(RunDir(session.run_dir).proxy_depth_file(k), fused.depth)
 
 
 def write_run_info(session, status: dict) -> dict:
     info = {**run_info(session), **status}
-    write_json(session.run_dir / "run_info.json", info)
+    RunDir(session.run_dir).write_run_info(info)
     return info
 
 
@@ -83,17 +82,10 @@ def write_map(session, run_dir: Path) -> None:
 
 
 def save_map(mapper, run_dir: Path, progress: bool) -> None:
-    """`gaussians.ply` and the `map_state.npz` (scene scale, per-keyframe exposure) re-rendering it needs."""
-    from mapping.ply import save_ply
-
+    """`gaussians.ply` and the `map_state.npz` (scene scale, SH degree, per-keyframe exposure) re-rendering it
+    needs (mapping.mapper.Mapper.save)."""
     with stage("writing the map", progress) as s:
-        ids = sorted(mapper.exposures.params)
-        exposures = (np.stack([mapper.exposures.params[k].detach().numpy() for k in ids]) if ids
-                     else np.zeros((0, 3, 4)))
-        with atomic_path(run_dir / "map_state.npz") as tmp:    # first: gaussians.ply is what says a map exists
-            with open(tmp, "wb") as fh:
-                np.savez(fh, scene_scale=mapper.scene_scale, exposure_ids=np.array(ids), exposures=exposures)
-        save_ply(run_dir / "gaussians.ply", mapper.model)
+        RunDir(run_dir).write_map(mapper)
         s.note(f"{mapper.num_gaussians} Gaussians")
 
 
@@ -105,9 +97,9 @@ def write_mesh(session, run_dir: Path) -> None:
     with stage("mesh", session.progress, len(poses), "view") as s:
         mesh = mapper_mesh(mapper, s.each(poses), session.intrinsics, c.width, c.height)
         if not len(mesh.triangles):      # PLY cannot hold an empty mesh; eval says "no mesh.ply was written"
-            LOG.warning("no mesh.ply: the map covers too few pixels of its keyframes to fuse a surface")
+            LOG.warning("no %s: the map covers too few pixels of its keyframes to fuse a surface", RunDir.mesh)
             return
-        save_mesh(run_dir / "mesh.ply", mesh)
+        save_mesh(RunDir(run_dir).mesh, mesh)
         s.note(f"{len(mesh.vertices)} vertices, {len(mesh.triangles)} triangles")
 
 
@@ -136,20 +128,20 @@ def write_render_pair(path: Path, rendered, image) -> None:
 
 def write_renders(session, run_dir: Path) -> None:
     """A few keyframes: render | input, proxy depth | multi-view weight (renders/kf_NNNNN_*.png)."""
-    mapper, c = session.mapper, session.camera
+    mapper, c, run = session.mapper, session.camera, RunDir(run_dir)
     ids = sorted(mapper.keyframes)
     picks = sorted(set(ids[int(i)] for i in np.linspace(0, len(ids) - 1, min(SAMPLE_RENDERS, len(ids)))))
     for k in picks:
         kf = mapper.keyframes[k]
         out = mapper.render(kf.T_wc, kf.intrinsics, c.width, c.height, kf_id=k)
-        write_render_pair(run_dir / "renders" / f"kf_{k:05d}_render.png", out.color, kf.image)
+        write_render_pair(run.render_file(k), out.color, kf.image)
         fused = session.fused.get(k)
         if fused is not None:
             valid = fused.depth[fused.depth > 0]
             hi = float(np.percentile(valid, 98)) if valid.size else 1.0
             depth_img = colorize(fused.depth, 0.0, hi)
             weight_img = colorize(fused.w_mv + 1e-6, 0.0, 1.0)
-            write_image(run_dir / "renders" / f"kf_{k:05d}_proxy_wmv.png", np.hstack([depth_img, weight_img]))
+            write_image(run.render_file(k, RunDir.PROXY_RENDER), np.hstack([depth_img, weight_img]))
 
 
 def run_info(session) -> dict:

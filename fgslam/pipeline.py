@@ -9,7 +9,6 @@ RUN/refined (fgslam/refine.py). Every file in the run directory is written atomi
 """
 from __future__ import annotations
 
-import json
 import random
 import time
 from pathlib import Path
@@ -18,12 +17,11 @@ import numpy as np
 import torch
 
 from fgslam import package_version
-from fgslam.config import CONFIG_DIR, absolute_paths, dump, load_config
+from fgslam.config import CONFIG_DIR, absolute_paths, load_config
 from fgslam.console import LOG, progress_enabled, result, run_log
 from fgslam.evaluate import evaluate_run_dir
 from fgslam.report import metrics_table, summary_line
-from fgslam.rundir import FAILED, INTERRUPTED, RunFailed, claim_run_dir, one_line, unique_dir
-from fgslam.runio import write_json, write_text
+from fgslam.rundir import FAILED, INTERRUPTED, RunDir, RunFailed, claim_run_dir, one_line, unique_dir
 from fgslam.self_calibration import calibrated_dataset
 from fgslam.stop import EXIT_INTERRUPTED, STOP, Interrupted
 
@@ -71,7 +69,7 @@ def run(cfg: dict, tracking_only: bool = False, progress: bool = True, overwrite
         STOP.check()
         run_dir = claim_run_dir(cfg["out"] or default_run_dir(dataset.name), cfg["data"]["path"], overwrite)
         cfg["out"] = str(run_dir)
-        write_text(run_dir / "config.yaml", dump(cfg))
+        RunDir(run_dir).write_config(cfg)
         with run_log(run_dir):
             LOG.info("fgslam %s: %s, %d frames -> %s", package_version(), dataset.name, len(dataset), run_dir,
                      extra={"console": False})
@@ -102,7 +100,7 @@ def run(cfg: dict, tracking_only: bool = False, progress: bool = True, overwrite
                                                   "error": one_line(error)})
                 raise RunFailed(run_dir, where, error) from error
             result(summary_line(run_dir, metrics))
-    if cfg["pipeline"]["refine"] and (run_dir / "gaussians.ply").is_file():
+    if cfg["pipeline"]["refine"] and RunDir(run_dir).map.is_file():
         from fgslam.refine import refine_run
         refine_run(run_dir, progress=progress)
     return run_dir
@@ -117,7 +115,7 @@ def _write_partial(session, run_dir: Path, status: dict) -> None:
         if session is not None:
             session.write_partial(status)
         else:
-            write_json(run_dir / "run_info.json", {**status, "frames_processed": 0})
+            RunDir(run_dir).write_run_info({**status, "frames_processed": 0})
 
 
 DEMO_FRAMES = 100
@@ -134,7 +132,7 @@ def demo(out: str | None = None, progress: bool = True, overwrite: bool = False)
         generate(scene, frames=DEMO_FRAMES, size=(320, 240), loop=False, seed=0, progress=progress)
     cfg = load_config(CONFIG_DIR / "synthetic.yaml", [f"data.path={scene}", f"out={out_dir / 'run'}"])
     run_dir = run(cfg, progress=progress, overwrite=overwrite)
-    metrics = json.loads((run_dir / "metrics.json").read_text())
+    metrics = RunDir(run_dir).read_metrics()
     result(metrics_table(metrics))
-    result(f"outputs: {run_dir}  (report: {run_dir / 'report.md'})")
+    result(f"outputs: {run_dir}  (report: {RunDir(run_dir).report})")
     return run_dir

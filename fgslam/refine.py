@@ -15,26 +15,21 @@ moves with the keyframe nearest to it in the sequence, so the trajectory and the
 from __future__ import annotations
 
 import copy
-import json
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 import torch
-import yaml
 
-from fgslam.config import ConfigError, check_values, dump, load_config
+from fgslam.config import ConfigError, check_values, load_config
 from fgslam.console import LOG, result, run_log, stage
 from fgslam.data import dataset_from_config, read_ahead
-from fgslam.data.trajectory import read_tum_trajectory, write_tum_trajectory
 from fgslam.eval.image import psnr
-from fgslam.evaluate import check_run_dir, evaluate_run_dir, heldout_frames, load_map
+from fgslam.evaluate import check_run_dir, evaluate_run_dir, heldout_frames
 from fgslam.outputs import SAMPLE_RENDERS, save_map, write_render_pair
 from fgslam.pixels import to_pixels
-from fgslam.rundir import COMPLETE, FAILED, INTERRUPTED, RunDirError, claim_run_dir, one_line
-from fgslam.runio import write_json, write_text
-
-REFINED = "refined"
+from fgslam.rundir import COMPLETE, FAILED, INTERRUPTED, RunDir, RunDirError, claim_run_dir, one_line
+from fgslam.runio import write_json
 
 
 def refine_settings(run_cfg: dict, **overrides) -> dict:
@@ -65,23 +60,24 @@ def refine_run(run_dir, out=None, overwrite: bool = False, progress: bool = True
     `refine:` section (resolution, poses, lr_pose, views, iterations_per_view, budget_s)."""
     run_dir = Path(run_dir).expanduser().resolve()
     check_run_dir(run_dir)
-    if not (run_dir / "gaussians.ply").is_file() or not (run_dir / "map_state.npz").is_file():
-        raise RunDirError(f"{run_dir}: no gaussians.ply / map_state.npz (a tracking-only run?): no map to refine")
-    run_cfg = yaml.safe_load((run_dir / "config.yaml").read_text())
-    info = json.loads((run_dir / "run_info.json").read_text())
+    run = RunDir(run_dir)
+    if not run.map.is_file() or not run.map_state.is_file():
+        raise RunDirError(f"{run_dir}: no {RunDir.map} / {RunDir.map_state} (a tracking-only run?): no map to refine")
+    run_cfg = run.read_config()
+    info = run.read_run_info()
     settings = refine_settings(run_cfg, **overrides)
     cfg = native_size_config(run_cfg) if settings["resolution"] == "native" else copy.deepcopy(run_cfg)
-    out = claim_run_dir(out or run_dir / REFINED, None, overwrite)
+    out = claim_run_dir(out or run.refined, None, overwrite)
     cfg["out"], cfg["refine"] = str(out), settings
-    write_text(out / "config.yaml", dump(cfg))
+    RunDir(out).write_config(cfg)
     with run_log(out):
         try:
             _refine_into(out, run_dir, run_cfg, cfg, info, settings, iterations, progress)
         except BaseException as error:     # the folder says how it ended; a new refinement replaces it unasked
             interrupted = isinstance(error, KeyboardInterrupt)
-            write_json(out / "run_info.json", {"status": INTERRUPTED if interrupted else FAILED,
-                                               "interrupted": interrupted, "stopped_at": "refinement",
-                                               "error": one_line(error), "frames_processed": 0})
+            RunDir(out).write_run_info({"status": INTERRUPTED if interrupted else FAILED,
+                                        "interrupted": interrupted, "stopped_at": "refinement",
+                                        "error": one_line(error), "frames_processed": 0})
             raise
     return out
 
@@ -92,12 +88,13 @@ def _refine_into(out: Path, run_dir: Path, run_cfg: dict, cfg: dict, info: dict,
     from mapping.refine import Refinement, RefineSettings
 
     LOG.info("refining %s -> %s (%s)", run_dir, out, settings, extra={"console": False})
+    run, refined = RunDir(run_dir), RunDir(out)
     dataset = dataset_from_config(cfg)
     camera = dataset.camera
     kf_frames = info["keyframe_frames"]
-    times, frame_poses = read_tum_trajectory(run_dir / "trajectory.txt")
-    kf_times, kf_poses = read_tum_trajectory(run_dir / "keyframes.txt")
-    mapper = load_map(run_dir, run_cfg["mapping"])
+    times, frame_poses = run.read_trajectory()
+    kf_times, kf_poses = run.read_keyframes()
+    mapper = run.read_map(run_cfg["mapping"])
     sources = _sources(kf_frames, len(frame_poses), set(mapper.exposures.params), settings["views"])
     views = _views(dataset, sources, [kf_poses[s.keyframe] if s.keyframe is not None else frame_poses[s.frame]
                                       for s in sources], mapper, progress)
@@ -115,9 +112,8 @@ def _refine_into(out: Path, run_dir: Path, run_cfg: dict, cfg: dict, info: dict,
             mapper.exposures.params.pop(source.view_id)
     new_kf_poses = np.stack([poses.get(k, T) for k, T in enumerate(kf_poses)])
     own = {s.frame: poses[s.view_id] for s in sources if s.keyframe is None}
-    write_tum_trajectory(out / "keyframes.txt", kf_times, new_kf_poses)
-    write_tum_trajectory(out / "trajectory.txt", times,
-                         _follow(frame_poses, kf_frames, kf_poses, new_kf_poses, own))
+    refined.write_keyframes(kf_times, new_kf_poses)
+    refined.write_trajectory(times, _follow(frame_poses, kf_frames, kf_poses, new_kf_poses, own))
     save_map(mapper, out, progress)
     with stage("renders", progress):
         _write_renders(mapper, camera, sources, views, poses, out)
@@ -126,10 +122,10 @@ def _refine_into(out: Path, run_dir: Path, run_cfg: dict, cfg: dict, info: dict,
               "views": len(views), "steps": report.steps, "seconds": report.seconds,
               "stopped_by_budget": report.stopped_by_budget, "loss_first_pass": report.loss_first,
               "loss_last_pass": report.loss_last, "run_map": before}
-    write_json(out / "refine.json", record)
-    write_json(out / "run_info.json", {**info, "status": COMPLETE, "refine": record,
-                                       "runtime_s": info["runtime_s"] + report.seconds,
-                                       "fps": info["frames_processed"] / (info["runtime_s"] + report.seconds)})
+    write_json(refined.refine_record, record)
+    refined.write_run_info({**info, "status": COMPLETE, "refine": record,
+                            "runtime_s": info["runtime_s"] + report.seconds,
+                            "fps": info["frames_processed"] / (info["runtime_s"] + report.seconds)})
     metrics = evaluate_run_dir(out, progress=progress, dataset=dataset)
     result(comparison_table(run_dir, metrics, record))
 
@@ -161,8 +157,7 @@ def _views(dataset, sources: list[_Source], poses: list[np.ndarray], mapper, pro
     for source in sources:
         if source.keyframe is None:
             nearest = min(keyframes, key=lambda kf: abs(kf.frame - source.frame))
-            mapper.exposures.add(source.view_id, trainable=False)
-            mapper.exposures.params[source.view_id] = mapper.exposures.params[nearest.view_id].detach().clone()
+            mapper.exposures.add(source.view_id, trainable=False, value=mapper.exposures.params[nearest.view_id])
     views = []
     with stage("reading the views", progress, len(sources), "view") as s:
         for (source, pose), frame in zip(s.each(list(zip(sources, poses))),
@@ -195,13 +190,14 @@ def _write_renders(mapper, camera, sources: list[_Source], views, poses: dict, o
     for source, view in (keyframes[i] for i in picks):
         rendered = mapper.render(poses[source.view_id], camera.intrinsics, camera.width, camera.height,
                                  kf_id=source.view_id).color
-        write_render_pair(out / "renders" / f"kf_{source.keyframe:05d}_render.png", rendered, view.target)
+        write_render_pair(RunDir(out).render_file(source.keyframe), rendered, view.target)
 
 
 def _scores_of_the_run(run_dir: Path, run_cfg: dict, dataset, kf_frames, kf_poses, poses, progress: bool) -> dict:
     """The run's own map against the refinement's images, keyframes and held-out frames (fgslam eval's
     choice): rendered at the run's resolution and upsampled bilinearly, and rendered at this resolution."""
-    mapper = load_map(run_dir, run_cfg["mapping"])
+    run = RunDir(run_dir)
+    mapper = run.read_map(run_cfg["mapping"])
     native, small = dataset.camera, dataset_from_config(run_cfg, rectify=False).camera
     aspect_kept = abs(small.width / native.width - small.height / native.height) < 1e-3
     views = [(f, kf_poses[k], k) for k, f in enumerate(kf_frames) if k in mapper.exposures.params]
@@ -223,8 +219,7 @@ def _scores_of_the_run(run_dir: Path, run_cfg: dict, dataset, kf_frames, kf_pose
         record[name] = float(np.mean(values)) if values else None
     if not aspect_kept:
         record["upsampled_note"] = "the run's frames are a crop of these (another aspect ratio): no upsampled score"
-    metrics = run_dir / "metrics.json"
-    record["ate_rmse_m"] = json.loads(metrics.read_text()).get("ate_rmse_m") if metrics.is_file() else None
+    record["ate_rmse_m"] = run.read_metrics().get("ate_rmse_m") if run.metrics.is_file() else None
     return record
 
 

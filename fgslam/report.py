@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from fgslam.rundir import RunDir
 from fgslam.runio import atomic_path, write_text
 
 
@@ -37,6 +38,7 @@ def _fmt(value) -> str:
 
 
 def write_report(run_dir: Path, metrics: dict, evaluation) -> Path:
+    run = RunDir(run_dir)
     lines = [f"# fgslam run: {run_dir.name}", ""]
     if metrics.get("partial"):
         lines += [f"**Partial run:** {metrics['partial']}.", ""]
@@ -57,16 +59,15 @@ def write_report(run_dir: Path, metrics: dict, evaluation) -> Path:
         lines.append(f"| `{key}` | {_fmt(value)} | {reasons.get(key, '')} |")
     lines.append("")
     if getattr(evaluation, "scale", None) is not None:
-        plot_trajectory(run_dir / "trajectory.png", evaluation.aligned)
-        lines += ["## Trajectory", "", "![trajectory against aligned GT](trajectory.png)", ""]
-    renders = sorted((run_dir / "renders").glob("kf_*_render.png"))
+        plot_trajectory(run.trajectory_plot, evaluation.aligned)
+        lines += ["## Trajectory", "", f"![trajectory against aligned GT]({RunDir.trajectory_plot})", ""]
+    renders, proxies = run.render_files(), run.render_files(RunDir.PROXY_RENDER)
     if renders:
         lines += ["## Keyframes", "", "Left: render, right: input. Below: proxy depth | multi-view weight w_mv.", ""]
-        for path in renders:
-            lines.append(f"![{path.stem}](renders/{path.name})")
-            proxy = path.with_name(path.name.replace("_render", "_proxy_wmv"))
-            if proxy.exists():
-                lines.append(f"![{proxy.stem}](renders/{proxy.name})")
+        for k, path in renders.items():
+            for image in (path, proxies.get(k)):
+                if image is not None:
+                    lines.append(f"![{image.stem}]({RunDir.renders}/{image.name})")
             lines.append("")
     timings = evaluation.info.get("timings_s", {})
     if timings:
@@ -75,7 +76,7 @@ def write_report(run_dir: Path, metrics: dict, evaluation) -> Path:
         for stage, seconds in sorted(timings.items(), key=lambda kv: -kv[1]):
             lines.append(f"| {stage} | {seconds:.1f} | {100 * seconds / max(total, 1e-9):.0f}% |")
         lines.append("")
-    return write_text(run_dir / "report.md", "\n".join(lines))
+    return write_text(run.report, "\n".join(lines))
 
 
 

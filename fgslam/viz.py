@@ -18,6 +18,8 @@ from pathlib import Path
 
 import numpy as np
 
+from fgslam.rundir import RunDir
+
 ENTITY_PATHS = ("world/trajectory/estimate", "world/camera", "world/camera/image", "world/map",
                 "world/graph/edges", "keyframes/image", "keyframes/proxy_depth", "keyframes/count",
                 "keyframes/w_mv", "keyframes/mv_depth")
@@ -32,8 +34,8 @@ class RerunLogger:
         self.intrinsics, self.size = tuple(float(v) for v in intrinsics), size
         self.rec = rr.RecordingStream("fgslam", recording_id=run_dir.name)
         if mode == "save":
-            self.path = run_dir / "recording.rrd"
-            self.tmp = run_dir / ".recording.rrd.partial"
+            self.path = RunDir(run_dir).recording
+            self.tmp = self.path.with_name(f".{self.path.name}.partial")
             self.rec.save(str(self.tmp))
         elif mode == "spawn":
             self.path = self.tmp = None
@@ -134,7 +136,7 @@ def view(run_dir: Path) -> None:
     import os
     import subprocess
 
-    recording = Path(run_dir) / "recording.rrd"
+    recording = RunDir(run_dir).recording
     if not recording.exists():
         raise FileNotFoundError(f"{recording}: no recording (was the run made with viz.rerun=off?)")
     viewer = shutil.which("rerun")

@@ -2,7 +2,6 @@
 import json
 
 import pytest
-from plyfile import PlyData
 
 from fgslam.cli import main
 from fgslam.config import CONFIG_DIR, load_config
@@ -10,6 +9,7 @@ from fgslam.evaluate import METRIC_KEYS
 from fgslam.pipeline import run
 from fgslam.synth import generate
 from fgslam.viz import entity_row_counts
+from mapping.ply import load_ply
 
 CONTRACT_FILES = ["config.yaml", "trajectory.txt", "keyframes.txt", "gaussians.ply", "mesh.ply", "recording.rrd",
                   "metrics.json", "report.md", "run.log"]
@@ -41,9 +41,7 @@ def test_run_writes_the_contract(tiny_run):
     assert metrics["ate_rmse_m"] < metrics["ate_static_m"]
     assert metrics["psnr_kf"] > 15
     assert metrics["backend"]["ba_runs"] >= 2 and metrics["backend"]["settings"]["loop"] is True
-    vertices = PlyData.read(str(tiny_run / "gaussians.ply"))["vertex"]
-    assert vertices.count == metrics["num_gaussians"]
-    assert {"x", "y", "z", "f_dc_0", "opacity", "scale_0", "rot_0"} <= set(vertices.data.dtype.names)
+    assert len(load_ply(tiny_run / "gaussians.ply")) == metrics["num_gaussians"] > 0
     lines = [line for line in (tiny_run / "trajectory.txt").read_text().splitlines() if not line.startswith("#")]
     assert len(lines) == 24
 

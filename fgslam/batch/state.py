@@ -15,9 +15,9 @@ import yaml
 
 from fgslam.arguments import config_from_cli
 from fgslam.batch.spec import Run, Scene, parse_cli
+from fgslam.rundir import RunDir
 from fgslam.runio import write_json
 
-RECORD = "batch.json"
 SCENE_RECORD = "batch_scene.json"
 
 
@@ -29,13 +29,13 @@ def read_json(path: Path) -> dict | None:
 
 
 def read_record(folder: Path) -> dict | None:
-    return read_json(folder / RECORD)
+    return read_json(RunDir(folder).batch_record)
 
 
 def write_record(run: Run, status: str, error: str | None = None, wall_s: float | None = None) -> dict:
     record = {"status": status, "error": error, "wall_s": wall_s, "command": ["fgslam", *run.argv]}
     run.folder.mkdir(parents=True, exist_ok=True)         # a run whose scene failed never made its folder
-    write_json(run.folder / RECORD, record)
+    write_json(RunDir(run.folder).batch_record, record)
     return record
 
 
@@ -55,10 +55,10 @@ def is_finished(run: Run) -> bool:
     if run.scene and not scene_ready(run.scene):          # re-rendered scenes rerun their runs
         return False
     record = read_record(run.folder)
-    if not record or record["status"] != "ok" or not (run.folder / "metrics.json").is_file():
+    if not record or record["status"] != "ok" or not RunDir(run.folder).metrics.is_file():
         return False
     try:
-        saved = yaml.safe_load((run.folder / "config.yaml").read_text())
+        saved = RunDir(run.folder).read_config()
     except (FileNotFoundError, yaml.YAMLError):
         return False
     return saved == yaml.safe_load(yaml.safe_dump(resolved_config(run)))   # through YAML: tuples read back as lists

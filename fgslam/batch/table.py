@@ -12,6 +12,7 @@ import statistics
 
 from fgslam.batch.spec import Column, Run, Spec
 from fgslam.batch.state import read_json, read_record
+from fgslam.rundir import RunDir
 from fgslam.runio import write_text
 
 RUN_COLUMNS = ["run", "dataset", "config", "overrides", "repeat", "status", "error", "wall_s"]
@@ -20,7 +21,7 @@ RUN_COLUMNS = ["run", "dataset", "config", "overrides", "repeat", "status", "err
 def run_row(run: Run) -> dict:
     """A run's row: its status is `not run` until it has a record."""
     record = read_record(run.folder) or {"status": "not run", "error": None, "wall_s": None}
-    metrics = read_json(run.folder / "metrics.json") if record["status"] == "ok" else None
+    metrics = read_json(RunDir(run.folder).metrics) if record["status"] == "ok" else None
     row = {"run": run.name, "dataset": run.dataset, "config": run.config, "overrides": run.overrides_text,
            "repeat": run.repeat, "status": record["status"], "error": record["error"], "wall_s": record["wall_s"]}
     for key, value in (metrics or {}).items():

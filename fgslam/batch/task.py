@@ -14,6 +14,7 @@ from fgslam.arguments import run_from_cli, synth_from_cli
 from fgslam.batch.spec import Run, Scene, parse_cli
 from fgslam.batch.state import SCENE_RECORD, write_record
 from fgslam.console import QUIET, configure_console
+from fgslam.rundir import RunDir
 from fgslam.runio import write_json
 
 
@@ -35,7 +36,7 @@ def execute(run: Run, *scenes) -> dict:
             raise
         return write_record(run, "failed", f"{run.entry}: {exc}", time.perf_counter() - since)
     except Exception as exc:
-        (run.folder / "batch_traceback.txt").write_text(traceback.format_exc())
+        RunDir(run.folder).batch_traceback.write_text(traceback.format_exc())
         return write_record(run, "failed", f"{run.entry}: {type(exc).__name__}: {exc}", time.perf_counter() - since)
     return write_record(run, "ok", None, time.perf_counter() - since)
 

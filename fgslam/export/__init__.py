@@ -27,15 +27,14 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
-import yaml
 
 from fgslam.console import LOG
 from fgslam.data import DatasetError, dataset_from_config
-from fgslam.data.trajectory import read_tum_trajectory
 from fgslam.export.colmap import write_colmap
 from fgslam.export.frames import RESOLUTIONS, centred_window, window_camera, write_frames
 from fgslam.export.nerfstudio import write_nerfstudio
 from fgslam.refine import native_size_config
+from fgslam.rundir import RunDir
 from mapping.ply import load_ply, save_ply
 from mapping.sh import SH_C0
 
@@ -50,32 +49,32 @@ def export_run(run_dir: str | Path, to: str, out: str | Path | None = None, prog
                data: str | Path | None = None, resolution: str = "run", centre_principal_point: bool = False) -> Path:
     """Write run `run_dir` in format `to` (FORMATS) into `out` (default RUN/export-<format>); returns it.
     `data`: the dataset's folder when it is no longer at the run's `data.path`; `resolution`: RESOLUTIONS."""
-    run_dir = Path(run_dir)
+    run = RunDir(run_dir)
     if to not in FORMATS:
         raise ValueError(f"export: unknown format {to!r}; expected one of {FORMATS}")
     if resolution not in RESOLUTIONS:
         raise ValueError(f"export: unknown resolution {resolution!r}; expected one of {RESOLUTIONS}")
-    for name in ("config.yaml", "trajectory.txt"):
-        if not (run_dir / name).is_file():
-            raise FileNotFoundError(f"{run_dir / name}: missing, not an fgslam run directory")
-    cfg = yaml.safe_load((run_dir / "config.yaml").read_text())
+    for path in (run.config, run.trajectory):
+        if not path.is_file():
+            raise FileNotFoundError(f"{path}: missing, not an fgslam run directory")
+    cfg = run.read_config()
     if data is not None:
         cfg["data"]["path"] = str(data)
     if resolution == "native":
         cfg = native_size_config(cfg)
-    times, poses = read_tum_trajectory(run_dir / "trajectory.txt")
-    model = _run_map(run_dir / "gaussians.ply")
+    times, poses = run.read_trajectory()
+    model = _run_map(run.map)
     dataset = dataset_from_config(cfg)
-    check_frames(dataset, times, run_dir / "trajectory.txt")
+    check_frames(dataset, times, run.trajectory)
     camera = dataset.camera
     window = centred_window(camera) if centre_principal_point else None
     if window is not None:
         camera = window_camera(camera, window)
-    out = Path(out) if out is not None else run_dir / f"export-{to}"
+    out = Path(out) if out is not None else run.export(to)
     names = write_frames(dataset, len(poses), out / "images", window, progress)
     points, colors = np.zeros((0, 3)), np.zeros((0, 3), np.uint8)
     if model is not None:
-        save_ply(out / "gaussians.ply", model)
+        save_ply(out / RunDir.map, model)
         points, colors = map_points(model)
     if to == "colmap":
         write_colmap(out / "sparse" / "0", camera, poses, names, points, colors)
@@ -85,7 +84,8 @@ def export_run(run_dir: str | Path, to: str, out: str | Path | None = None, prog
 
 
 def _run_map(path: Path):
-    """The run's map, or None for a run without one (tracking-only): its poses and frames still export."""
+    """The run's Gaussians (the PLY alone: an export renders nothing), or None for a run
+    without a map (tracking-only): its poses and frames still export."""
     if path.is_file():
         return load_ply(path)
     LOG.warning("%s: no map (a tracking-only run?): exporting the poses and frames without sparse points", path)

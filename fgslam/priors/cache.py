@@ -12,13 +12,15 @@ from pathlib import Path
 
 import numpy as np
 
+from fgslam.rundir import RunDir
+
 from .base import MonoPrior, PriorOutput, check_image
 
 
 class CachedPrior:
     def __init__(self, prior: MonoPrior, cache_dir: str | Path):
         self.prior = prior
-        self.folder = Path(cache_dir) / "mono_priors"
+        self.folder = Path(cache_dir) / RunDir.mono_priors
         self.folder.mkdir(parents=True, exist_ok=True)
         meta = self.folder / "meta.json"
         described = prior.describe()
