@@ -11,6 +11,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+from fgslam.rundir import RunDir
+
 
 def viewer_command(recording: Path) -> list[str]:
     return [sys.executable, "-m", "rerun_cli", str(recording)]
@@ -25,7 +27,7 @@ def view_recording(run_dir: Path) -> None:
     """Open the run's recording in the rerun viewer, or say how to look at the run from here."""
     if not Path(run_dir).is_dir():
         raise FileNotFoundError(f"{run_dir}: no such run directory")
-    recording = Path(run_dir) / "recording.rrd"
+    recording = RunDir(run_dir).recording
     if not recording.exists():
         raise FileNotFoundError(f"{recording}: no recording (was the run made with viz.rerun=off?); "
                                 f"`fgslam view {run_dir} --web` shows the run without one")

@@ -19,6 +19,7 @@ from pathlib import Path
 import numpy as np
 
 from fgslam.export import MIN_OPACITY
+from fgslam.rundir import RunDir
 
 # an ellipsoid's half axes in standard deviations: where a Gaussian's weight falls to exp(-2) = 0.14 of its
 # peak, about the extent a splat renderer shows of it
@@ -58,8 +59,8 @@ class RerunLogger:
         self.intrinsics, self.size = tuple(float(v) for v in intrinsics), size
         self.rec = rr.RecordingStream("fgslam", recording_id=run_dir.name)
         if mode == "save":
-            self.path = run_dir / "recording.rrd"
-            self.tmp = run_dir / ".recording.rrd.partial"
+            self.path = RunDir(run_dir).recording
+            self.tmp = self.path.with_name(f".{self.path.name}.partial")
             self.rec.save(str(self.tmp), default_blueprint=blueprint())
         elif mode == "spawn":
             self.path = self.tmp = None

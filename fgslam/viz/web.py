@@ -17,20 +17,17 @@ from __future__ import annotations
 
 import contextlib
 import io
-import json
 import time
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
-import yaml
 
 from fgslam.arguments import UsageError
 from fgslam.data import dataset_from_config
-from fgslam.data.trajectory import read_tum_trajectory
 from fgslam.evaluate import check_run_dir
 from fgslam.pixels import to_pixels
-from fgslam.rundir import RunDirError
+from fgslam.rundir import RunDir, RunDirError
 
 THUMBNAIL_WIDTH = 240     # pixels of a frustum's image: enough to recognise the view, small to send
 FRUSTUM_SIZE = 0.025      # a frustum's depth, as a fraction of the scene's extent
@@ -80,18 +77,18 @@ def load_scene(run_dir: Path) -> RunScene:
     """Map, trajectory and keyframes of a finished run; the keyframes' frames from the run's dataset (the
     frames as recorded: at thumbnail size the rolling-shutter rectification would show nothing)."""
     check_run_dir(run_dir)
-    _, poses = read_tum_trajectory(run_dir / "trajectory.txt")
-    _, keyframe_poses = read_tum_trajectory(run_dir / "keyframes.txt")
-    frames = json.loads((run_dir / "run_info.json").read_text())["keyframe_frames"]
+    run = RunDir(run_dir)
+    _, poses = run.read_trajectory()
+    _, keyframe_poses = run.read_keyframes()
+    frames = run.read_run_info()["keyframe_frames"]
     if len(frames) != len(keyframe_poses):
-        raise RunDirError(f"{run_dir / 'keyframes.txt'}: {len(keyframe_poses)} keyframes, but run_info.json's "
+        raise RunDirError(f"{run.keyframes}: {len(keyframe_poses)} keyframes, but {RunDir.run_info}'s "
                           f"keyframe_frames lists {len(frames)} (a damaged run directory)")
-    dataset = dataset_from_config(yaml.safe_load((run_dir / "config.yaml").read_text()), rectify=False)
+    dataset = dataset_from_config(run.read_config(), rectify=False)
     camera = dataset.camera
     stride = max(1, camera.width // THUMBNAIL_WIDTH)
     thumbnails = [to_pixels(dataset[frame].image[::stride, ::stride]) for frame in frames]
-    ply = run_dir / "gaussians.ply"
-    return RunScene(splats=splats_of_ply(ply) if ply.is_file() else None, positions=poses[:, :3, 3],
+    return RunScene(splats=splats_of_ply(run.map) if run.map.is_file() else None, positions=poses[:, :3, 3],
                     keyframe_poses=keyframe_poses, keyframe_frames=frames, thumbnails=thumbnails,
                     fov=2.0 * float(np.arctan(camera.height / (2.0 * camera.fy))), aspect=camera.width / camera.height)
 
