@@ -2,6 +2,7 @@
 the way the tools that use them read them, against the run's trajectory, frames and PSNR."""
 import json
 import shutil
+from pathlib import Path
 from types import SimpleNamespace
 
 import cv2
@@ -19,9 +20,11 @@ from fgslam.data.trajectory import read_tum_trajectory
 from fgslam.eval.image import psnr
 from fgslam.evaluate import heldout_frames
 from fgslam.export import check_frames, map_points
+from fgslam.export.depth import depth_png, is_metric
 from fgslam.export.frames import centred_window, cut, window_camera
 from fgslam.pipeline import run
-from fgslam.synth import generate
+from fgslam.refine import native_size_config
+from fgslam.synth import DEPTH_SCALE, generate
 from mapping.gaussians import GaussianModel
 from mapping.ply import load_ply, save_ply
 from mapping.rasterize import DEFAULT_FAR, rasterize
@@ -33,18 +36,38 @@ CROP = (slice(2, 138), slice(5, 189))          # of the 192x144 render: 184x136,
 
 
 @pytest.fixture(scope="module")
-def run_dir(tmp_path_factory):
-    """A run at half the resolution of a camera whose principal point is off the image centre (the synthetic
-    scene's frames cropped, camera.yaml to match)."""
-    root = tmp_path_factory.mktemp("export")
-    scene = generate(root / "scene", frames=24, size=(192, 144), seed=1)
+def scene(tmp_path_factory):
+    """A camera whose principal point is off the image centre: the synthetic scene's frames and depths cropped,
+    camera.yaml to match."""
+    scene = generate(tmp_path_factory.mktemp("export") / "scene", frames=24, size=(192, 144), seed=1)
     for png in sorted((scene / "rgb").glob("*.png")) + sorted((scene / "depth").glob("*.png")):
         cv2.imwrite(str(png), cv2.imread(str(png), cv2.IMREAD_UNCHANGED)[CROP])
     camera = yaml.safe_load((scene / "camera.yaml").read_text())
     camera.update(cx=camera["cx"] - CROP[1].start, cy=camera["cy"] - CROP[0].start, width=184, height=136)
     (scene / "camera.yaml").write_text(yaml.safe_dump(camera, sort_keys=False))
-    return run(load_config("synthetic", TINY + [f"data.path={scene}", f"out={root / 'run'}", "data.size=[92, 68]"]),
-               progress=False)
+    return scene
+
+
+def _run(scene, out, *overrides):
+    """A run of `scene` at half its resolution."""
+    return run(load_config("synthetic", TINY + [f"data.path={scene}", f"out={out}", "data.size=[92, 68]",
+                                                *overrides]), progress=False)
+
+
+@pytest.fixture(scope="module")
+def run_dir(scene, tmp_path_factory):
+    """A monocular run: its units are its own."""
+    return _run(scene, tmp_path_factory.mktemp("export") / "run")
+
+
+@pytest.fixture(scope="module")
+def metric_run_dir(scene, tmp_path_factory):
+    """A run in metres (on the GT poses) whose map is seeded from the scene's GT depth (the only depth it fuses:
+    a metric `files` prior), so that its depth is the scene's up to the map's fit, and what an export's
+    depths are checked against is the export, not the SLAM's depth."""
+    return _run(scene, tmp_path_factory.mktemp("export") / "metric", "data.frames='0:12'", "tracking.source=gt",
+                "mono.kind=files", f"mono.path={scene / 'depth'}", "mono.metric=true",
+                f"mono.png_scale={DEPTH_SCALE}", "fusion.mode=mono")
 
 
 @pytest.fixture(scope="module")
@@ -199,8 +222,10 @@ def test_a_run_without_a_map_exports_its_poses_and_frames(run_dir, tmp_path):
     assert not (tracked / "export-colmap" / "gaussians.ply").exists()
 
 
-def test_nerfstudio_transforms_are_the_runs_poses_in_opengl_convention(run_dir):
-    assert main(["export", str(run_dir), "--to", "nerfstudio", "-q"]) == 0
+def test_nerfstudio_transforms_are_the_runs_poses_in_opengl_convention(run_dir, caplog):
+    with caplog.at_level("INFO", logger="fgslam"):
+        assert main(["export", str(run_dir), "--to", "nerfstudio", "-q"]) == 0
+    assert "no depths: the run is not in metres (tracking.source=slam" in caplog.text
     out = run_dir / "export-nerfstudio"
     transforms = json.loads((out / "transforms.json").read_text())
     _, poses = read_tum_trajectory(run_dir / "trajectory.txt")
@@ -217,8 +242,91 @@ def test_nerfstudio_transforms_are_the_runs_poses_in_opengl_convention(run_dir):
         np.testing.assert_allclose(M[:3, 0], T_wc[:3, 0], atol=1e-12)
         image = cv2.imread(str(out / frame["file_path"]))
         assert image.shape == (transforms["h"], transforms["w"], 3)
+        assert "depth_file_path" not in frame
+    assert not (out / "depths").exists()
     points = PlyData.read(str(out / transforms["ply_file_path"]))["vertex"]
     assert points.count == len(map_points(load_ply(run_dir / "gaussians.ply"))[0])
+
+
+def _depths(folder, transforms) -> np.ndarray:
+    """The depth images transforms.json names, in metres (nerfstudio's default scale: millimetres)."""
+    depths = []
+    for frame in transforms["frames"]:
+        assert frame["depth_file_path"] == frame["file_path"].replace("images/", "depths/")
+        png = cv2.imread(str(folder / frame["depth_file_path"]), cv2.IMREAD_UNCHANGED)
+        assert png.dtype == np.uint16 and png.shape == (transforms["h"], transforms["w"])
+        depths.append(png / 1000.0)
+    return np.stack(depths)
+
+
+def _export_depths(run_dir, out, *options):
+    """A nerfstudio export of `run_dir` into `out` with `options`: its transforms.json and depths."""
+    assert main(["export", str(run_dir), "--to", "nerfstudio", "--out", str(out), "-q", *options]) == 0
+    transforms = json.loads((out / "transforms.json").read_text())
+    return transforms, _depths(out, transforms)
+
+
+@pytest.fixture(scope="module")
+def metric_export(metric_run_dir):
+    return _export_depths(metric_run_dir, metric_run_dir / "export-nerfstudio")
+
+
+@pytest.mark.parametrize("resolution", ["run", "native"])
+def test_nerfstudio_depths_of_a_metric_run_are_the_scenes_depth_in_millimetres(metric_run_dir, metric_export, tmp_path,
+                                                                               resolution):
+    """Tolerance: on the pixels the map covers (nearly all: over 95% of those with GT depth), the median relative
+    error is under 6% over all frames and under 10% in each (measured: 3.7%, at most 5.0%: a map fitted in a
+    few steps per keyframe, as the fixture's is)."""
+    transforms, depths = metric_export if resolution == "run" else _export_depths(
+        metric_run_dir, tmp_path / "native", "--resolution", "native")
+    cfg = yaml.safe_load((metric_run_dir / "config.yaml").read_text())
+    dataset = dataset_from_config(cfg if resolution == "run" else native_size_config(cfg))
+    assert (transforms["w"], transforms["h"]) == ((92, 68) if resolution == "run" else (184, 136))
+    assert len(depths) == len(read_tum_trajectory(metric_run_dir / "trajectory.txt")[0])
+    scene_pngs = sorted((Path(cfg["data"]["path"]) / "depth").glob("*.png"))
+    errors = []
+    for i, depth in enumerate(depths):
+        gt = dataset[i].depth
+        if resolution == "native":      # the scene's own depth PNGs
+            np.testing.assert_allclose(gt, cv2.imread(str(scene_pngs[i]), cv2.IMREAD_UNCHANGED) / DEPTH_SCALE,
+                                       atol=1e-6)
+        covered = (depth > 0) & (gt > 0)
+        assert covered.sum() > 0.95 * (gt > 0).sum()
+        errors.append(np.abs(depth[covered] - gt[covered]) / gt[covered])
+        assert np.median(errors[-1]) < 0.10, (i, np.median(errors[-1]))
+    assert np.median(np.concatenate(errors)) < 0.06
+
+
+def test_nerfstudio_depths_of_a_centred_principal_point_are_the_cropped_depths(metric_run_dir, metric_export,
+                                                                               tmp_path):
+    (plain, depths) = metric_export
+    centred, cropped = _export_depths(metric_run_dir, tmp_path / "centred", "--centre-principal-point")
+    assert (centred["cx"], centred["cy"]) == (centred["w"] / 2, centred["h"] / 2)
+    dx, dy = plain["cx"] - centred["cx"], plain["cy"] - centred["cy"]
+    assert (dx, dy) != (0, 0) and dx == round(dx) >= 0 and dy == round(dy) >= 0      # this camera: whole pixels
+    x0, y0 = int(dx), int(dy)
+    window = depths[:, y0:y0 + centred["h"], x0:x0 + centred["w"]]
+    both = (window > 0) & (cropped > 0)
+    assert both.sum() > 0.99 * (window > 0).sum()
+    difference = np.abs(cropped - window)[both]      # the same render, up to its tiles (binned from another corner)
+    assert np.mean(difference <= 1e-3) > 0.99 and np.max(difference / window[both]) < 0.01
+
+
+@pytest.mark.parametrize("tracking, plugins, metric", [
+    ("slam", [], False),
+    ("gt", [], True),
+    ("file", [], True),
+    ("slam", ["sparse_depth"], True),
+    ("slam", ["position_prior"], True),
+    ("slam", ["my_plugins.module:factory"], False),
+])
+def test_a_run_is_metric_when_given_poses_or_a_plugin_fix_its_scale(tracking, plugins, metric):
+    assert is_metric({"tracking": {"source": tracking}, "graph": {"plugins": plugins}}) is metric
+
+
+def test_depth_pngs_are_millimetres_and_zero_where_there_is_none():
+    depth = np.array([[1.2344, 0.0, -1.0], [np.nan, 65.535, 65.6]])
+    np.testing.assert_array_equal(depth_png(depth), [[1234, 0, 0], [0, 65535, 0]])
 
 
 def test_native_resolution_export_of_a_moved_dataset(run_dir, colmap_export, tmp_path, capfd):

@@ -9,7 +9,9 @@ rectified, so one distortion-free pinhole camera holds for all), the map's Gauss
   (`cameras.bin images.bin points3D.bin`, plus the `rigs` / `frames` files of COLMAP >= 3.12 that older
   readers ignore) and text layouts, written by pycolmap (fgslam/export/colmap.py for the 2-D observations).
 - nerfstudio: `transforms.json` (camera-to-world in the OpenGL convention nerfstudio uses: camera x
-  right, y up, looking down -z) and `sparse_pc.ply`, the points it initialises splatfacto from.
+  right, y up, looking down -z) and `sparse_pc.ply`, the points it initialises splatfacto from; for a run
+  in metres with a map, the map's depth at each frame (`depths/NNNNN.png`, 16-bit millimetres, each frame's
+  `depth_file_path`: fgslam/export/depth.py), for depth supervision.
 
 Frames: at the run's resolution (`resolution="run"`), or the camera's own (`"native"`, intrinsics of the
 native image: fgslam/refine.py `native_size_config`), read from the run's `data.path` or, for a moved
@@ -31,6 +33,7 @@ import numpy as np
 from fgslam.console import LOG
 from fgslam.data import DatasetError, dataset_from_config
 from fgslam.export.colmap import write_colmap
+from fgslam.export.depth import DEPTH_FOLDER, METRIC_PLUGINS, is_metric, write_depths
 from fgslam.export.frames import RESOLUTIONS, centred_window, window_camera, write_frames
 from fgslam.export.nerfstudio import write_nerfstudio
 from fgslam.refine import native_size_config
@@ -79,13 +82,29 @@ def export_run(run_dir: str | Path, to: str, out: str | Path | None = None, prog
     if to == "colmap":
         write_colmap(out / "sparse" / "0", camera, poses, names, points, colors)
     else:
-        write_nerfstudio(out, camera, poses, names, points, colors)
+        depths = _metric_depths(run, cfg, model is not None, camera, poses, names, out / DEPTH_FOLDER, progress)
+        write_nerfstudio(out, camera, poses, names, points, colors, depths)
     return out
 
 
+def _metric_depths(run: RunDir, cfg: dict, has_map: bool, camera, poses, names, folder: Path,
+                   progress: bool) -> list[str] | None:
+    """The map's depth at each frame into `folder` (their paths), or None, saying why, for a run with no
+    map or not in metres."""
+    if not has_map:
+        LOG.info("no depths: the run has no map")
+        return None
+    if not is_metric(cfg):
+        LOG.info("no depths: the run is not in metres (tracking.source=%s, and graph.plugins holds none of %s, "
+                 "which fix the scale): its depths are in an arbitrary unit", cfg["tracking"]["source"],
+                 ", ".join(METRIC_PLUGINS))
+        return None
+    return write_depths(run.read_map(cfg["mapping"]), camera, poses, names, folder, progress)
+
+
 def _run_map(path: Path):
-    """The run's Gaussians (the PLY alone: an export renders nothing), or None for a run
-    without a map (tracking-only): its poses and frames still export."""
+    """The run's Gaussians (the PLY alone: the sparse points and gaussians.ply need nothing else), or None
+    for a run without a map (tracking-only): its poses and frames still export."""
     if path.is_file():
         return load_ply(path)
     LOG.warning("%s: no map (a tracking-only run?): exporting the poses and frames without sparse points", path)
