@@ -1,5 +1,6 @@
 """EuRoC ASL layout: a synthetic sequence written as EuRoC records it (distorted frames, nanosecond timestamps,
 body-frame GT, a camera-to-body T_BS) reads back as the generator's pinhole frames and camera poses."""
+import json
 import shutil
 from pathlib import Path
 
@@ -7,9 +8,11 @@ import cv2
 import numpy as np
 import pytest
 import yaml
+from reader_runs import track, write_folder
 from scipy.spatial.transform import Rotation
 
 from fgslam.data import DatasetError, detect_kind, open_dataset, read_tum_trajectory
+from fgslam.eval.trajectory import ate
 from fgslam.geometry import invert_pose
 from fgslam.pixels import from_pixels
 from fgslam.synth import generate
@@ -153,3 +156,22 @@ def test_an_equidistant_sensor_is_a_fisheye(euroc, tmp_path):
 def test_data_camera_is_for_euroc_only(tmp_path):
     with pytest.raises(DatasetError, match="data.camera is for euroc datasets, not synthetic"):
         open_dataset(generate(tmp_path / "scene", frames=2, size=(16, 12)), camera="cam1")
+
+
+def test_a_euroc_run_tracks_as_the_folder_of_its_undistorted_frames(tmp_path):
+    """`fgslam run --tracking-only` on the sequence and on a folder of the frames the reader undistorts: the same
+    ATE (within 10%) against the generator's camera poses, which the sequence's own GT (the body's, through T_BS)
+    is. The reference is the reader's frames, not the generator's: those are another camera (fx 112 against the
+    undistorted 137), which tracks to another ATE (30 frames: 2.29 cm against 1.83 cm)."""
+    frames = 30
+    mav0, stamps, T_WC = write_euroc(tmp_path, frames=frames)
+    times, poses = track(mav0, tmp_path / "euroc")
+    np.testing.assert_allclose(times, stamps * 1e-9, rtol=0, atol=1e-6)
+    folder = write_folder(open_dataset(mav0, size=None), tmp_path / "undistorted")
+    folder_times, folder_poses = track(folder, tmp_path / "folder")
+    assert len(folder_poses) == len(poses) == frames
+    with_gt = np.arange(1, frames)                  # the sequence's GT starts after its first frame
+    expected = ate((with_gt, folder_poses[1:]), (with_gt, T_WC[1:]))["ate_rmse_m"]
+    measured = json.loads((tmp_path / "euroc" / "metrics.json").read_text())
+    assert abs(measured["ate_rmse_m"] - expected) <= 0.1 * expected
+    assert expected < 0.1 * measured["ate_static_m"]            # and the run tracks at all
