@@ -1,5 +1,6 @@
 """EuRoC ASL layout: a synthetic sequence written as EuRoC records it (distorted frames, nanosecond timestamps,
-body-frame GT, a camera-to-body T_BS) reads back as the generator's pinhole frames and camera poses."""
+body-frame GT, a camera-to-body T_BS) reads back as the generator's pinhole frames and camera poses, and a run on
+it tracks as one on a folder of the frames the reader undistorts."""
 import json
 import shutil
 from pathlib import Path
