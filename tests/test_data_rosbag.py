@@ -1,11 +1,12 @@
 """ROS bags: the frames of a synthetic scene written into a ROS 2 and a ROS 1 bag with rosbags' own writers
 (raw rgb8 / bgr8 / mono8 images, PNG CompressedImages, a CameraInfo beside them) read back as the scene's
-frames, timestamps and intrinsics."""
+frames, timestamps and intrinsics, and a run on them tracks as one on a folder of the scene's frames."""
 from pathlib import Path
 
 import cv2
 import numpy as np
 import pytest
+from reader_runs import track, write_folder
 
 from fgslam.data import DatasetError, detect_kind, open_dataset, read_ahead
 
@@ -67,14 +68,15 @@ def write_bag(path: Path, scene: Path, ros2: bool, encoding: str = "rgb8", compr
                 msg = types[image_type](header=header(stamp), format="png", data=data)
             else:
                 pixels = {"rgb8": rgb, "bgr8": rgb[..., ::-1], "mono8": rgb[..., :1]}[encoding]
-                step = SIZE[0] * pixels.shape[2] + 4                   # rows padded, as some drivers do
-                padded = np.zeros((SIZE[1], step), np.uint8)
-                padded[:, : step - 4] = pixels.reshape(SIZE[1], -1)
-                msg = types[image_type](header=header(stamp), height=SIZE[1], width=SIZE[0], encoding=encoding,
-                                        is_bigendian=0, step=step, data=padded.ravel())
+                step = camera.width * pixels.shape[2] + 4                   # rows padded, as some drivers do
+                padded = np.zeros((camera.height, step), np.uint8)
+                padded[:, : step - 4] = pixels.reshape(camera.height, -1)
+                msg = types[image_type](header=header(stamp), height=camera.height, width=camera.width,
+                                        encoding=encoding, is_bigendian=0, step=step, data=padded.ravel())
             writer.write(images, stamp + 5_000_000, serialize(msg, image_type))
             writer.write(info, stamp + 5_000_000, serialize(
-                types[info_type](header=header(stamp), height=SIZE[1], width=SIZE[0], **calibration), info_type))
+                types[info_type](header=header(stamp), height=camera.height, width=camera.width, **calibration),
+                info_type))
             writer.write(chatter, stamp + 6_000_000, serialize(types[string_type](data="hello"), string_type))
     return path
 
@@ -145,3 +147,18 @@ def test_a_bag_of_several_image_topics_needs_data_topic(scene, tmp_path):
     with pytest.raises(DatasetError, match="2 image topics .*/a, /b.*; set data.topic"):
         open_dataset(other)
     assert len(open_dataset(other, topic="/b", intrinsics="auto")) == 5
+
+
+def test_ros2_and_ros1_bags_track_as_the_folder_of_their_frames(tmp_path):
+    """`fgslam run --tracking-only` on a ROS 2 bag (raw rgb8) and a ROS 1 bag (PNG CompressedImages) of a scene,
+    and on a folder of the scene's frames: the same poses, row by row (the timestamps differ: the bags' are the
+    header stamps, a folder's its frame numbers)."""
+    scene = generate(tmp_path / "scene", frames=20, size=(128, 96), seed=4)
+    folder = write_folder(open_dataset(scene, size=None), tmp_path / "folder")
+    _, expected = track(folder, tmp_path / "folder-run")
+    assert len(expected) == 20
+    for name, options in (("ros2", {"ros2": True}), ("ros1.bag", {"ros2": False, "compressed": True})):
+        bag = write_bag(tmp_path / name, scene, encoding="rgb8", distortion=[0.0] * 5, **options)
+        times, poses = track(bag, tmp_path / f"{name}-run")
+        np.testing.assert_allclose(times - START_NS * 1e-9, np.arange(20) / 30, atol=1e-6)
+        np.testing.assert_allclose(poses, expected, rtol=0, atol=1e-6)
