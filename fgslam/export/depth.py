@@ -2,7 +2,7 @@
 
 `depths/NNNNN.png`: 16-bit, millimetres (nerfstudio's default `depth_unit_scale_factor` of 1e-3), 0 where
 there is no depth. A pixel's depth is the map's expected depth there (its splats' depths weighted by their
-contributions, over their sum: fgslam/mapping/mapper.py `render`), rendered with the exported camera, so it
+contributions, over their sum: mapping/mapper.py `render`), rendered with the exported camera, so it
 matches the exported frame pixel for pixel (at either resolution, cropped or not). Pixels the map covers
 with an opacity under `MIN_ALPHA` get 0: normalised by a small opacity, a depth is that of a few faint
 splats, not of the surface; so do depths beyond a 16-bit PNG's 65.535 m.
