@@ -136,14 +136,14 @@ def prepare_full(cfg: dict, scratch: Path, tracking_only: bool = False) -> Calla
     """`fgslam run` end to end (mapping, exports and evaluation included; with `tracking_only`, as
     `--tracking-only`: no mapping), rerun logging off."""
     from fgslam.config import merge
-    from fgslam.data import read_tum_trajectory
     from fgslam.pipeline import run as run_pipeline
+    from fgslam.rundir import RunDir
 
     run_cfg = merge(cfg, {"out": str(scratch / "run"), "viz": {"rerun": "off"}}, "bench/peers.py")
 
     def run() -> Estimate:
         run_dir = run_pipeline(run_cfg, tracking_only=tracking_only, progress=False)
-        stamps, poses = read_tum_trajectory(run_dir / "trajectory.txt")
+        stamps, poses = RunDir(run_dir).read_trajectory()
         mapping = "no mapping" if tracking_only else f"mapping {cfg['mapping']['backend']}"
         return Estimate(stamps, poses, f"flow {cfg['tracking']['flow']}, {mapping}")
     return run
@@ -203,7 +203,8 @@ def run_colmap(pycolmap, scratch: Path, camera, seed: int, mapper_options: dict)
     reader = pycolmap.ImageReaderOptions()
     reader.camera_model = "PINHOLE" if camera is not None else "SIMPLE_RADIAL"
     if camera is not None:
-        reader.camera_params = ",".join(f"{v:.6f}" for v in camera.intrinsics)
+        from fgslam.export.frames import pixel_corner_intrinsics  # COLMAP's pixel centres are at +0.5
+        reader.camera_params = ",".join(f"{v:.6f}" for v in pixel_corner_intrinsics(camera))
     pycolmap.extract_features(database, images, camera_mode=pycolmap.CameraMode.SINGLE, reader_options=reader,
                               device=pycolmap.Device.cpu)
     pycolmap.match_sequential(database, device=pycolmap.Device.cpu)

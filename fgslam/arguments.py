@@ -7,11 +7,15 @@ from __future__ import annotations
 
 import argparse
 import functools
+import typing
 from pathlib import Path
 
 from fgslam import package_version
 from fgslam.console import NORMAL, QUIET, VERBOSE, progress_enabled
+from fgslam.data.settings import DatasetKind
 from fgslam.errors import UsageError
+
+WEB_HOST, WEB_PORT = "127.0.0.1", 8080
 
 
 def _verbosity_flags() -> argparse.ArgumentParser:
@@ -28,12 +32,15 @@ def _verbosity_flags() -> argparse.ArgumentParser:
 def _add_run_args(p: argparse.ArgumentParser) -> None:
     p.add_argument("--config", default=None, help="dataset config: a packaged name (tum, replica, scannet, folder, "
                    "synthetic) or a YAML path; base only if omitted")
-    p.add_argument("--data", default=None, help="dataset folder (overrides data.path)")
+    p.add_argument("--data", default=None, help="dataset folder, video or bag (overrides data.path)")
+    p.add_argument("--topic", default=None, help="image topic of a bag (overrides data.topic)")
     p.add_argument("--out", default=None, help="run directory, new or empty (default runs/<dataset>-<time>)")
     p.add_argument("--overwrite", action="store_true", help="--out may hold an earlier run: it is replaced whole")
     p.add_argument("--frames", default=None, help="frame selection A:B[:S]")
     p.add_argument("--device", choices=["cpu", "cuda"], default=None)
     p.add_argument("--tracking-only", action="store_true", help="disable mapping: trajectory and metrics only")
+    p.add_argument("--realtime", action="store_true", help="frames at their timestamps' pace; those tracking falls "
+                   "behind are dropped and listed in run_info.json (pipeline.realtime=true)")
     p.add_argument("overrides", nargs="*", help="config overrides key=value (e.g. tracking.flow=spynet), before or "
                    "after the flags")
 
@@ -94,17 +101,30 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--focal", type=float, default=0.8125,
                    help="focal length as a fraction of the width (another camera: 0.55 wide, 1.2 narrow)")
 
-    p = add("export", help="write a run's poses, frames and map as a COLMAP text model or nerfstudio transforms.json")
-    p.add_argument("run_dir")
+    p = add("export", help="write a run's poses, frames and map as a COLMAP model (binary and text) or nerfstudio "
+            "transforms.json", usage="%(prog)s RUN --to {colmap,nerfstudio} [options]")
+    p.add_argument("run_dir", metavar="RUN")
     p.add_argument("--to", required=True, choices=["colmap", "nerfstudio"])
     p.add_argument("--out", default=None, help="output folder (default RUN/export-<format>)")
+    p.add_argument("--data", default=None, help="the dataset's folder, when it is no longer at the run's data.path")
+    p.add_argument("--resolution", choices=["run", "native"], default="run",
+                   help="run: the frames as the run saw them (default) | native: the camera's own image size")
+    p.add_argument("--centre-principal-point", action="store_true",
+                   help="crop the frames so the principal point is the image centre, for readers that ignore "
+                   "cx, cy (the original 3DGS code); the frames lose a strip on one side")
 
-    p = add("view", help="open a run's recording.rrd in the rerun viewer")
+    p = add("view", help="look at a run: its recording.rrd in rerun's viewer, or (--web) the run in a browser")
     p.add_argument("run_dir")
+    p.add_argument("--web", action="store_true", help="serve the map as Gaussian splats, the trajectory and the "
+                   "keyframes' frustums with their frames to a browser (viser), until Ctrl-C")
+    p.add_argument("--host", default=None, help=f"--web: the address to serve on (default {WEB_HOST}: this machine "
+                   "only; 0.0.0.0: every network interface)")
+    p.add_argument("--port", type=int, default=None, help=f"--web: the port (default {WEB_PORT}; the next free one "
+                   "if it is taken; 0: any free one)")
 
     p = add("info", help="print the version, the weights found and (with --data) a dataset summary as JSON")
     p.add_argument("--data", default=None)
-    p.add_argument("--dataset", default=None, choices=["tum", "replica", "scannet", "folder"],
+    p.add_argument("--dataset", default=None, choices=typing.get_args(DatasetKind),
                    help="dataset kind (auto-detected when omitted)")
     p.add_argument("--config", default=None)
     p.add_argument("overrides", nargs="*")
@@ -145,8 +165,21 @@ def synth_from_cli(args) -> Path:
     return out
 
 
+def web_address(args) -> tuple[str, int] | None:
+    """`fgslam view`'s (host, port) to serve on with --web; None without it."""
+    if not args.web:
+        if args.host is not None or args.port is not None:
+            raise UsageError("--host and --port are for --web")
+        return None
+    port = WEB_PORT if args.port is None else args.port
+    if not 0 <= port <= 65535:
+        raise UsageError(f"--port expects 0..65535, got {port}")
+    return args.host or WEB_HOST, port
+
+
 def config_from_cli(args) -> dict:
-    """The config of `fgslam run`: --config, then the key=value overrides, then --data, --out, --frames, --device."""
+    """The config of `fgslam run`: --config, then the key=value overrides, then --data, --out, --frames, --topic,
+    --device, --realtime."""
     from fgslam.config import load_config
     overrides = list(args.overrides)
     if args.data is not None:
@@ -155,8 +188,12 @@ def config_from_cli(args) -> dict:
         overrides.append(f"out={args.out}")
     if args.frames is not None:
         overrides.append(f"data.frames='{args.frames}'")
+    if args.topic is not None:
+        overrides.append(f"data.topic='{args.topic}'")
     if args.device is not None:
         overrides.append(f"device={args.device}")
+    if args.realtime:
+        overrides.append("pipeline.realtime=true")
     return load_config(args.config, overrides)
 
 

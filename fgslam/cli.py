@@ -11,7 +11,7 @@ import sys
 from pathlib import Path
 
 from fgslam import package_version
-from fgslam.arguments import parse_args, progress_of, run_from_cli, synth_from_cli
+from fgslam.arguments import parse_args, progress_of, run_from_cli, synth_from_cli, web_address
 from fgslam.console import configure_console
 from fgslam.errors import FgslamError
 
@@ -85,13 +85,19 @@ def _cmd_refine(args) -> None:
 def _cmd_export(args) -> None:
     from fgslam.console import result
     from fgslam.export import export_run
-    out = export_run(args.run_dir, args.to, args.out, progress=progress_of(args))
+    out = export_run(args.run_dir, args.to, args.out, progress=progress_of(args), data=args.data,
+                     resolution=args.resolution, centre_principal_point=args.centre_principal_point)
     result(f"{args.to} export written to {out}")
 
 
 def _cmd_view(args) -> None:
-    from fgslam.viz import view
-    view(Path(args.run_dir))
+    address = web_address(args)
+    if address is None:
+        from fgslam.viz.desktop import view_recording
+        view_recording(Path(args.run_dir))
+    else:
+        from fgslam.viz.web import serve
+        serve(Path(args.run_dir), *address)
 
 
 COMMANDS = {"synth": _cmd_synth, "info": _cmd_info, "ate": _cmd_ate, "run": _cmd_run, "batch": _cmd_batch,

@@ -13,51 +13,21 @@ settings class checks instead (fgslam/plugins/loading.py). Every section is then
 from __future__ import annotations
 
 import copy
-import re
-from importlib.resources import files
 from pathlib import Path
 from typing import Any
 
 import yaml
 
+from fgslam.config_files import CONFIG_DIR, parse_yaml, read_yaml
 from fgslam.errors import ConfigError
 
-CONFIG_DIR = Path(str(files("fgslam") / "configs"))
 # keys holding file or folder paths: the saved config.yaml has them absolute (weights only when they exist
 # locally: otherwise they may be a hub id)
-PATH_KEYS = ("out", "data.path", "tracking.trajectory_file", "mono.path", "graph.sparse_depth.folder",
-             "graph.position_prior.file")
+PATH_KEYS = ("out", "data.path", "data.camera_file", "tracking.trajectory_file", "mono.path",
+             "graph.sparse_depth.folder", "graph.position_prior.file")
 WEIGHT_KEYS = ("tracking.weights", "mono.weights")
 # where keys that base.yaml does not list are a plug-in's own settings (graph.<name>.*)
 PLUGIN_SECTIONS = "graph."
-
-
-class _Yaml12Loader(yaml.SafeLoader):
-    """YAML 1.2 booleans: only true/false. PyYAML's 1.1 rules turn `off`, `on`, `yes`, `no` into
-    booleans, which breaks string options such as `viz.rerun: off`."""
-
-
-_Yaml12Loader.yaml_implicit_resolvers = {
-    first: [(tag, regexp) for tag, regexp in resolvers if tag != "tag:yaml.org,2002:bool"]
-    for first, resolvers in yaml.SafeLoader.yaml_implicit_resolvers.items()}
-_Yaml12Loader.add_implicit_resolver(
-    "tag:yaml.org,2002:bool", re.compile(r"^(?:true|True|TRUE|false|False|FALSE)$"), list("tTfF"))
-
-
-def parse_yaml(text: str):
-    return yaml.load(text, Loader=_Yaml12Loader)
-
-
-def _read_yaml(path: Path) -> dict:
-    if not path.is_file():
-        raise ConfigError(f"config file not found: {path}")
-    try:
-        data = parse_yaml(path.read_text()) or {}
-    except yaml.YAMLError as exc:
-        raise ConfigError(f"{path}: not valid YAML ({exc})") from None
-    if not isinstance(data, dict):
-        raise ConfigError(f"{path}: expected a mapping at the top level, got {type(data).__name__}")
-    return data
 
 
 def _check_type(key: str, value: Any, reference: Any, origin: str) -> Any:
@@ -157,32 +127,16 @@ def load_config(config: str | Path | None = None, overrides: list[str] | tuple[s
     from fgslam.sections import check_config  # here: the sections' settings import most of fgslam
 
     base_path = Path(base) if base else CONFIG_DIR / "base.yaml"
-    cfg = schema = _read_yaml(base_path)
+    cfg = schema = read_yaml(base_path)
     if config is not None:
         path = config_path(config)
         if path.resolve() != base_path.resolve():
-            cfg = merge(cfg, _read_yaml(path), str(path), schema=schema)
+            cfg = merge(cfg, read_yaml(path), str(path), schema=schema)
     for text in overrides:
         keys, value = parse_override(text)
         cfg = merge(cfg, nested(keys, value), f"override '{text}'", schema=schema)
     check_config(cfg)
     return cfg
-
-
-def saved_config(path: Path) -> dict:
-    """A run's config.yaml, with base.yaml's value for every key it lacks: a run written before a key existed
-    reads as if it had had the key's default."""
-    return _with_defaults(_read_yaml(CONFIG_DIR / "base.yaml"), yaml.safe_load(Path(path).read_text()))
-
-
-def _with_defaults(base: dict, saved: dict) -> dict:
-    out = dict(saved)
-    for key, value in base.items():
-        if key not in out:
-            out[key] = copy.deepcopy(value)
-        elif isinstance(value, dict) and isinstance(out[key], dict):
-            out[key] = _with_defaults(value, out[key])
-    return out
 
 
 def absolute_paths(cfg: dict) -> dict:
@@ -197,7 +151,3 @@ def absolute_paths(cfg: dict) -> dict:
         if isinstance(value, str) and value and (dotted in PATH_KEYS or Path(value).expanduser().exists()):
             node[last] = str(Path(value).expanduser().resolve())
     return cfg
-
-
-def dump(cfg: dict) -> str:
-    return yaml.safe_dump(cfg, sort_keys=False)

@@ -25,3 +25,9 @@ class UsageError(FgslamError, ValueError):
 
 class MissingFileError(FgslamError, FileNotFoundError):
     """A file or folder that a key, flag or argument names and that is not there."""
+
+
+def one_line(error: BaseException) -> str:
+    """An error as one line of a message or a record: its type and its text with the line breaks folded."""
+    text = " ".join(str(error).split())
+    return f"{type(error).__name__}: {text}" if text else type(error).__name__

@@ -9,7 +9,6 @@ RUN/refined (fgslam/refine.py). Every file in the run directory is written atomi
 """
 from __future__ import annotations
 
-import json
 import random
 import time
 from pathlib import Path
@@ -18,12 +17,13 @@ import numpy as np
 import torch
 
 from fgslam import package_version
-from fgslam.config import CONFIG_DIR, absolute_paths, dump, load_config
+from fgslam.config import CONFIG_DIR, absolute_paths, load_config
 from fgslam.console import LOG, progress_enabled, result, run_log
+from fgslam.errors import one_line
 from fgslam.evaluate import evaluate_run_dir
+from fgslam.realtime import dataset_frames
 from fgslam.report import metrics_table, summary_line
-from fgslam.rundir import FAILED, INTERRUPTED, RunFailed, claim_run_dir, one_line, unique_dir
-from fgslam.runio import write_json, write_text
+from fgslam.rundir import FAILED, INTERRUPTED, RunDir, RunFailed, claim_run_dir, unique_dir
 from fgslam.sections import PipelineSettings, check_config
 from fgslam.self_calibration import calibrated_dataset
 from fgslam.settings import settings_from
@@ -50,13 +50,16 @@ def resolve_config(cfg: dict, tracking_only: bool = False) -> dict:
 
 
 def run(cfg: dict, tracking_only: bool = False, progress: bool = True, overwrite: bool = False,
-        plugins=()) -> Path:
+        plugins=(), clock=None) -> Path:
     """Run the configured pipeline; returns the run directory (see DESIGN "CLI and outputs").
 
     `plugins`: graph plug-ins besides the config's `graph.plugins`, as names (`sparse_depth`,
     `package.module:factory`) or factories (callables taking a `fgslam.plugins.RunView` and returning a
     `fgslam.plugins.GraphPlugin`): their factors join every problem the run solves (README "Extending
     the graph").
+
+    `pipeline.realtime`: the frames play at their timestamps' pace on `clock` (a `fgslam.realtime.Clock`, default
+    the wall clock) and those tracking falls behind are dropped (run_info.json `frames_dropped`, `dropped_frames`).
 
     `cfg["out"]` must be new or empty, or hold an earlier run that `overwrite` replaces (fgslam/rundir.py).
     SIGINT or SIGTERM (fgslam/stop.py) stops the run between two steps; what is finished is written, marked
@@ -74,7 +77,7 @@ def run(cfg: dict, tracking_only: bool = False, progress: bool = True, overwrite
         STOP.check()
         run_dir = claim_run_dir(cfg["out"] or default_run_dir(dataset.name), cfg["data"]["path"], overwrite)
         cfg["out"] = str(run_dir)
-        write_text(run_dir / "config.yaml", dump(cfg))
+        RunDir(run_dir).write_config(cfg)
         with run_log(run_dir):
             LOG.info("fgslam %s: %s, %d frames -> %s", package_version(), dataset.name, len(dataset), run_dir,
                      extra={"console": False})
@@ -82,7 +85,7 @@ def run(cfg: dict, tracking_only: bool = False, progress: bool = True, overwrite
             try:
                 STOP.at("set-up")
                 session = Session(cfg, dataset, run_dir, progress=progress, plugins=plugins, intrinsics=intrinsics)
-                session.process_frames()
+                session.process_frames(*dataset_frames(cfg, dataset, session.dropped, clock))
                 LOG.info("frame loop: %d frames, %d keyframes, %d Gaussians, %.1f s", session.frames_done,
                          len(session.tracker.graph.keyframes), session._num_gaussians(),
                          time.perf_counter() - session.start)
@@ -105,7 +108,7 @@ def run(cfg: dict, tracking_only: bool = False, progress: bool = True, overwrite
                                                   "error": one_line(error)})
                 raise RunFailed(run_dir, where, error) from error
             result(summary_line(run_dir, metrics))
-    if settings_from(cfg["pipeline"], PipelineSettings, "pipeline").refine and (run_dir / "gaussians.ply").is_file():
+    if settings_from(cfg["pipeline"], PipelineSettings, "pipeline").refine and RunDir(run_dir).map.is_file():
         from fgslam.refine import refine_run
         refine_run(run_dir, progress=progress)
     return run_dir
@@ -120,7 +123,7 @@ def _write_partial(session, run_dir: Path, status: dict) -> None:
         if session is not None:
             session.write_partial(status)
         else:
-            write_json(run_dir / "run_info.json", {**status, "frames_processed": 0})
+            RunDir(run_dir).write_run_info({**status, "frames_processed": 0})
 
 
 DEMO_FRAMES = 100
@@ -137,7 +140,7 @@ def demo(out: str | None = None, progress: bool = True, overwrite: bool = False)
         generate(scene, frames=DEMO_FRAMES, size=(320, 240), loop=False, seed=0, progress=progress)
     cfg = load_config(CONFIG_DIR / "synthetic.yaml", [f"data.path={scene}", f"out={out_dir / 'run'}"])
     run_dir = run(cfg, progress=progress, overwrite=overwrite)
-    metrics = json.loads((run_dir / "metrics.json").read_text())
+    metrics = RunDir(run_dir).read_metrics()
     result(metrics_table(metrics))
-    result(f"outputs: {run_dir}  (report: {run_dir / 'report.md'})")
+    result(f"outputs: {run_dir}  (report: {RunDir(run_dir).report})")
     return run_dir

@@ -3,10 +3,10 @@ or edited in Python) checks a config against, before a run folder is claimed.
 
 Every key of configs/base.yaml is a field of one of these classes, and every field a key there (tests/
 test_config.py walks both). A section's class lives beside what reads it, or here where that module reads config
-files itself (pipeline, refine, evaluate): nothing imported from here may import fgslam.config, which imports this
-module to check what it loads. A new key: a line in base.yaml (its default and meaning) and a field in its
-section's class (its type, bounds, and in the class's `check` what it needs of other keys). A new section: its
-class here.
+files itself or imports what does (pipeline, refine, evaluate, viz): nothing imported from here may import
+fgslam.config, which imports this module to check what it loads. A new key: a line in base.yaml (its default and
+meaning) and a field in its section's class (its type, bounds, and in the class's `check` what it needs of other
+keys). A new section: its class here.
 """
 from __future__ import annotations
 
@@ -22,7 +22,6 @@ from fgslam.plugins.loading import check_graph
 from fgslam.priors import MonoSettings
 from fgslam.settings import bounded, settings_from
 from fgslam.tracking.settings import TrackerSettings
-from fgslam.viz import VizSettings
 from mapping.config import MapperConfig
 
 
@@ -41,6 +40,7 @@ class PipelineSettings:
 
     refine: bool
     mode: Literal["sequential", "async"]
+    realtime: bool
 
 
 @dataclass(frozen=True)
@@ -53,6 +53,19 @@ class RefinementSettings:
     views: Literal["keyframes", "all"]
     iterations_per_view: int = bounded(ge=1)
     budget_s: float = bounded(gt=0.0)
+
+
+@dataclass(frozen=True)
+class VizSettings:
+    """`viz:` (fgslam/viz/recording.py)."""
+
+    rerun: str
+    image_stride: int = bounded(ge=1)
+    max_points: int = bounded(ge=0)
+
+    def check(self, prefix: str) -> None:
+        if self.rerun not in ("off", "save", "spawn") and not self.rerun.startswith("connect"):
+            raise ConfigError(f"{prefix}.rerun={self.rerun!r}: expected off | save | spawn | connect ADDR")
 
 
 @dataclass(frozen=True)

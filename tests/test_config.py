@@ -12,6 +12,7 @@ from fgslam.config import (
     packaged_configs,
     parse_yaml,
 )
+from fgslam.data import KINDS, READERS
 from fgslam.plugins.loading import BUILTINS, resolve_factory
 from fgslam.sections import PLUGINS_SECTION, SECTIONS, RunSettings
 
@@ -47,6 +48,10 @@ def test_every_key_of_base_yaml_is_a_settings_field_and_every_field_a_key():
     assert sorted(_dotted(declared) - _dotted(base)) == [], "settings fields without a key in base.yaml"
     assert not [f for cls in SECTIONS.values() for f in dataclasses.fields(cls)
                 if f.default is not dataclasses.MISSING], "defaults belong in base.yaml"
+
+
+def test_every_dataset_kind_has_a_reader():
+    assert set(KINDS) == set(READERS)
 
 
 def test_overrides_are_typed():

@@ -1,6 +1,7 @@
 """Every user error is one line on stderr naming the file, key or flag, with exit status 2, never a traceback."""
 from __future__ import annotations
 
+import importlib.util
 import json
 import shutil
 
@@ -9,8 +10,11 @@ import torch
 import yaml
 
 from fgslam.cli import main
-from fgslam.config import CONFIG_DIR, dump, load_config
+from fgslam.config import CONFIG_DIR, load_config
+from fgslam.config_files import dump
 from fgslam.synth import generate
+from mapping.gaussians import GaussianModel
+from mapping.ply import save_ply
 
 GT_LINE = "1.000000 0 0 0 0 0 0 1\n2.000000 1 0 0 0 0 0 1\n3.000000 1 1 0 0 0 0 1\n4.000000 0 1 1 0 0 0 1\n"
 
@@ -48,6 +52,10 @@ def files(tmp_path_factory):
     paths["gt_line"] = gt_first + 2
     scene_with("gt_token", lambda d: replace_token(d / "groundtruth.txt", gt_first + 1, "1.2x"))
     scene_with("gt_nan", lambda d: replace_token(d / "groundtruth.txt", gt_first + 1, "nan"))
+    lines = (scene / "rgb.txt").read_text().splitlines(keepends=True)
+    scene_with("few_frames", lambda d: (d / "rgb.txt").write_text("".join(lines[:first_data_line + 3])))
+    paths["lost_png"] = root / "lost_frame" / lines[first_data_line + 3].split()[1]
+    scene_with("lost_frame", lambda d: (d / lines[first_data_line + 3].split()[1]).unlink())
 
     for name, text in {"gt.txt": GT_LINE, "est_bad.txt": GT_LINE.replace("2.000000 1 0", "2.000000 one 0"),
                        "est_empty.txt": "# x\n",
@@ -56,10 +64,42 @@ def files(tmp_path_factory):
                        "binary.txt": None, "bad.yaml": "tracking: [unclosed\n",
                        "fixes_bad.txt": GT_LINE.replace("3.000000 1 1 0", "3.000000 1 1 z"),
                        "fixes_late.txt": GT_LINE.replace("1.000000", "91.000000").replace("2.000000", "92.000000")
-                       .replace("3.000000", "93.000000").replace("4.000000", "94.000000")}.items():
+                       .replace("3.000000", "93.000000").replace("4.000000", "94.000000"),
+                       "cameras_fov.txt": "# CAMERA_ID, MODEL, WIDTH, HEIGHT, PARAMS[]\n1 FOV 64 48 50 50 32 24 0.9\n",
+                       "camchain_no_cam0.yaml": f"cam1:\n{CAM0}",
+                       "camchain_752.yaml": f"cam0:\n{CAM0}".replace("[64, 48]", "[752, 480]")}.items():
         path = root / name
         path.write_bytes(b"\x89PNG\r\n\x1a\n\xff\xfe") if text is None else path.write_text(text)
         paths[name.replace(".", "_")] = path
+
+    kitti = root / "kitti_no_calib" / "sequences" / "00"          # times.txt and image_0/, calib.txt missing
+    (kitti / "image_0").mkdir(parents=True)
+    for n, image in enumerate(sorted((scene / "rgb").iterdir())[:2]):
+        shutil.copy(image, kitti / "image_0" / f"{n:06d}.png")
+    (kitti / "times.txt").write_text("0.0\n0.1\n")
+    paths["kitti_no_calib"] = kitti
+    euroc = root / "euroc_truncated" / "mav0"                     # cam0/data.csv cut off inside its last row
+    (euroc / "cam0" / "data").mkdir(parents=True)
+    shutil.copy(sorted((scene / "rgb").iterdir())[0], euroc / "cam0" / "data" / "1403636579763555584.png")
+    (euroc / "cam0" / "data.csv").write_text("#timestamp [ns],filename\n1403636579763555584,1403636579763555584.png\n"
+                                             "14036365798")
+    paths["euroc_truncated"] = euroc
+    fisheye = root / "fisheye_5"                                  # a fisheye camera.yaml with 5 coefficients
+    fisheye.mkdir()
+    for image in sorted((scene / "rgb").iterdir())[:2]:
+        shutil.copy(image, fisheye / image.name)
+    (fisheye / "camera.yaml").write_text("fx: 40\nfy: 40\ncx: 31.5\ncy: 23.5\nwidth: 64\nheight: 48\n"
+                                         "model: fisheye\ndistortion: [0.1, 0.01, 0.0, 0.0, 0.001]\n")
+    paths["fisheye_5"] = fisheye
+    if HAVE_ROSBAGS:
+        from rosbags.rosbag1 import Writer
+        from rosbags.typesys import Stores, get_typestore
+        store = get_typestore(Stores.ROS1_NOETIC)
+        with Writer(root / "chatter.bag") as writer:                  # a bag without any image topic
+            chatter = writer.add_connection("/chatter", "std_msgs/msg/String", typestore=store)
+            writer.write(chatter, 1, store.serialize_ros1(store.types["std_msgs/msg/String"](data="hi"),
+                                                          "std_msgs/msg/String"))
+        paths["bag"] = root / "chatter.bag"
 
     cfg = load_config(CONFIG_DIR / "synthetic.yaml", [f"data.path={scene}"])
     info = {"status": "complete", "keyframe_frames": [0, 2], "frames_processed": 6, "frames_total": 6,
@@ -73,16 +113,27 @@ def files(tmp_path_factory):
                                "trajectory.txt": GT_LINE.replace("2.000000 1 0", "2.000000 1 x"),
                                "keyframes.txt": GT_LINE},
         "run_no_info": {"config.yaml": dump(cfg)},
+        "run_mapped": {"config.yaml": dump(cfg), "trajectory.txt": (scene / "groundtruth.txt").read_text()},
     }.items():
         folder = root / name
         folder.mkdir()
         for filename, text in files_.items():
             (folder / filename).write_text(text)
         paths[name] = folder
+    model = GaussianModel()
+    model.replace({"means": torch.rand(20, 3) + torch.tensor([0.0, 0.0, 2.0]), "log_scales": torch.full((20, 3), -3.0),
+                   "quats": torch.tensor([[1.0, 0, 0, 0]]).repeat(20, 1), "opacity_logits": torch.zeros(20),
+                   "sh_dc": torch.zeros(20, 3), "sh_rest": torch.zeros(20, 0, 3)}, torch.zeros(20, dtype=torch.int64))
+    save_ply(paths["run_mapped"] / "gaussians.ply", model)
     return paths
 
 
+CAM0 = ("  camera_model: pinhole\n  intrinsics: [40, 40, 31.5, 23.5]\n  distortion_model: radtan\n"
+        "  distortion_coeffs: [0.01, 0.0, 0.0, 0.0]\n  resolution: [64, 48]\n")    # a Kalibr camchain's camera
+HAVE_ROSBAGS = importlib.util.find_spec("rosbags") is not None
 RUN = ["run", "--config", "synthetic", "-q", "viz.rerun=off"]
+DETECTED = ["run", "-q", "viz.rerun=off"]              # data.kind from the layout
+EXPORT = ["export", "{run_mapped}", "--to", "colmap", "--out", "{out}", "-q"]
 # (argv, what the message must name); {name} is a path from `files`, {out} a fresh run folder
 CASES = [
     (["run", "--config", "nope"], "nope"),
@@ -91,6 +142,7 @@ CASES = [
     ([*RUN, "tracking.warmup=abc"], "tracking.warmup"),
     ([*RUN, "data.rolling_shutter=-0.01"], "data.rolling_shutter"),
     ([*RUN, "pipeline.mode=fast"], "pipeline.mode"),
+    ([*RUN, "pipeline.realtime=maybe"], "pipeline.realtime"),
     ([*RUN, "fusion.mode=best"], "fusion.mode"),
     ([*RUN, "mono.kind=midas"], "mono.kind"),
     ([*RUN, "viz.rerun=maybe"], "viz.rerun"),
@@ -106,6 +158,21 @@ CASES = [
     ([*RUN, "--data", "{unsorted}", "--out", "{out}"], "rgb.txt:{rgb_line}"),
     ([*RUN, "--data", "{gt_token}", "--out", "{out}"], "groundtruth.txt:{gt_line}"),
     ([*RUN, "--data", "{gt_nan}", "--out", "{out}"], "groundtruth.txt:{gt_line}"),
+    ([*DETECTED, "--data", "{kitti_no_calib}", "--out", "{out}"], "{kitti_no_calib}/calib.txt: no such file"),
+    ([*DETECTED, "--data", "{euroc_truncated}", "--out", "{out}"],
+     "{euroc_truncated}/cam0/data.csv:3: expected 'timestamp [ns],filename'"),
+    ([*DETECTED, "--data", "{fisheye_5}", "--out", "{out}"],
+     "{fisheye_5}/camera.yaml: distortion=[0.1, 0.01, 0.0, 0.0, 0.001]: expected 4 fisheye coefficients"),
+    ([*RUN, "--data", "{scene}", "--out", "{out}", "data.camera_model=fisheye", "data.distortion=[0.1, 0.2]"],
+     "data.distortion=[0.1, 0.2]: expected 4 fisheye coefficients"),
+    ([*RUN, "data.camera_model=kannala"], "data.camera_model"),
+    ([*RUN, "--data", "{scene}", "--out", "{out}", "data.camera_file={cameras_fov_txt}"],
+     "cameras_fov.txt:2: camera model 'FOV' is not supported"),
+    ([*RUN, "--data", "{scene}", "--out", "{out}", "data.camera_file={camchain_no_cam0_yaml}"],
+     "camchain_no_cam0.yaml: no cam0"),
+    ([*RUN, "--data", "{scene}", "--out", "{out}", "data.camera_file={camchain_752_yaml}"],
+     "camchain_752.yaml: cam0.resolution: camera is 752x480 but images are 64x48"),
+    ([*RUN, "--data", "{scene}", "--out", "{out}", "data.camera_file={missing}"], "{missing}: no such file"),
     ([*RUN, "--data", "{scene}", "--out", "{scene}"], "inside the dataset folder"),
     ([*RUN, "--data", "{scene}", "--out", "{root}"], "did not write"),
     ([*RUN, "graph.plugins=sparse_depth"], "graph.plugins"),
@@ -135,8 +202,22 @@ CASES = [
     (["ate", "{missing}", "{gt_txt}"], "missing"),
     (["ate", "{gt_txt}", "{gt_txt}", "--align", "affine"], "--align"),
     (["export", "{missing}", "--to", "colmap"], "missing"),
+    ([*EXPORT, "--data", "{few_frames}"], "few_frames: 3 frames, but {run_mapped}/trajectory.txt has 6 poses"),
+    ([*EXPORT, "--data", "{lost_frame}"], "{lost_png}: cannot read image"),
+    ([*EXPORT, "--data", "{gt_token}"], "groundtruth.txt:"),
+    ([*EXPORT, "--resolution", "full"], "--resolution"),
+    (["view", "{missing}"], "missing: no such run directory"),
+    (["view", "{run_no_info}"], "recording.rrd: no recording"),
+    (["view", "{missing}", "--port", "8081"], "--port are for --web"),
+    (["view", "{missing}", "--web", "--port", "70000"], "--port expects 0..65535"),
+    (["view", "{missing}", "--web"], "missing: no such run directory"),
+    (["view", "{run_killed}", "--web"], "never finished"),
+    (["view", "{run_bad_trajectory}", "--web"], "trajectory.txt:2"),
     (["info", "--data", "{missing}"], "missing"),
 ]
+if HAVE_ROSBAGS:
+    CASES += [([*DETECTED, "--data", "{bag}", "--out", "{out}", "--topic", "/camera/image_raw"],
+               "{bag}: no topic /camera/image_raw (data.topic)")]
 if not torch.cuda.is_available():
     CASES += [([*RUN, "--data", "{scene}", "--device", "cuda"], "--device cuda"),
               ([*RUN, "--data", "{scene}", "mapping.backend=gsplat"], "mapping.backend=gsplat")]

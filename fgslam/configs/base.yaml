@@ -6,7 +6,8 @@ device: cpu            # cpu | cuda
 out: null              # run directory; default runs/<dataset>-<time>
 
 data:
-  kind: null           # null: detect from the layout | tum | replica | scannet | folder | synthetic
+  kind: null           # null: detect from the layout | tum | replica | scannet | folder | synthetic | kitti | euroc
+                       # | rosbag (a ROS 1 .bag, a ROS 2 bag folder or its .db3 / .mcap)
   path: null
   frames: null         # "A:B[:S]" selection (quote it: YAML reads 10:20 as a base-60 number)
   size: [320, 240]     # [W, H] after resize + centre crop; null keeps the native size
@@ -15,9 +16,21 @@ data:
   intrinsics: null     # [fx, fy, cx, cy] of the native image (folder datasets, or to override) | auto: the focal length
                        # estimated from the opening frames' flow, principal point at the centre, no distortion
                        # (fgslam/self_calibration.py); a folder or video without camera.yaml and without this is auto
-  distortion: null     # [k1, k2, p1, p2, k3]; null: per-sequence table or none
+  distortion: null     # [k1, k2, p1, p2, k3] (camera_model pinhole) | [k1, k2, k3, k4] (fisheye); null: the
+                       # dataset's own (camera.yaml, its calibration file, the TUM table) or none
+  camera_model: pinhole  # the lens model of data.distortion: pinhole (OpenCV's radial-tangential) | fisheye
+                       # (Kannala-Brandt, cv2.fisheye); frames are undistorted to a pinhole that sees valid input everywhere
+  camera_file: null    # a calibration in place of the dataset's own (data.intrinsics / data.distortion still override
+                       # it): a COLMAP cameras.txt (PINHOLE, SIMPLE_PINHOLE, SIMPLE_RADIAL, RADIAL, OPENCV,
+                       # OPENCV_FISHEYE; one camera) | a Kalibr camchain .yaml (cam0: pinhole, radtan | equidistant)
+                       # | a camera.yaml
   depth_scale: null    # GT depth PNG scale; null: the dataset's default
-  groundtruth: null    # folder datasets: TUM trajectory of GT poses T_wc, timestamps the frames' (frame numbers for images)
+  groundtruth: null    # folder datasets: TUM trajectory of GT poses T_wc, timestamps the frames' (frame numbers for images);
+                       # kitti: a KITTI poses file (default: poses/NN.txt beside the sequences folder)
+  camera: null         # euroc: cam0 | cam1 (null: cam0)
+  topic: null          # rosbag: the image topic (sensor_msgs/Image mono8 | rgb8 | bgr8, or CompressedImage); null: the
+                       # bag's only one
+  camera_info_topic: null # rosbag: the CameraInfo topic of the intrinsics; null: camera_info beside the image topic
   rolling_shutter: 0.0 # readout time (s) from the first sensor row to the last; > 0 rectifies every frame to the
                        # global-shutter image of its timestamp (that of the middle row), angular velocities from the
                        # DIS flow between consecutive frames or the given poses (fgslam/data/rolling_shutter.py)
@@ -220,6 +233,9 @@ pipeline:
   mode: async          # async: mapping on its own thread while tracking goes on (the trajectory is the sequential
                        # one; the map depends on thread timing). sequential: every run identical, and what
                        # Session(on_backend=...) needs. TUM frames 0-39: 246 s against 391 s wall, same trajectory.
+  realtime: false      # frames at their timestamps' pace (a live source: as it delivers); tracking takes the newest
+                       # and drops those it fell behind, counted and listed in run_info.json (`fgslam run --realtime`,
+                       # fgslam/realtime.py). false: every frame, as fast as tracking goes
 
 refine:                # `fgslam refine RUN` (and pipeline.refine): the finished map trained again (fgslam/refine.py)
   resolution: native   # native: the camera's own images | run: the run's resolution
@@ -234,7 +250,7 @@ refine:                # `fgslam refine RUN` (and pipeline.refine): the finished
 viz:
   rerun: save          # off | save | spawn | connect ADDR
   image_stride: 2      # images logged at 1/stride resolution
-  max_points: 20000    # Gaussian centres logged per map update, at most
+  max_points: 20000    # Gaussians logged per map update, at most: the most opaque, as ellipsoids (45 bytes each)
 
 eval:
   align: sim3          # sim3 | se3 | none: trajectory alignment before ATE

@@ -12,10 +12,9 @@ from __future__ import annotations
 import importlib
 from collections.abc import Mapping
 
-from fgslam.errors import ConfigError, FgslamError
+from fgslam.errors import ConfigError, FgslamError, one_line
 from fgslam.plugins.base import GraphPlugin, RunView
 from fgslam.plugins.plugin_set import PluginError, PluginSet
-from fgslam.rundir import one_line
 from fgslam.settings import settings_from
 
 # short names of the built-in plug-ins (their settings: graph.<name> in configs/base.yaml)

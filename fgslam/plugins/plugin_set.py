@@ -5,10 +5,9 @@ import gtsam
 import numpy as np
 
 from factors import DepthTerms
-from fgslam.errors import FgslamError
+from fgslam.errors import FgslamError, one_line
 from fgslam.geometry import Sim3
 from fgslam.plugins.base import GAUGE_DIRECTIONS, GraphPlugin, RunView
-from fgslam.rundir import one_line
 
 
 class PluginError(FgslamError, RuntimeError):
