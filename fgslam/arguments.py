@@ -7,17 +7,15 @@ from __future__ import annotations
 
 import argparse
 import functools
+import typing
 from pathlib import Path
 
 from fgslam import package_version
-from fgslam.config import CHOICES
 from fgslam.console import NORMAL, QUIET, VERBOSE, progress_enabled
+from fgslam.data.settings import DatasetKind
+from fgslam.errors import UsageError
 
 WEB_HOST, WEB_PORT = "127.0.0.1", 8080
-
-
-class UsageError(ValueError):
-    """A flag or value the command cannot use (one line, exit status 2)."""
 
 
 def _verbosity_flags() -> argparse.ArgumentParser:
@@ -126,7 +124,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = add("info", help="print the version, the weights found and (with --data) a dataset summary as JSON")
     p.add_argument("--data", default=None)
-    p.add_argument("--dataset", default=None, choices=[kind for kind in CHOICES["data.kind"] if kind],
+    p.add_argument("--dataset", default=None, choices=typing.get_args(DatasetKind),
                    help="dataset kind (auto-detected when omitted)")
     p.add_argument("--config", default=None)
     p.add_argument("overrides", nargs="*")
@@ -207,10 +205,13 @@ def run_from_cli(args) -> Path:
     import torch
 
     from fgslam.pipeline import run
+    from fgslam.settings import settings_from
+    from mapping.config import MapperConfig
     cfg = config_from_cli(args)
     if cfg["device"] == "cuda" and not torch.cuda.is_available():
         raise UsageError("--device cuda was asked for but torch has no CUDA device")
-    if cfg["mapping"]["backend"] == "gsplat" and cfg["mapping"]["enabled"] and not args.tracking_only:
+    mapping = settings_from(cfg["mapping"], MapperConfig, "mapping")
+    if mapping.backend == "gsplat" and mapping.enabled and not args.tracking_only:
         from mapping.rasterize import gsplat_unavailable_reason
         reason = gsplat_unavailable_reason()
         if reason is not None:

@@ -14,6 +14,7 @@ from threadpoolctl import threadpool_limits
 
 from fgslam.console import LOG
 from fgslam.data.pose_source import given_poses
+from fgslam.settings import settings_from
 from fgslam.tracking.posed import PosedTracker
 from fgslam.tracking.settings import TrackerSettings
 from fgslam.tracking.tracker import Tracker
@@ -30,19 +31,19 @@ def frontend_only(cfg: dict) -> dict:
 
 class Frontend:
     """`flow` and `prior` replace the ones the config names; `plugins` (`graph.plugins` names or factories,
-    fgslam/plugins) come after the config's `graph.plugins`; the prior caches in `run_dir` when there is one."""
+    fgslam/plugins) come after the config's `graph.plugins`; the prior caches in `run_dir` when there is one.
+    `settings`: the `tracking:` section as the tracker reads it (TrackerSettings)."""
 
     def __init__(self, cfg: dict, dataset, run_dir, flow=None, prior=None, plugins=()):
         from fgslam.flow import make_flow_from_config
         from fgslam.plugins import RunView, load_plugins
         from fgslam.priors import prior_from_config
 
-        t = cfg["tracking"]
-        self.given_poses = given_poses(t, dataset)     # None: SLAM estimates the poses
+        self.settings = settings = settings_from(cfg["tracking"], TrackerSettings, "tracking")
+        self.given_poses = given_poses(settings, dataset)     # None: SLAM estimates the poses
         self.prior = prior if prior is not None else prior_from_config(cfg, run_dir)
-        self.flow = flow if flow is not None else make_flow_from_config(t, device=cfg["device"])
-        settings = TrackerSettings.from_config(t)
-        self.plugins = load_plugins([*cfg["graph"]["plugins"], *plugins], RunView(cfg, dataset, t["stride"]))
+        self.flow = flow if flow is not None else make_flow_from_config(settings, device=cfg["device"])
+        self.plugins = load_plugins([*cfg["graph"]["plugins"], *plugins], RunView(cfg, dataset, settings.stride))
         if self.plugins:
             LOG.info("graph plug-ins: %s", ", ".join(self.plugins.labels))
         intrinsics = tuple(float(v) for v in dataset.camera.intrinsics)

@@ -27,21 +27,37 @@ a prior that flickers between views then yields to the multi-view depth where a 
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import Literal, get_args
 
 import cv2
 import numpy as np
 import torch
 
 from fgslam.consistency import consistency_count
+from fgslam.errors import ConfigError
 from fgslam.fusion_align import locally_aligned
+from fgslam.settings import bounded
 
-MODES = ("confidence", "splatslam", "mv", "mono")
-WEIGHTS = ("linear", "calibrated", "agreement")
-ALIGNMENTS = ("global", "local")
+Mode = Literal["confidence", "splatslam", "mv", "mono"]
+Weights = Literal["linear", "calibrated", "agreement"]
+Alignment = Literal["global", "local"]
+MODES, WEIGHTS, ALIGNMENTS = get_args(Mode), get_args(Weights), get_args(Alignment)
 SPLATSLAM_MIN_COUNT = 2       # multi-view depth is trusted from this count on (Splat-SLAM's rule)
 CALIBRATION_MIN_PIXELS = 50   # pixels a count level needs for its disagreement to be measured
 GROSS_DISAGREEMENT = 3.0      # agreement weights: |log ratio| beyond this many top-level scales is gross
 MAD_TO_SIGMA = 1.4826         # robust (median absolute) scale of a Gaussian
+
+
+@dataclass(frozen=True)
+class FusionSettings:
+    """The `fusion:` config section (keys, defaults and meanings: configs/base.yaml)."""
+
+    mode: Mode
+    weights: Weights
+    prior_align: Alignment
+    mono_stability: bool
+    eta: float = bounded(gt=0.0)
+    neighbours: tuple[int, ...]
 
 
 @dataclass
@@ -208,13 +224,13 @@ def blend(mode: str, mv_depth: np.ndarray, mono_depth: np.ndarray | None, count:
     scales the prior's weight 1 - w_mv before both are renormalised, on pixels with n > 0 only: where no
     neighbour confirms the multi-view depth, an unstable prior is still the better of the two."""
     if mode not in MODES:
-        raise ValueError(f"fusion.mode must be one of {', '.join(MODES)}, got '{mode}'")
+        raise ConfigError(f"fusion.mode must be one of {', '.join(MODES)}, got '{mode}'")
     if weights not in WEIGHTS:
-        raise ValueError(f"fusion.weights must be one of {', '.join(WEIGHTS)}, got '{weights}'")
+        raise ConfigError(f"fusion.weights must be one of {', '.join(WEIGHTS)}, got '{weights}'")
     mv_ok = mv_depth > 0
     if mono_depth is None:
         if mode == "mono":
-            raise ValueError("fusion.mode=mono needs a monocular prior (mono.kind is none)")
+            raise ConfigError("fusion.mode=mono needs a monocular prior (mono.kind is none)")
         mode = "mv"
     if mode == "mono":
         return mono_depth, np.zeros_like(mono_depth)
@@ -279,7 +295,7 @@ def aligned_prior(inputs: FusionInputs, align: str) -> np.ndarray | None:
     the multi-view depth. `local`: that, then rescaled by a smooth field fitted to the multi-view
     depth on the pixels with n >= 2 (`fgslam.fusion_align`)."""
     if align not in ALIGNMENTS:
-        raise ValueError(f"fusion.prior_align must be one of {', '.join(ALIGNMENTS)}, got '{align}'")
+        raise ConfigError(f"fusion.prior_align must be one of {', '.join(ALIGNMENTS)}, got '{align}'")
     if inputs.prior_depth is None:
         return None
     fit = _prior_scale_shift(inputs.scale_shift, inputs.prior_depth, inputs.mv_depth)
@@ -331,7 +347,7 @@ def prior_stability(graph, k: int, neighbours: list[int], stride: int, camera, e
     return (count / max(n_key, 1)).astype(np.float32)
 
 
-def fusion_inputs(graph, k: int, fusion_cfg: dict, stride: int, camera, prior, frame,
+def fusion_inputs(graph, k: int, fusion: FusionSettings, stride: int, camera, prior, frame,
                   stability: bool | None = None) -> FusionInputs:
     """Keyframe k of a tracking `graph`: its grid disparity and those of its `fusion.neighbours`
     upsampled to the `camera`'s resolution, one consistency count, and the prior (`prior(image,
@@ -342,25 +358,25 @@ def fusion_inputs(graph, k: int, fusion_cfg: dict, stride: int, camera, prior, f
     intrinsics = tuple(float(v) for v in camera.intrinsics)
     def depth(i):
         return disparity_to_depth(upsample_disparity(kfs[i].disparity, stride, h, w))
-    neighbours = [k + o for o in fusion_cfg["neighbours"] if o != 0 and 0 <= k + o < len(kfs)]
+    neighbours = [k + o for o in fusion.neighbours if o != 0 and 0 <= k + o < len(kfs)]
     kf, mv = kfs[k], depth(k)
     prior_depth = None if prior is None else np.asarray(prior(kf.image, frame).depth(), np.float64)
     count, n_key = count_agreement(mv, kf.pose, [depth(i) for i in neighbours], [kfs[i].pose for i in neighbours],
-                                   intrinsics, fusion_cfg["eta"])
-    wanted = fusion_cfg["mono_stability"] if stability is None else stability
-    stable = prior_stability(graph, k, neighbours, stride, camera, fusion_cfg["eta"]) \
+                                   intrinsics, fusion.eta)
+    wanted = fusion.mono_stability if stability is None else stability
+    stable = prior_stability(graph, k, neighbours, stride, camera, fusion.eta) \
         if wanted and prior is not None else None
     return FusionInputs(mv, count, n_key, prior_depth, kf.scale_shift, stable)
 
 
-def proxy_depths(graph, k: int, fusion_cfg: dict, stride: int, camera, prior, frame,
+def proxy_depths(graph, k: int, fusion: FusionSettings, stride: int, camera, prior, frame,
                  modes=None) -> dict[str, FusedDepth]:
-    """Proxy depth of keyframe k of a tracking `graph` for each of `modes` (default: `fusion_cfg['mode']`).
+    """Proxy depth of keyframe k of a tracking `graph` for each of `modes` (default: `fusion.mode`).
 
     What the pipeline maps and the ablation benchmark scores: `fusion_inputs`, the prior aligned by
     `fusion.prior_align`, then one blend per mode with `fusion.weights`."""
-    inputs = fusion_inputs(graph, k, fusion_cfg, stride, camera, prior, frame)
-    mono = aligned_prior(inputs, fusion_cfg["prior_align"])
+    inputs = fusion_inputs(graph, k, fusion, stride, camera, prior, frame)
+    mono = aligned_prior(inputs, fusion.prior_align)
     return {mode: fuse_counted(mode, inputs.mv_depth, mono, inputs.count, inputs.n_key,
-                               weights=fusion_cfg["weights"], stability=inputs.stability)
-            for mode in (modes or (fusion_cfg["mode"],))}
+                               weights=fusion.weights, stability=inputs.stability)
+            for mode in (modes or (fusion.mode,))}

@@ -19,7 +19,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from fgslam.config import ConfigError
+from fgslam.errors import ConfigError
 from fgslam.realtime import Clock, dataset_frames
 from fgslam.session import Session
 from fgslam.sources import live_source

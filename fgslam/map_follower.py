@@ -10,18 +10,24 @@ bent are re-fitted (`Mapper.refit` says why deformation alone cannot keep them).
 """
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass
 from typing import TYPE_CHECKING
 
 import numpy as np
 import torch
 
+from fgslam.backend.settings import BackendSettings
 from fgslam.console import stage
-from fgslam.fusion import FusedDepth, proxy_depths
+from fgslam.fusion import FusedDepth, FusionSettings, proxy_depths
 from fgslam.geometry import rotation_angle_deg
 from fgslam.heap import release_freed
 from fgslam.mapping_worker import MappingWorker
+from fgslam.sections import PipelineSettings
+from fgslam.settings import settings_from
 from fgslam.stop import STOP
+from fgslam.tracking.settings import TrackerSettings
+from mapping.config import MapperConfig
 
 if TYPE_CHECKING:
     from fgslam.backend import BackendUpdate
@@ -62,12 +68,14 @@ class KeptProxy:
 
 
 def make_mapper(cfg: dict):
-    """The run's `Mapper` (`mapping`; the gsplat rasterizer on a CUDA device)."""
+    """The run's `Mapper` (`mapping`; the gsplat rasterizer on a CUDA device); None without `mapping.enabled`."""
+    mapping = settings_from(cfg["mapping"], MapperConfig, "mapping")
+    if not mapping.enabled:
+        return None
     from mapping.mapper import Mapper
-    section = dict(cfg["mapping"])
-    if cfg["device"] == "cuda" and section["backend"] == "cpu":
-        section["backend"] = "gsplat"
-    return Mapper(section, seed=cfg["seed"])
+    if cfg["device"] == "cuda" and mapping.backend == "cpu":
+        mapping = dataclasses.replace(mapping, backend="gsplat")
+    return Mapper(mapping, seed=cfg["seed"])
 
 
 class MapFollower:
@@ -79,14 +87,17 @@ class MapFollower:
     def __init__(self, mapper, graph, cfg: dict, dataset, prior, lock, timer, recorder=None):
         self.mapper, self.graph, self.dataset, self.prior = mapper, graph, dataset, prior
         self.lock, self.timer, self.recorder = lock, timer, recorder
-        self.fusion_cfg, self.stride, self.refit = cfg["fusion"], cfg["tracking"]["stride"], cfg["backend"]
+        self.fusion = settings_from(cfg["fusion"], FusionSettings, "fusion")
+        self.refit = settings_from(cfg["backend"], BackendSettings, "backend")
+        self.stride = settings_from(cfg["tracking"], TrackerSettings, "tracking").stride
         self.intrinsics = tuple(float(v) for v in dataset.camera.intrinsics)
-        self.lag = max([0] + [o for o in self.fusion_cfg["neighbours"] if o > 0])
+        self.lag = max([0] + [o for o in self.fusion.neighbours if o > 0])
         self.mapped: dict[int, MappedKeyframe] = {}
         self.fused: dict[int, KeptProxy] = {}
         self.submitted: set[int] = set()
         self._remaining: list[int] = []
-        self.worker = MappingWorker(self._map) if cfg["pipeline"]["mode"] == "async" else None
+        mode = settings_from(cfg["pipeline"], PipelineSettings, "pipeline").mode
+        self.worker = MappingWorker(self._map) if mode == "async" else None
 
     # ------------------------------------------------------------------------------ streaming
     def keyframes_added(self, count: int) -> None:
@@ -127,8 +138,8 @@ class MapFollower:
         """Proxy depth of keyframe k from the current geometry (mapping resolution)."""
         kf = self.graph.keyframes[k]
         frame = self.dataset[kf.frame] if self.prior is not None else None
-        fused = proxy_depths(self.graph, k, self.fusion_cfg, self.stride, self.dataset.camera, self.prior,
-                             frame)[self.fusion_cfg["mode"]]
+        fused = proxy_depths(self.graph, k, self.fusion, self.stride, self.dataset.camera, self.prior,
+                             frame)[self.fusion.mode]
         self.fused[k] = KeptProxy(fused.depth.astype(np.float16), fused.w_mv.astype(np.float16))
         return fused
 
@@ -144,7 +155,7 @@ class MapFollower:
             poses, ratios, bent = self.changes()
         if poses or ratios:
             self.mapper.update_keyframes(poses, ratios)
-        steps = self.refit["refit_steps"]
+        steps = self.refit.refit_steps
         if not (bent and steps):
             return []
         self.timer.timed("refit", self.mapper.refit, bent, steps, STOP.check)
@@ -176,7 +187,7 @@ class MapFollower:
             angle = float(rotation_angle_deg(new.pose[:3, :3] @ old.pose[:3, :3].T))
             shift = float(np.linalg.norm(new.pose[:3, 3] - scale * old.pose[:3, 3])) * new.median_disparity
             depth = abs(ratios.get(k, 1.0) / scale - 1.0)
-            if angle > self.refit["refit_rotation_deg"] or max(shift, depth) > self.refit["refit_shift"]:
+            if angle > self.refit.refit_rotation_deg or max(shift, depth) > self.refit.refit_shift:
                 bent.append(k)
         return poses, ratios, bent
 

@@ -4,7 +4,7 @@ from __future__ import annotations
 import queue
 import threading
 
-from fgslam.rundir import one_line
+from fgslam.errors import one_line
 from fgslam.stop import STOP, Interrupted
 
 

@@ -20,6 +20,7 @@ from typing import TYPE_CHECKING
 
 from tqdm import tqdm
 
+from fgslam.backend.settings import BackendSettings
 from fgslam.console import LOG, stage
 from fgslam.frontend import Frontend
 from fgslam.heap import limit_heaps, release_freed
@@ -27,6 +28,8 @@ from fgslam.map_follower import BackendEvent, MapFollower, make_mapper
 from fgslam.profiling import FrameLog, StageTimes
 from fgslam.realtime import dataset_frames, report_dropped
 from fgslam.rundir import COMPLETE
+from fgslam.sections import PipelineSettings
+from fgslam.settings import settings_from
 from fgslam.stop import STOP
 from fgslam.viz.recorder import make_recorder
 
@@ -65,12 +68,7 @@ class Session:
         if dataset.camera.estimated:
             raise ValueError("Session: the dataset's intrinsics are a guess (data.intrinsics: auto); estimate them "
                              "first (fgslam.self_calibration.calibrate)")
-        mode = cfg["pipeline"]["mode"]
-        if mode not in ("sequential", "async"):
-            raise ValueError(f"pipeline.mode must be sequential or async, got {mode!r}")
-        if on_backend is not None and mode == "async" and cfg["mapping"]["enabled"]:
-            raise ValueError("Session(on_backend=...) needs pipeline.mode: sequential (the map belongs to the "
-                             "mapping thread in async mode)")
+        self.pipeline = settings_from(cfg["pipeline"], PipelineSettings, "pipeline")
         self.intrinsics_record = intrinsics
         self.frontend = Frontend(cfg, dataset, run_dir, flow=flow, prior=prior, plugins=plugins)
         self.tracker, self.graph = self.frontend.tracker, self.frontend.graph
@@ -78,10 +76,13 @@ class Session:
         self.timer = StageTimes(self.lock)
         self.recorder = None if self.run_dir is None else \
             make_recorder(cfg, self.run_dir, dataset.camera, self.timer.totals)
-        self.mapper = make_mapper(cfg) if cfg["mapping"]["enabled"] else None
+        self.mapper = make_mapper(cfg)
+        if on_backend is not None and self.pipeline.mode == "async" and self.mapper is not None:
+            raise ValueError("Session(on_backend=...) needs pipeline.mode: sequential (the map belongs to the "
+                             "mapping thread in async mode)")
         self.follower = None if self.mapper is None else MapFollower(
             self.mapper, self.graph, cfg, dataset, self.frontend.prior, self.lock, self.timer, self.recorder)
-        self.backend = self._make_backend(cfg)
+        self.backend = self._make_backend(settings_from(cfg["backend"], BackendSettings, "backend"))
         self.on_backend = on_backend
         self.last_update: BackendUpdate | None = None      # the newest backend update
         self.result = None                                 # TrackingResult, once complete() has run
@@ -90,14 +91,14 @@ class Session:
         self.frame_log = FrameLog()
         self.start = time.perf_counter()
 
-    def _make_backend(self, cfg):
+    def _make_backend(self, b: BackendSettings):
         """None when disabled, and when poses are given: loop closure and global BA would move them."""
-        b, frontend = cfg["backend"], self.frontend
-        if frontend.given_poses is not None or not (b["loop"] or b["global_ba"]):
+        frontend = self.frontend
+        if frontend.given_poses is not None or not (b.loop or b.global_ba):
             return None
-        from fgslam.backend import Backend, BackendSettings
-        return Backend(self.graph, frontend.flow, BackendSettings.from_config(b), frontend.plugins, self.lock,
-                       border=cfg["tracking"]["flow_border"])
+        from fgslam.backend import Backend
+        return Backend(self.graph, frontend.flow, b, frontend.plugins, self.lock,
+                       border=frontend.settings.flow_border)
 
     @property
     def num_gaussians(self) -> int:
@@ -175,7 +176,7 @@ class Session:
         `self.result`)."""
         if self.frames_done == 0:
             raise RuntimeError("no frame was processed; nothing to write")
-        if self.cfg["pipeline"]["realtime"]:
+        if self.pipeline.realtime:
             report_dropped(self.dropped, self.frames_done + len(self.dropped))
         if self.follower is not None:
             self.follower.queue_remaining()

@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 from pathlib import Path
+from typing import get_args
 
 from fgslam.data.base import (
     Camera,
@@ -25,9 +26,12 @@ from fgslam.data.replica import ReplicaDataset
 from fgslam.data.rolling_shutter import rectified_dataset
 from fgslam.data.rosbag import BAG_SUFFIXES, RosbagDataset, is_bag
 from fgslam.data.scannet import ScanNetDataset
+from fgslam.data.settings import DatasetKind, DataSettings
 from fgslam.data.trajectory import read_tum_trajectory, write_tum_trajectory
 from fgslam.data.tum import SyntheticDataset, TumDataset
 from fgslam.data.video import VIDEO_SUFFIXES, VideoDataset
+from fgslam.settings import settings_from
+from fgslam.tracking.settings import TrackerSettings
 
 __all__ = [
     "KINDS", "Camera", "Dataset", "DatasetError", "Distortion", "Frame", "Preprocessor", "dataset_from_config",
@@ -65,7 +69,7 @@ def detect_kind(path: Path) -> str:
 
 READERS = {"tum": TumDataset, "replica": ReplicaDataset, "scannet": ScanNetDataset, "folder": ImageFolderDataset,
            "synthetic": SyntheticDataset, "kitti": KittiDataset, "euroc": EurocDataset, "rosbag": RosbagDataset}
-KINDS = tuple(READERS)
+KINDS = get_args(DatasetKind)
 KIND_OPTIONS = {"groundtruth": ("folder", "kitti"), "camera": ("euroc",), "topic": ("rosbag",),
                 "camera_info_topic": ("rosbag",)}
 """The options only some kinds take (the others carry their own or have no use for them)."""
@@ -115,15 +119,16 @@ def dataset_from_config(cfg: dict, rectify: bool = True) -> Dataset:
     for `data.rolling_shutter` > 0 with rates from the poses `cfg["tracking"]` gives or from flow
     (`rectified_dataset`). A run and its evaluation both open it here, so the map is scored against the
     images it was fitted to. `rectify=False`: the frames as recorded (dataset summaries, the readout's own
-    calibration, methods compared on the raw video)."""
-    d = cfg["data"]
-    size = d.get("pixels") or d["size"]   # run folders written before data.pixels existed lack both keys
-    dataset = open_dataset(d["path"], kind=d["kind"], size=size, frames=d["frames"], intrinsics=d["intrinsics"],
-                           distortion=d["distortion"], camera_model=d.get("camera_model"),
-                           camera_file=d.get("camera_file"), depth_scale=d["depth_scale"],
-                           groundtruth=d.get("groundtruth"), camera=d.get("camera"), topic=d.get("topic"),
-                           camera_info_topic=d.get("camera_info_topic"))
-    return rectified_dataset(dataset, cfg) if rectify else dataset
+    calibration, methods compared on the raw video). A run's saved config.yaml is read through
+    `RunDir.read_config` first (keys it lacks take base.yaml's value)."""
+    d = settings_from(cfg["data"], DataSettings, "data")
+    dataset = open_dataset(d.path, kind=d.kind, size=d.pixels or d.size, frames=d.frames, intrinsics=d.intrinsics,
+                           distortion=d.distortion, camera_model=d.camera_model, camera_file=d.camera_file,
+                           depth_scale=d.depth_scale, groundtruth=d.groundtruth, camera=d.camera, topic=d.topic,
+                           camera_info_topic=d.camera_info_topic)
+    if not rectify or d.rolling_shutter == 0:
+        return dataset
+    return rectified_dataset(dataset, d.rolling_shutter, settings_from(cfg["tracking"], TrackerSettings, "tracking"))
 
 
 def dataset_info(ds: Dataset) -> dict:

@@ -18,6 +18,7 @@ and it costs a few seconds per 200 frames instead of a second tracking pass.
 from __future__ import annotations
 
 import threading
+from typing import TYPE_CHECKING
 
 import cv2
 import numpy as np
@@ -26,8 +27,13 @@ from scipy.spatial.transform import Rotation
 from tqdm import tqdm
 
 from fgslam.data.base import Camera, Frame, WrappedDataset
+from fgslam.data.errors import DatasetError
 from fgslam.data.pose_source import given_poses
+from fgslam.errors import ConfigError
 from fgslam.flow.dis import DISFlow
+
+if TYPE_CHECKING:
+    from fgslam.tracking.settings import TrackerSettings
 
 
 def angular_velocities(timestamps: np.ndarray, poses: np.ndarray) -> np.ndarray:
@@ -116,8 +122,8 @@ class FlowAngularVelocities:
         self._dataset, self._flow, self._K = dataset, DISFlow("medium", fb_check=False), dataset.camera.K
         self._timestamps = np.asarray(dataset.timestamps, dtype=np.float64)
         if len(self._timestamps) < 2:
-            raise ValueError(f"rolling shutter: rotation rates from flow need at least 2 frames, got "
-                             f"{len(self._timestamps)}")
+            raise DatasetError(f"data.rolling_shutter: rotation rates from flow need at least 2 frames, got "
+                               f"{len(self._timestamps)} (data.frames)")
         self._orientations = [np.eye(3)]
         self._last_image = None
         self._lock = threading.Lock()
@@ -151,7 +157,7 @@ class RollingShutterRectifier:
 
     def __init__(self, camera: Camera, native: Camera, readout: float):
         if not np.isfinite(readout) or readout < 0:
-            raise ValueError(f"data.rolling_shutter: expected a readout time in seconds >= 0, got {readout!r}")
+            raise ConfigError(f"data.rolling_shutter: expected a readout time in seconds >= 0, got {readout!r}")
         self.camera, self.readout = camera, float(readout)
         self._K, self._K_inv = camera.K, np.linalg.inv(camera.K)
         v, u = np.mgrid[0:camera.height, 0:camera.width].astype(np.float64)
@@ -238,22 +244,17 @@ class RectifiedDataset(WrappedDataset):
         return Frame(frame.index, frame.timestamp, self.rectifier.image(frame.image, omega), depth, frame.pose)
 
 
-def rectified_dataset(dataset, cfg: dict):
-    """`dataset` rectified for `data.rolling_shutter` (seconds; 0 returns it unchanged).
+def rectified_dataset(dataset, readout: float, tracking: TrackerSettings):
+    """`dataset` rectified for a rolling-shutter `readout` (`data.rolling_shutter`, seconds; 0 returns it
+    unchanged).
 
     The angular velocities come from the given poses when `tracking.source` is gt | file, otherwise
     from the flow between consecutive frames, as the frames are read (`FlowAngularVelocities`;
-    deterministic, so a run's evaluation re-derives the same ones). A config written before the key
-    existed means a global shutter."""
-    value = cfg["data"].get("rolling_shutter") or 0.0
-    try:
-        readout = float(value)
-    except (TypeError, ValueError):
-        raise ValueError(f"data.rolling_shutter: expected a readout time in seconds, got {value!r}") from None
+    deterministic, so a run's evaluation re-derives the same ones)."""
     if readout == 0:
         return dataset
     RollingShutterRectifier(dataset.camera, dataset.native_camera, readout)   # validates the readout
-    poses = given_poses(cfg["tracking"], dataset)
+    poses = given_poses(tracking, dataset)
     if poses is None:
         omegas = FlowAngularVelocities(dataset)
     else:

@@ -9,7 +9,9 @@ rectified, so one distortion-free pinhole camera holds for all), the map's Gauss
   (`cameras.bin images.bin points3D.bin`, plus the `rigs` / `frames` files of COLMAP >= 3.12 that older
   readers ignore) and text layouts, written by pycolmap (fgslam/export/colmap.py for the 2-D observations).
 - nerfstudio: `transforms.json` (camera-to-world in the OpenGL convention nerfstudio uses: camera x
-  right, y up, looking down -z) and `sparse_pc.ply`, the points it initialises splatfacto from.
+  right, y up, looking down -z) and `sparse_pc.ply`, the points it initialises splatfacto from; for a run
+  in metres with a map, the map's depth at each frame (`depths/NNNNN.png`, 16-bit millimetres, each frame's
+  `depth_file_path`: fgslam/export/depth.py), for depth supervision.
 
 Frames: at the run's resolution (`resolution="run"`), or the camera's own (`"native"`, intrinsics of the
 native image: fgslam/refine.py `native_size_config`), read from the run's `data.path` or, for a moved
@@ -27,15 +29,16 @@ from __future__ import annotations
 from pathlib import Path
 
 import numpy as np
-import yaml
 
 from fgslam.console import LOG
 from fgslam.data import DatasetError, dataset_from_config
-from fgslam.data.trajectory import read_tum_trajectory
+from fgslam.errors import UsageError
 from fgslam.export.colmap import write_colmap
+from fgslam.export.depth import DEPTH_FOLDER, METRIC_PLUGINS, is_metric, write_depths
 from fgslam.export.frames import RESOLUTIONS, centred_window, window_camera, write_frames
 from fgslam.export.nerfstudio import write_nerfstudio
 from fgslam.refine import native_size_config
+from fgslam.rundir import RunDir, RunDirError
 from mapping.ply import load_ply, save_ply
 from mapping.sh import SH_C0
 
@@ -50,42 +53,59 @@ def export_run(run_dir: str | Path, to: str, out: str | Path | None = None, prog
                data: str | Path | None = None, resolution: str = "run", centre_principal_point: bool = False) -> Path:
     """Write run `run_dir` in format `to` (FORMATS) into `out` (default RUN/export-<format>); returns it.
     `data`: the dataset's folder when it is no longer at the run's `data.path`; `resolution`: RESOLUTIONS."""
-    run_dir = Path(run_dir)
+    run = RunDir(run_dir)
     if to not in FORMATS:
-        raise ValueError(f"export: unknown format {to!r}; expected one of {FORMATS}")
+        raise UsageError(f"export: --to {to}: expected one of {', '.join(FORMATS)}")
     if resolution not in RESOLUTIONS:
-        raise ValueError(f"export: unknown resolution {resolution!r}; expected one of {RESOLUTIONS}")
-    for name in ("config.yaml", "trajectory.txt"):
-        if not (run_dir / name).is_file():
-            raise FileNotFoundError(f"{run_dir / name}: missing, not an fgslam run directory")
-    cfg = yaml.safe_load((run_dir / "config.yaml").read_text())
+        raise UsageError(f"export: --resolution {resolution}: expected one of {', '.join(RESOLUTIONS)}")
+    for path in (run.config, run.trajectory):
+        if not path.is_file():
+            raise RunDirError(f"{path}: missing, not an fgslam run directory")
+    cfg = run.read_config()
     if data is not None:
         cfg["data"]["path"] = str(data)
     if resolution == "native":
         cfg = native_size_config(cfg)
-    times, poses = read_tum_trajectory(run_dir / "trajectory.txt")
-    model = _run_map(run_dir / "gaussians.ply")
+    times, poses = run.read_trajectory()
+    model = _run_map(run.map)
     dataset = dataset_from_config(cfg)
-    check_frames(dataset, times, run_dir / "trajectory.txt")
+    check_frames(dataset, times, run.trajectory)
     camera = dataset.camera
     window = centred_window(camera) if centre_principal_point else None
     if window is not None:
         camera = window_camera(camera, window)
-    out = Path(out) if out is not None else run_dir / f"export-{to}"
+    out = Path(out) if out is not None else run.export(to)
     names = write_frames(dataset, len(poses), out / "images", window, progress)
     points, colors = np.zeros((0, 3)), np.zeros((0, 3), np.uint8)
     if model is not None:
-        save_ply(out / "gaussians.ply", model)
+        save_ply(out / RunDir.map, model)
         points, colors = map_points(model)
     if to == "colmap":
         write_colmap(out / "sparse" / "0", camera, poses, names, points, colors)
     else:
-        write_nerfstudio(out, camera, poses, names, points, colors)
+        depths = _metric_depths(run, cfg, model is not None, camera, poses, names, out / DEPTH_FOLDER, progress)
+        write_nerfstudio(out, camera, poses, names, points, colors, depths)
     return out
 
 
+def _metric_depths(run: RunDir, cfg: dict, has_map: bool, camera, poses, names, folder: Path,
+                   progress: bool) -> list[str] | None:
+    """The map's depth at each frame into `folder` (their paths), or None, saying why, for a run with no
+    map or not in metres."""
+    if not has_map:
+        LOG.info("no depths: the run has no map")
+        return None
+    if not is_metric(cfg):
+        LOG.info("no depths: the run is not in metres (tracking.source=%s, and graph.plugins holds none of %s, "
+                 "which fix the scale): its depths are in an arbitrary unit", cfg["tracking"]["source"],
+                 ", ".join(METRIC_PLUGINS))
+        return None
+    return write_depths(run.read_map(cfg["mapping"]), camera, poses, names, folder, progress)
+
+
 def _run_map(path: Path):
-    """The run's map, or None for a run without one (tracking-only): its poses and frames still export."""
+    """The run's Gaussians (the PLY alone: the sparse points and gaussians.ply need nothing else), or None
+    for a run without a map (tracking-only): its poses and frames still export."""
     if path.is_file():
         return load_ply(path)
     LOG.warning("%s: no map (a tracking-only run?): exporting the poses and frames without sparse points", path)

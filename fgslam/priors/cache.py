@@ -12,21 +12,23 @@ from pathlib import Path
 
 import numpy as np
 
+from fgslam.rundir import RunDir, RunDirError
+
 from .base import MonoPrior, PriorOutput, check_image
 
 
 class CachedPrior:
     def __init__(self, prior: MonoPrior, cache_dir: str | Path):
         self.prior = prior
-        self.folder = Path(cache_dir) / "mono_priors"
+        self.folder = Path(cache_dir) / RunDir.mono_priors
         self.folder.mkdir(parents=True, exist_ok=True)
         meta = self.folder / "meta.json"
         described = prior.describe()
         if meta.is_file():
             stored = json.loads(meta.read_text())
             if stored != json.loads(json.dumps(described)):
-                raise ValueError(f"{meta}: cache was made by {stored}, not by the configured "
-                                 f"prior {described}; use another run directory or delete it")
+                raise RunDirError(f"{meta}: cache was made by {stored}, not by the configured "
+                                  f"prior {described}; use another run directory or delete it")
         else:
             _atomic_write(meta, lambda f: f.write(json.dumps(described, indent=1).encode()))
 
@@ -49,8 +51,8 @@ class CachedPrior:
         if path.is_file():
             value = np.load(path)
             if value.shape != image.shape[:2]:
-                raise ValueError(f"{path}: cached prior is {value.shape}, image is "
-                                 f"{image.shape[:2]}; the run directory holds another resolution")
+                raise RunDirError(f"{path}: cached prior is {value.shape}, image is "
+                                  f"{image.shape[:2]}; the run directory holds another resolution")
             return PriorOutput(value, self.kind, self.metric, self.simulated)
         out = self.prior(image, frame)
         _atomic_write(path, lambda f: np.save(f, out.value))

@@ -11,6 +11,8 @@ import subprocess
 import sys
 from pathlib import Path
 
+from fgslam.rundir import RunDir, RunDirError
+
 
 def viewer_command(recording: Path) -> list[str]:
     return [sys.executable, "-m", "rerun_cli", str(recording)]
@@ -24,10 +26,10 @@ def has_display() -> bool:
 def view_recording(run_dir: Path) -> None:
     """Open the run's recording in the rerun viewer, or say how to look at the run from here."""
     if not Path(run_dir).is_dir():
-        raise FileNotFoundError(f"{run_dir}: no such run directory")
-    recording = Path(run_dir) / "recording.rrd"
+        raise RunDirError(f"{run_dir}: no such run directory")
+    recording = RunDir(run_dir).recording
     if not recording.exists():
-        raise FileNotFoundError(f"{recording}: no recording (was the run made with viz.rerun=off?); "
+        raise RunDirError(f"{recording}: no recording (was the run made with viz.rerun=off?); "
                                 f"`fgslam view {run_dir} --web` shows the run without one")
     if has_display():
         subprocess.run(viewer_command(recording), check=False)

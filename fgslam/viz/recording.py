@@ -18,7 +18,11 @@ from pathlib import Path
 
 import numpy as np
 
+from fgslam.errors import ConfigError
 from fgslam.export import MIN_OPACITY
+from fgslam.rundir import RunDir
+from fgslam.sections import VizSettings
+from fgslam.settings import settings_from
 
 # an ellipsoid's half axes in standard deviations: where a Gaussian's weight falls to exp(-2) = 0.14 of its
 # peak, about the extent a splat renderer shows of it
@@ -58,8 +62,8 @@ class RerunLogger:
         self.intrinsics, self.size = tuple(float(v) for v in intrinsics), size
         self.rec = rr.RecordingStream("fgslam", recording_id=run_dir.name)
         if mode == "save":
-            self.path = run_dir / "recording.rrd"
-            self.tmp = run_dir / ".recording.rrd.partial"
+            self.path = RunDir(run_dir).recording
+            self.tmp = self.path.with_name(f".{self.path.name}.partial")
             self.rec.save(str(self.tmp), default_blueprint=blueprint())
         elif mode == "spawn":
             self.path = self.tmp = None
@@ -69,7 +73,7 @@ class RerunLogger:
             self.path = self.tmp = None
             self.rec.connect_grpc(address, default_blueprint=blueprint())
         else:
-            raise ValueError(f"viz.rerun must be off, save, spawn or 'connect ADDR', got {mode!r}")
+            raise ConfigError(f"viz.rerun must be off, save, spawn or 'connect ADDR', got {mode!r}")
         self.rec.log("world", rr.ViewCoordinates.RDF, static=True)
 
     def _time(self, frame: int) -> None:
@@ -139,8 +143,8 @@ class RerunLogger:
 
 
 def make_logger(cfg: dict, run_dir: Path, camera) -> RerunLogger | None:
-    mode = cfg["viz"]["rerun"]
-    if mode == "off":
+    viz = settings_from(cfg["viz"], VizSettings, "viz")
+    if viz.rerun == "off":
         return None
-    return RerunLogger(mode, run_dir, camera.intrinsics, (camera.width, camera.height),
-                       cfg["viz"]["image_stride"], cfg["viz"]["max_points"])
+    return RerunLogger(viz.rerun, run_dir, camera.intrinsics, (camera.width, camera.height), viz.image_stride,
+                       viz.max_points)
