@@ -7,7 +7,7 @@ Tracking runs once, or is read back from `--cache` (a pickle written on the firs
 iterated on without re-tracking). It is the frontend alone, or with `--slam` what `fgslam run
 --tracking-only` does, loop closure and global BA included: the geometry the pipeline's fusion has at the
 end of a run. Then, per keyframe, the proxy depth of every mode is computed
-from the final graph exactly as the pipeline's fusion does (`fgslam.fusion.fusion_inputs`, then the
+from the final graph exactly as the pipeline's fusion does (`fgslam.fusion.fuse.fusion_inputs`, then the
 configured `fusion.prior_align` and `fusion.weights`), scaled by the global Sim(3) scale of the
 keyframe trajectory against GT, and compared with GT depth.
 
@@ -40,10 +40,10 @@ import numpy as np
 from fgslam.config import load_config
 from fgslam.data import dataset_from_config
 from fgslam.eval.trajectory import ate
-from fgslam.frontend import frontend_only
-from fgslam.fusion import MODES, FusionSettings, aligned_prior, fuse_counted, fusion_inputs
+from fgslam.fusion.fuse import MODES, FusionSettings, aligned_prior, fuse_counted, fusion_inputs
 from fgslam.priors import prior_from_config
 from fgslam.session import stream
+from fgslam.session.frontend import frontend_only
 from fgslam.settings import settings_from
 
 SPLITS = ("n0", "partial", "full")

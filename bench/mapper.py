@@ -29,9 +29,9 @@ import torch
 
 from fgslam.config import load_config
 from fgslam.data import dataset_from_config, open_dataset
-from fgslam.evaluate import HELDOUT_EVERY
+from fgslam.data.synth import generate
+from fgslam.eval.run import HELDOUT_EVERY
 from fgslam.rundir import RunDir
-from fgslam.synth import generate
 from mapping.losses import psnr, ssim
 from mapping.mapper import Mapper
 

@@ -114,9 +114,9 @@ def prepare_static(cfg: dict, scratch: Path) -> Callable[[], Estimate]:
 
 def prepare_tracking(cfg: dict, scratch: Path, flow: str) -> Callable[[], Estimate]:
     from fgslam.flow import make_flow_from_config
-    from fgslam.frontend import frontend_only
     from fgslam.pipeline import seed_everything
     from fgslam.session import stream
+    from fgslam.session.frontend import frontend_only
     from fgslam.tracking.settings import TrackerSettings
 
     tracking = {**cfg["tracking"], "flow": flow}

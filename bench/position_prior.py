@@ -37,7 +37,7 @@ def main(argv=None) -> dict:
     parser.add_argument("--seed", type=int, default=0)
     parser.add_argument("--json", action="store_true")
     args = parser.parse_args(argv)
-    from fgslam.synth import generate
+    from fgslam.data.synth import generate
     scene = args.out / "scene"
     if not (scene / "groundtruth.txt").exists():
         generate(scene, frames=args.frames, seed=0)

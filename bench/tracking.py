@@ -18,8 +18,8 @@ from fgslam.config import load_config
 from fgslam.data import dataset_from_config
 from fgslam.data.trajectory import write_tum_trajectory
 from fgslam.eval.trajectory import ate
-from fgslam.frontend import frontend_only
 from fgslam.session import stream
+from fgslam.session.frontend import frontend_only
 
 
 class _Blacked:

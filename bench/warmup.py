@@ -23,10 +23,10 @@ import numpy as np
 from fgslam.config import load_config
 from fgslam.data import dataset_from_config
 from fgslam.data.noisy import NoisyDataset
+from fgslam.data.synth import generate
 from fgslam.eval.trajectory import ate
 from fgslam.pipeline import resolve_config, seed_everything
 from fgslam.session import stream
-from fgslam.synth import generate
 
 
 @dataclass(frozen=True)

@@ -20,11 +20,11 @@ import numpy as np
 
 from fgslam.config import CONFIG_DIR, load_config
 from fgslam.data import dataset_from_config
+from fgslam.data.synth import write_sequence
+from fgslam.data.synth_forward import build_forward_scene, forward_path
 from fgslam.eval.trajectory import align_trajectories
 from fgslam.plugins import GraphPlugin
 from fgslam.session import stream
-from fgslam.synth import write_sequence
-from fgslam.synth_forward import build_forward_scene, forward_path
 
 
 def height_factor(key: int, normal: np.ndarray, sigma: float) -> gtsam.CustomFactor:

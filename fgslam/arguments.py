@@ -94,7 +94,7 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--loop", action="store_true", help="camera path returns to its start")
     p.add_argument("--laps", type=int, default=None, help="K full laps of the loop path in the N frames")
     p.add_argument("--path", choices=["orbit", "corridor", "street"], default="orbit",
-                   help="orbit: the room; corridor / street: walking / driving forward (fgslam/synth_forward.py)")
+                   help="orbit: the room; corridor / street: walking / driving forward (fgslam/data/synth_forward.py)")
     p.add_argument("--speed", type=float, default=None,
                    help="corridor / street: metres per frame (default 0.05 / 0.5)")
     p.add_argument("--seed", type=int, default=0)
@@ -148,9 +148,9 @@ def _parse_size(text: str) -> tuple[int, int]:
 
 def synth_from_cli(args) -> Path:
     """`fgslam synth`: the orbit room or a forward path, as the flags select, into a new or empty folder."""
+    from fgslam.data.synth import generate
+    from fgslam.data.synth_forward import generate_forward
     from fgslam.rundir import new_folder
-    from fgslam.synth import generate
-    from fgslam.synth_forward import generate_forward
     new_folder(args.out, "fgslam synth")
     if args.path == "orbit":
         if args.speed is not None:

@@ -23,8 +23,8 @@ def _cmd_synth(args) -> None:
 
 
 def _cmd_info(args) -> None:
-    from fgslam import weights
     from fgslam.config import CONFIG_DIR, packaged_configs
+    from fgslam.runtime import weights
     info = {"version": package_version(), "configs": {"folder": str(CONFIG_DIR), "names": packaged_configs()},
             "weights": weights.report()}
     if args.data is not None:
@@ -62,8 +62,8 @@ def _cmd_batch(args) -> None:
 
 def _cmd_eval(args) -> None:
     from fgslam.console import result, run_log
-    from fgslam.evaluate import check_run_dir, evaluate_run_dir
-    from fgslam.report import metrics_table
+    from fgslam.eval.run import check_run_dir, evaluate_run_dir
+    from fgslam.rundir.report import metrics_table
     run_dir = Path(args.run_dir)
     check_run_dir(run_dir)
     with run_log(run_dir):
@@ -111,9 +111,9 @@ def _failure_status(exc: BaseException) -> int:
 
 def main(argv: list[str] | None = None) -> int:
     """The command line; `argv` None: this process's own (the console script, `python -m fgslam.cli`), whose
-    signal handling then lasts until the process has exited (fgslam/stop.py `install`)."""
+    signal handling then lasts until the process has exited (fgslam/runtime/stop.py `install`)."""
     from fgslam.rundir import RunFailed
-    from fgslam.stop import EXIT_INTERRUPTED, STOP
+    from fgslam.runtime.stop import EXIT_INTERRUPTED, STOP
     if argv is None:
         STOP.install()
     args = parse_args(argv)
@@ -126,7 +126,7 @@ def main(argv: list[str] | None = None) -> int:
     except RunFailed as exc:
         print(f"fgslam {args.command}: error: {exc}", file=sys.stderr)
         return _failure_status(exc)
-    except KeyboardInterrupt as exc:       # a signal outside a run's own handling (fgslam/stop.py)
+    except KeyboardInterrupt as exc:       # a signal outside a run's own handling (fgslam/runtime/stop.py)
         print(f"fgslam {args.command}: interrupted{f' ({exc})' if str(exc) else ''}", file=sys.stderr)
         return EXIT_INTERRUPTED
     return 0

@@ -8,7 +8,7 @@ overrides must match (null in the base admits any type). Unknown keys, in a file
 line, are an error that names the key, so a typo never silently falls back to a default. The one exception is
 a graph plug-in's own section, `graph.<name>` of a `package.module:name` in `graph.plugins`, which its plug-in's
 settings class checks instead (fgslam/plugins/loading.py). Every section is then read into its typed settings
-(fgslam/sections.py), so a value out of its range fails here too, naming the key, before a run starts.
+(fgslam/settings/sections.py), so a value out of its range fails here too, naming the key, before a run starts.
 """
 from __future__ import annotations
 
@@ -124,7 +124,7 @@ def load_config(config: str | Path | None = None, overrides: list[str] | tuple[s
                 base: str | Path | None = None) -> dict:
     """Resolve base + dataset config (a path or a packaged name) + overrides into one plain dict, every section
     of it checked by its settings (ConfigError naming the first bad key)."""
-    from fgslam.sections import check_config  # here: the sections' settings import most of fgslam
+    from fgslam.settings.sections import check_config  # here: the sections' settings import most of fgslam
 
     base_path = Path(base) if base else CONFIG_DIR / "base.yaml"
     cfg = schema = read_yaml(base_path)

@@ -18,7 +18,7 @@ from pathlib import Path
 from tqdm import tqdm
 
 from fgslam.rundir import RunDir
-from fgslam.stop import STOP
+from fgslam.runtime.stop import STOP
 
 LOG = logging.getLogger("fgslam")
 QUIET, NORMAL, VERBOSE = -1, 0, 1
@@ -96,7 +96,7 @@ class Stage:
         self.bar, self.notes = bar, []
 
     def step(self, n: int = 1) -> None:
-        """Advance the bar; between two steps is where a stop request (fgslam/stop.py) ends the stage."""
+        """Advance the bar; between two steps is where a stop request (fgslam/runtime/stop.py) ends the stage."""
         if self.bar is not None:
             self.bar.update(n)
         STOP.check()

@@ -20,14 +20,14 @@ from fgslam import package_version
 from fgslam.config import CONFIG_DIR, absolute_paths, load_config
 from fgslam.console import LOG, progress_enabled, result, run_log
 from fgslam.errors import one_line
-from fgslam.evaluate import evaluate_run_dir
-from fgslam.realtime import dataset_frames
-from fgslam.report import metrics_table, summary_line
+from fgslam.eval.run import evaluate_run_dir
+from fgslam.live.realtime import dataset_frames
 from fgslam.rundir import FAILED, INTERRUPTED, RunDir, RunFailed, claim_run_dir, unique_dir
-from fgslam.sections import PipelineSettings, check_config
-from fgslam.self_calibration import calibrated_dataset
+from fgslam.rundir.report import metrics_table, summary_line
+from fgslam.runtime.stop import EXIT_INTERRUPTED, STOP, Interrupted
 from fgslam.settings import settings_from
-from fgslam.stop import EXIT_INTERRUPTED, STOP, Interrupted
+from fgslam.settings.sections import PipelineSettings, check_config
+from fgslam.tracking.self_calibration import calibrated_dataset
 
 
 def seed_everything(seed: int) -> None:
@@ -58,11 +58,11 @@ def run(cfg: dict, tracking_only: bool = False, progress: bool = True, overwrite
     `fgslam.plugins.GraphPlugin`): their factors join every problem the run solves (README "Extending
     the graph").
 
-    `pipeline.realtime`: the frames play at their timestamps' pace on `clock` (a `fgslam.realtime.Clock`, default
+    `pipeline.realtime`: the frames play at their timestamps' pace on `clock` (a `fgslam.live.realtime.Clock`, default
     the wall clock) and those tracking falls behind are dropped (run_info.json `frames_dropped`, `dropped_frames`).
 
-    `cfg["out"]` must be new or empty, or hold an earlier run that `overwrite` replaces (fgslam/rundir.py).
-    SIGINT or SIGTERM (fgslam/stop.py) stops the run between two steps; what is finished is written, marked
+    `cfg["out"]` must be new or empty, or hold an earlier run that `overwrite` replaces (fgslam/rundir/__init__.py).
+    SIGINT or SIGTERM (fgslam/runtime/stop.py) stops the run between two steps; what is finished is written, marked
     interrupted in run_info.json, and SystemExit(130) is raised. An exception in any stage writes what is
     finished too, with the error, and raises `RunFailed` from it."""
     from fgslam.session import Session  # here, not above: `seed_everything` alone need not load the session
@@ -132,7 +132,7 @@ DEMO_FRAMES = 100
 
 def demo(out: str | None = None, progress: bool = True, overwrite: bool = False) -> Path:
     """Generate the synthetic scene and run the full CPU pipeline on it; print the metrics."""
-    from fgslam.synth import generate  # open3d: only the demo renders a scene
+    from fgslam.data.synth import generate  # open3d: only the demo renders a scene
 
     out_dir = Path(out) if out else Path("runs") / f"demo-{time.strftime('%Y%m%d-%H%M%S')}"
     scene = out_dir / "scene"

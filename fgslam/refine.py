@@ -26,13 +26,13 @@ from fgslam.console import LOG, result, run_log, stage
 from fgslam.data import dataset_from_config, read_ahead
 from fgslam.errors import one_line
 from fgslam.eval.image import psnr
-from fgslam.evaluate import check_run_dir, evaluate_run_dir, heldout_frames
-from fgslam.outputs import SAMPLE_RENDERS, save_map, write_render_pair
+from fgslam.eval.run import check_run_dir, evaluate_run_dir, heldout_frames
 from fgslam.pixels import to_pixels
 from fgslam.rundir import COMPLETE, FAILED, INTERRUPTED, RunDir, RunDirError, claim_run_dir
-from fgslam.runio import write_json
-from fgslam.sections import RefinementSettings
+from fgslam.rundir.outputs import SAMPLE_RENDERS, save_map, write_render_pair
+from fgslam.runtime.files import write_json
 from fgslam.settings import settings_from
+from fgslam.settings.sections import RefinementSettings
 
 
 def refine_settings(run_cfg: dict, **overrides) -> RefinementSettings:

@@ -2,8 +2,8 @@
 import json
 
 from fgslam.config import CONFIG_DIR, load_config
+from fgslam.data.synth import generate
 from fgslam.pipeline import run
-from fgslam.synth import generate
 
 TINY = ["mapping.iters_per_keyframe=8", "mapping.final_iters=20", "tracking.warmup=4", "backend.every=3",
         "viz.rerun=off"]

@@ -14,13 +14,13 @@ from fgslam.backend.loops import loop_candidates
 from fgslam.backend.problem import build_problem
 from fgslam.backend.update import diff_update
 from fgslam.config import ConfigError, load_config
+from fgslam.data.synth import Renderer, build_scene, camera_path, default_intrinsics
 from fgslam.eval.trajectory import ate
 from fgslam.flow.dis import DISFlow
 from fgslam.geometry import pixel_grid
 from fgslam.graph import Edge, KeyframeGraph, measure_edge
 from fgslam.graph.gauge import choose_gauge
 from fgslam.graph.grid import grid_intrinsics, predict_targets
-from fgslam.synth import Renderer, build_scene, camera_path, default_intrinsics
 
 NUM_KF, SIZE, STRIDE = 32, (320, 240), 8
 

@@ -10,9 +10,9 @@ import pytest
 
 from fgslam.config import CONFIG_DIR, load_config
 from fgslam.data import dataset_from_config
+from fgslam.data.synth import generate
 from fgslam.pipeline import seed_everything
 from fgslam.session import Session
-from fgslam.synth import generate
 from mapping.losses import psnr
 
 FRAMES = 120

@@ -6,9 +6,9 @@ import pytest
 
 from fgslam.config import load_config
 from fgslam.data import open_dataset
+from fgslam.data.synth import generate
 from fgslam.eval.trajectory import ate
 from fgslam.session import stream
-from fgslam.synth import generate
 
 FRAMES = 120
 TRACKING_ONLY = ["data.size=[320, 240]", "mapping.enabled=false", "viz.rerun=off"]

@@ -47,7 +47,7 @@ def test_tqdm_disable_is_honoured(monkeypatch, capfd):
 
 @pytest.fixture(scope="module")
 def scene(tmp_path_factory):
-    from fgslam.synth import generate
+    from fgslam.data.synth import generate
     return generate(tmp_path_factory.mktemp("cli") / "scene", frames=12, size=(96, 72), seed=3)
 
 

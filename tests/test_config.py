@@ -14,7 +14,7 @@ from fgslam.config import (
 )
 from fgslam.data import KINDS, READERS
 from fgslam.plugins.loading import BUILTINS, resolve_factory
-from fgslam.sections import PLUGINS_SECTION, SECTIONS, RunSettings
+from fgslam.settings.sections import PLUGINS_SECTION, SECTIONS, RunSettings
 
 
 def test_dataset_configs_fit_the_schema():

@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 import torch
 
-from fgslam.consistency import consistency_count, neighbour_indices
+from fgslam.fusion.consistency import consistency_count, neighbour_indices
 
 H, W = 30, 40
 K = (40.0, 40.0, 19.5, 14.5)

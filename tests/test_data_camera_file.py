@@ -107,7 +107,7 @@ def test_a_kalibr_camchain_gives_cam0_and_the_config_key_is_a_path(images, tmp_p
 
 
 def test_a_camera_file_replaces_a_datasets_own_calibration(tmp_path):
-    from fgslam.synth import generate
+    from fgslam.data.synth import generate
     scene = generate(tmp_path / "scene", frames=2, size=(WIDTH, HEIGHT), seed=1)        # with its camera.yaml
     params = COLMAP["OPENCV"][0]
     ds = open_dataset(scene, camera_file=colmap_file(tmp_path / "cameras.txt", ("OPENCV", params)), size=None)

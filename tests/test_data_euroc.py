@@ -13,10 +13,10 @@ from reader_runs import track, write_folder
 from scipy.spatial.transform import Rotation
 
 from fgslam.data import DatasetError, detect_kind, open_dataset, read_tum_trajectory
+from fgslam.data.synth import generate
 from fgslam.eval.trajectory import ate
 from fgslam.geometry import invert_pose
 from fgslam.pixels import from_pixels
-from fgslam.synth import generate
 
 SEED, SIZE, FOCAL = 3, (160, 120), 0.7          # generator: a wide pinhole that holds every distorted ray
 EUROC_K = (150.0, 149.0, 80.4, 59.2)           # the recorded (distorted) camera

@@ -16,7 +16,7 @@ from rosbags.rosbag2 import Writer as Ros2Writer  # noqa: E402
 from rosbags.typesys import Stores, get_typestore  # noqa: E402
 
 from fgslam.data.rosbag import open_bag  # noqa: E402
-from fgslam.synth import generate  # noqa: E402
+from fgslam.data.synth import generate  # noqa: E402
 
 SIZE = (64, 48)
 START_NS = 1_700_000_000_123_456_789         # header stamps: the scene's timestamps from here

@@ -8,9 +8,9 @@ import pytest
 import torch
 
 from fgslam.config import load_config
+from fgslam.data.synth import Renderer, build_scene, camera_path, default_intrinsics
 from fgslam.graph import KeyframeGraph
-from fgslam.map_follower import MapFollower, MappedKeyframe
-from fgslam.synth import Renderer, build_scene, camera_path, default_intrinsics
+from fgslam.session.map_follower import MapFollower, MappedKeyframe
 from mapping.losses import psnr
 from mapping.mapper import Mapper
 

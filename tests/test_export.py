@@ -16,15 +16,15 @@ from plyfile import PlyData
 from fgslam.cli import main
 from fgslam.config import load_config
 from fgslam.data import Camera, DatasetError, dataset_from_config
+from fgslam.data.synth import DEPTH_SCALE, generate
 from fgslam.data.trajectory import read_tum_trajectory
 from fgslam.eval.image import psnr
-from fgslam.evaluate import heldout_frames
+from fgslam.eval.run import heldout_frames
 from fgslam.export import check_frames, map_points
 from fgslam.export.depth import depth_png, is_metric
 from fgslam.export.frames import centred_window, cut, window_camera
 from fgslam.pipeline import run
 from fgslam.refine import native_size_config
-from fgslam.synth import DEPTH_SCALE, generate
 from mapping.gaussians import GaussianModel
 from mapping.ply import load_ply, save_ply
 from mapping.rasterize import DEFAULT_FAR, rasterize

@@ -15,7 +15,7 @@ import torch
 from conftest import REPO
 
 from fgslam.cli import main
-from fgslam.synth import generate
+from fgslam.data.synth import generate
 
 RUN = ["run", "--config", "synthetic", "-q", "tracking.warmup=3", "tracking.motion_threshold=0.7", "backend.every=4",
        "viz.rerun=save", "mapping.iters_per_keyframe=3", "mapping.final_iters=10", "eval.mesh_samples=5000"]

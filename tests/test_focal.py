@@ -8,8 +8,8 @@ import pytest
 from factors.synthetic import project
 from fgslam.geometry import matrix_to_pose3
 from fgslam.graph import Edge, KeyframeGraph
-from fgslam.self_calibration import NARROW, WIDE
 from fgslam.tracking.focal import FocalProfile, estimate_focal, rotation_only_focal
+from fgslam.tracking.self_calibration import NARROW, WIDE
 from fgslam.tracking.window import WindowOptimizer, WindowSettings
 
 SHAPE = (30, 40)                                       # a 320x240 image's stride-8 grid
@@ -71,7 +71,7 @@ SETTINGS = WindowSettings(alpha1=0.01, alpha2=1.0, robust=0.5, min_valid_fractio
 @pytest.mark.parametrize("kind", ["rotation", "mixed"])
 @pytest.mark.parametrize("told", [0.75, 1.3])
 def test_the_profile_recovers_the_true_focal_length_of_rotating_footage(kind, told):
-    """As fgslam/self_calibration.py runs it: a wide search, the graph solved again at its estimate, a narrow one."""
+    """As tracking/self_calibration.py runs it: a wide search, the graph solved again at its estimate, a narrow one."""
     first = estimate_focal(_graph(kind, told), SETTINGS, iterations=15, bounds=WIDE, step=math.log(1.2))
     assert first.determined, first.reason
     assert first.scale * told == pytest.approx(1.0, rel=0.05)

@@ -1,7 +1,8 @@
 import numpy as np
 import pytest
 
-from fgslam.fusion import (
+from fgslam.fusion.align import local_scale_field, locally_aligned
+from fgslam.fusion.fuse import (
     CALIBRATION_MIN_PIXELS,
     GROSS_DISAGREEMENT,
     MAD_TO_SIGMA,
@@ -17,7 +18,6 @@ from fgslam.fusion import (
     scale_mono,
     upsample_disparity,
 )
-from fgslam.fusion_align import local_scale_field, locally_aligned
 
 
 def test_upsample_reproduces_a_planar_disparity():
@@ -239,7 +239,7 @@ def test_prior_stability_counts_neighbours_whose_prior_agrees():
     """Three keyframes looking at a plane at depth 2 from slightly different places; keyframe 2's
     prior is wrong on its left half, so keyframe 0 sees full agreement on the right half only."""
     from fgslam.data.base import Camera
-    from fgslam.fusion import prior_stability
+    from fgslam.fusion.fuse import prior_stability
     from fgslam.graph import KeyframeGraph
     from fgslam.graph.grid import grid_intrinsics
 

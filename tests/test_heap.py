@@ -1,8 +1,8 @@
-"""fgslam.heap: freed heap pages go back to the OS (glibc only; elsewhere the calls do nothing)."""
+"""fgslam.runtime.heap: freed heap pages go back to the OS (glibc only; elsewhere the calls do nothing)."""
 import numpy as np
 import pytest
 
-from fgslam.heap import _LIBC, limit_heaps, release_freed
+from fgslam.runtime.heap import _LIBC, limit_heaps, release_freed
 
 
 def resident_mb() -> float:

@@ -11,8 +11,8 @@ import pytest
 
 from fgslam.cli import main
 from fgslam.data import DatasetError, read_tum_trajectory
+from fgslam.data.synth import generate
 from fgslam.data.tum import read_list
-from fgslam.synth import generate
 
 POSE = "0 0 0 0 0 0 1"
 

@@ -22,7 +22,7 @@ import pytest
 from conftest import REPO
 
 from fgslam.cli import main
-from fgslam.synth import generate
+from fgslam.data.synth import generate
 
 TINY = ["tracking.warmup=3", "tracking.motion_threshold=0.7", "backend.every=4", "mapping.iters_per_keyframe=3",
         "mapping.final_iters=60", "viz.rerun=save", "eval.mesh_samples=5000"]

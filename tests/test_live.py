@@ -15,10 +15,10 @@ from fgslam.cli import main
 from fgslam.config import CONFIG_DIR, ConfigError, load_config
 from fgslam.data import Camera, DatasetError, open_dataset
 from fgslam.data.base import WrappedDataset, read_rgb
+from fgslam.data.synth import generate
 from fgslam.data.trajectory import read_tum_trajectory, write_tum_trajectory
+from fgslam.live.realtime import NewestOnly, played
 from fgslam.pipeline import run
-from fgslam.realtime import NewestOnly, played
-from fgslam.synth import generate
 
 FRAMES = 60                  # 30 Hz: the synthetic generator's frame rate
 SEQUENTIAL = ["tracking.warmup=4", "backend.every=3", "viz.rerun=off", "pipeline.mode=sequential"]

@@ -11,8 +11,8 @@ from fgslam.config import load_config
 from fgslam.geometry import pose3_to_matrix
 from fgslam.graph import Edge, GraphState, KeyframeGraph
 from fgslam.graph.grid import predict_targets
-from fgslam.map_follower import MapFollower, MappedKeyframe
-from fgslam.profiling import StageTimes
+from fgslam.runtime.profiling import StageTimes
+from fgslam.session.map_follower import MapFollower, MappedKeyframe
 from fgslam.tracking.window import WindowOptimizer, WindowSettings
 
 

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 from scipy.spatial.transform import Rotation
 
-from fgslam import synth
+from fgslam.data import synth
 from fgslam.eval.trajectory import static_baseline
 
 REPO = Path(__file__).resolve().parents[1]

@@ -6,9 +6,9 @@ from test_viz import entity_row_counts
 
 from fgslam.cli import main
 from fgslam.config import CONFIG_DIR, load_config
-from fgslam.evaluate import METRIC_KEYS
+from fgslam.data.synth import generate
+from fgslam.eval.run import METRIC_KEYS
 from fgslam.pipeline import run
-from fgslam.synth import generate
 from mapping.ply import load_ply
 
 CONTRACT_FILES = ["config.yaml", "trajectory.txt", "keyframes.txt", "gaussians.ply", "mesh.ply", "recording.rrd",

@@ -18,12 +18,12 @@ from fgslam.backend.problem import build_problem
 from fgslam.config import ConfigError, load_config
 from fgslam.data import dataset_from_config
 from fgslam.data.errors import DatasetError
+from fgslam.data.synth import generate
 from fgslam.geometry import Sim3
 from fgslam.graph import Edge, KeyframeGraph, pose_key
 from fgslam.graph.gauge import choose_gauge
 from fgslam.plugins import GraphPlugin, PluginError, PluginSet, RunView, load_plugins
-from fgslam.sections import check_config
-from fgslam.synth import generate
+from fgslam.settings.sections import check_config
 from fgslam.tracking.window import WindowOptimizer, WindowSettings
 
 SHAPE, STRIDE, NUM_KF = (6, 8), 8, 6

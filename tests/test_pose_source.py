@@ -11,10 +11,10 @@ from fgslam.cli import main
 from fgslam.config import CONFIG_DIR, ConfigError, load_config
 from fgslam.data import DatasetError, dataset_from_config
 from fgslam.data.pose_source import given_poses
+from fgslam.data.synth import generate
 from fgslam.data.trajectory import read_tum_trajectory, write_tum_trajectory
 from fgslam.graph import Edge, KeyframeGraph
 from fgslam.session import Session
-from fgslam.synth import generate
 from fgslam.tracking.settings import TrackerSettings
 from fgslam.tracking.window import WindowOptimizer, WindowSettings
 

@@ -12,11 +12,11 @@ from conftest import mapper_config
 
 from fgslam.cli import main
 from fgslam.config import CONFIG_DIR, ConfigError, load_config
+from fgslam.data.synth import generate
 from fgslam.data.trajectory import read_tum_trajectory
 from fgslam.pipeline import run
 from fgslam.refine import refine_run
 from fgslam.rundir import RunDirError
-from fgslam.synth import generate
 from mapping.mapper import Mapper
 from mapping.pose import corrected_pose, se3_exp
 from mapping.refine import Refinement, RefineSettings, RefineView

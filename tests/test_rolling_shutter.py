@@ -161,8 +161,8 @@ def test_a_run_with_a_readout_rectifies_what_it_tracks_and_evaluates(tmp_path):
 
     from fgslam.config import CONFIG_DIR, load_config
     from fgslam.data import dataset_from_config
+    from fgslam.data.synth import generate
     from fgslam.pipeline import run
-    from fgslam.synth import generate
 
     scene = generate(tmp_path / "scene", frames=24, size=(128, 96), seed=1)
     overrides = [f"data.path={scene}", f"out={tmp_path / 'run'}", "data.rolling_shutter=0.005", "tracking.warmup=4",

@@ -13,10 +13,10 @@ from scipy.spatial.transform import Rotation
 
 from fgslam.cli import main
 from fgslam.config import load_config
+from fgslam.data.synth import generate
 from fgslam.pipeline import default_run_dir
 from fgslam.rundir import RUN_ENTRIES, RunDir, RunDirError, claim_run_dir, new_folder, read_status
-from fgslam.runio import write_text
-from fgslam.synth import generate
+from fgslam.runtime.files import write_text
 from mapping.mapper import Mapper
 from mapping.ply import anchor_path
 

@@ -3,7 +3,7 @@ import json
 import numpy as np
 import pytest
 
-from fgslam.runio import atomic_path, save_npy, write_json, write_text
+from fgslam.runtime.files import atomic_path, save_npy, write_json, write_text
 
 
 def test_write_replaces_and_leaves_no_temporaries(tmp_path):

@@ -6,8 +6,8 @@ import pytest
 
 from bench.scaling import flatness, prefix_row
 from fgslam.config import CONFIG_DIR, load_config
+from fgslam.data.synth import camera_path, generate
 from fgslam.pipeline import run
-from fgslam.synth import camera_path, generate
 
 
 def test_laps_run_the_loop_path_k_times():

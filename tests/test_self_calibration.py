@@ -6,9 +6,9 @@ import pytest
 
 from fgslam.config import CONFIG_DIR, load_config
 from fgslam.data import dataset_from_config
+from fgslam.data.synth import generate
 from fgslam.pipeline import run
-from fgslam.self_calibration import write_intrinsics
-from fgslam.synth import generate
+from fgslam.tracking.self_calibration import write_intrinsics
 from fgslam.tracking.tracker import is_forward_step
 
 FOCAL = 0.6                 # of the width: a wider lens than the 0.8 x the larger side the estimate starts from

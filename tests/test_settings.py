@@ -1,4 +1,4 @@
-"""The loader from a config section to a typed settings object (fgslam/settings.py)."""
+"""The loader from a config section to a typed settings object (fgslam/settings/__init__.py)."""
 from __future__ import annotations
 
 from dataclasses import dataclass, field

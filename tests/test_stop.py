@@ -5,7 +5,7 @@ import signal
 import pytest
 
 from fgslam.console import stage
-from fgslam.stop import STOP, Interrupted
+from fgslam.runtime.stop import STOP, Interrupted
 
 
 def test_a_signal_is_a_flag_until_the_next_check(capfd):

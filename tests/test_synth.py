@@ -3,8 +3,7 @@ import numpy as np
 import open3d as o3d
 import pytest
 
-from fgslam import synth
-from fgslam.data import dataset_info, open_dataset, read_tum_trajectory
+from fgslam.data import dataset_info, open_dataset, read_tum_trajectory, synth
 from fgslam.geometry import depth_to_points, project, relative_pose, rotation_angle_deg, transform_points
 
 

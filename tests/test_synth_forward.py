@@ -4,9 +4,9 @@ import pytest
 
 from fgslam.config import CONFIG_DIR, load_config
 from fgslam.data import open_dataset
+from fgslam.data.synth_forward import forward_path, generate_forward
 from fgslam.eval.trajectory import ate
 from fgslam.session import stream
-from fgslam.synth_forward import forward_path, generate_forward
 
 
 def test_forward_path_moves_speed_per_frame_looking_along_the_travel():

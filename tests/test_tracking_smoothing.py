@@ -87,9 +87,9 @@ def test_own_footage_without_gt_gets_smooth_per_frame_poses(tmp_path):
 
     from fgslam.config import CONFIG_DIR, load_config
     from fgslam.data import dataset_from_config
+    from fgslam.data.synth import generate
     from fgslam.data.trajectory import read_tum_trajectory
     from fgslam.session import stream
-    from fgslam.synth import generate
 
     scene = generate(tmp_path / "scene", frames=40, size=(160, 120), seed=0)
     folder = tmp_path / "footage"

@@ -12,7 +12,7 @@ import yaml
 from fgslam.cli import main
 from fgslam.config import CONFIG_DIR, load_config
 from fgslam.config_files import dump
-from fgslam.synth import generate
+from fgslam.data.synth import generate
 from mapping.gaussians import GaussianModel
 from mapping.ply import save_ply
 

@@ -8,7 +8,7 @@ from rerun.chunk import RrdReader
 from scipy.spatial.transform import Rotation
 
 from fgslam.cli import main
-from fgslam.fusion import FusedDepth
+from fgslam.fusion.fuse import FusedDepth
 from fgslam.viz import RerunLogger
 from fgslam.viz.recording import ELLIPSOID_SIGMAS
 

@@ -18,9 +18,9 @@ from plyfile import PlyData
 from scipy.spatial.transform import Rotation
 
 from fgslam.config import load_config
+from fgslam.data.synth import generate
 from fgslam.data.trajectory import read_tum_trajectory
 from fgslam.pipeline import run
-from fgslam.synth import generate
 from fgslam.viz.web import load_scene
 
 CHROMIUM = "/usr/bin/chromium"

@@ -1,8 +1,8 @@
 """Weights lookup order: the config key, then $FGSLAM_WEIGHTS's folders, then the user cache folder."""
 import pytest
 
-from fgslam import weights
-from fgslam.weights import find_weights
+from fgslam.runtime import weights
+from fgslam.runtime.weights import find_weights
 
 
 def _pydnet(folder):

@@ -1,5 +1,5 @@
 """What a backend run changed: the keyframes it moved and the loops it kept, for the session's log and a
-`Session(on_backend=...)` observer (the map follows the graph's revisions itself: fgslam/map_follower.py)."""
+`Session(on_backend=...)` observer (the map follows the graph's revisions itself: fgslam/session/map_follower.py)."""
 from __future__ import annotations
 
 from dataclasses import dataclass, field

@@ -16,7 +16,7 @@ import yaml
 from fgslam.arguments import config_from_cli
 from fgslam.batch.spec import Run, Scene, parse_cli
 from fgslam.rundir import RunDir
-from fgslam.runio import write_json
+from fgslam.runtime.files import write_json
 
 SCENE_RECORD = "batch_scene.json"
 

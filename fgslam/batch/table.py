@@ -13,7 +13,7 @@ import statistics
 from fgslam.batch.spec import Column, Run, Spec
 from fgslam.batch.state import read_json, read_record
 from fgslam.rundir import RunDir
-from fgslam.runio import write_text
+from fgslam.runtime.files import write_text
 
 RUN_COLUMNS = ["run", "dataset", "config", "overrides", "repeat", "status", "error", "wall_s"]
 

@@ -15,7 +15,7 @@ from fgslam.batch.spec import Run, Scene, parse_cli
 from fgslam.batch.state import SCENE_RECORD, write_record
 from fgslam.console import QUIET, configure_console
 from fgslam.rundir import RunDir
-from fgslam.runio import write_json
+from fgslam.runtime.files import write_json
 
 
 def execute(run: Run, *scenes) -> dict:

@@ -15,7 +15,7 @@ data:
                        # 320x240 at 4:3, 370x208 at 16:9); null: size applies
   intrinsics: null     # [fx, fy, cx, cy] of the native image (folder datasets, or to override) | auto: the focal length
                        # estimated from the opening frames' flow, principal point at the centre, no distortion
-                       # (fgslam/self_calibration.py); a folder or video without camera.yaml and without this is auto
+                       # (fgslam/tracking/self_calibration.py); a folder or video without camera.yaml and without this is auto
   distortion: null     # [k1, k2, p1, p2, k3] (camera_model pinhole) | [k1, k2, k3, k4] (fisheye); null: the
                        # dataset's own (camera.yaml, its calibration file, the TUM table) or none
   camera_model: pinhole  # the lens model of data.distortion: pinhole (OpenCV's radial-tangential) | fisheye
@@ -37,7 +37,7 @@ data:
 
 tracking:
   refine_intrinsics: false  # given intrinsics: refine their focal length from the opening frames' flow as `auto` does
-                            # (off: on TUM fr1/rpy it moves the calibration +2% and ATE 1.29 -> 1.73 cm)
+                            # (off: on TUM fr1/rpy it moves the calibration +2%, ATE 1.19 -> 1.37 cm; docs/RESULTS.md)
   source: slam         # slam | gt (dataset GT poses) | file (trajectory_file): gt/file hold every pose at the
                        # given one (keyframe depths from flow, no backend, no scale normalisation: outputs keep its units)
   trajectory_file: null   # source=file: TUM trajectory 'timestamp tx ty tz qx qy qz qw' (T_wc), e.g. COLMAP's or a trajectory.txt
@@ -122,11 +122,11 @@ mono:
 fusion:
   mode: confidence     # confidence | splatslam | mv | mono
   weights: agreement   # confidence's w_mv: linear (the paper's n / N_key) | calibrated (inverse-variance per count)
-                       # | agreement (count and the pixel's disagreement with the prior; fgslam/fusion.py)
+                       # | agreement (count and the pixel's disagreement with the prior; fgslam/fusion/fuse.py)
   prior_align: local   # prior for every mode: global (DSPO's theta, gamma) | local (+ smooth scale field fitted
-                       # to multi-view depth with n >= 2, fgslam/fusion_align.py)
+                       # to multi-view depth with n >= 2, fgslam/fusion/align.py)
   mono_stability: false  # confidence: scale the prior's weight by its temporal stability (the fraction of neighbours
-                         # whose aligned prior agrees at the pixel; fgslam/fusion.py prior_stability), then renormalise
+                         # whose aligned prior agrees at the pixel; fgslam/fusion/fuse.py prior_stability), then renormalise
   eta: 0.01
   neighbours: [-1, -2, -3, 3, 4, 5]
 
@@ -235,7 +235,7 @@ pipeline:
                        # Session(on_backend=...) needs. TUM frames 0-39: 246 s against 391 s wall, same trajectory.
   realtime: false      # frames at their timestamps' pace (a live source: as it delivers); tracking takes the newest
                        # and drops those it fell behind, counted and listed in run_info.json (`fgslam run --realtime`,
-                       # fgslam/realtime.py). false: every frame, as fast as tracking goes
+                       # fgslam/live/realtime.py). false: every frame, as fast as tracking goes
 
 refine:                # `fgslam refine RUN` (and pipeline.refine): the finished map trained again (fgslam/refine.py)
   resolution: native   # native: the camera's own images | run: the run's resolution

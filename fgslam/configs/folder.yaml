@@ -1,6 +1,6 @@
 # A plain folder of images or a video, any camera, any motion. Without data.intrinsics ([fx,fy,cx,cy] of the
 # native frames) or a camera.yaml beside the images, the focal length is estimated from the opening frames'
-# flow (data.intrinsics: auto; fgslam/self_calibration.py says when the footage cannot determine it).
+# flow (data.intrinsics: auto; fgslam/tracking/self_calibration.py says when the footage cannot determine it).
 data:
   kind: folder
   pixels: 76800        # keep the footage's aspect ratio (and field of view) at 320x240's pixel count

@@ -25,7 +25,7 @@ LOG = logging.getLogger(__name__)
 class Camera:
     """Pinhole intrinsics of an image of ``width`` x ``height`` pixels (pixel centres at integers).
     ``estimated``: nobody gave them (``data.intrinsics: auto``): a guess the run replaces by its own estimate
-    (fgslam/self_calibration.py)."""
+    (fgslam/tracking/self_calibration.py)."""
 
     fx: float
     fy: float

@@ -9,7 +9,7 @@ import numpy as np
 
 from fgslam.data.errors import DatasetError
 from fgslam.geometry import matrix_to_tum, tum_to_matrix
-from fgslam.runio import write_text
+from fgslam.runtime.files import write_text
 
 
 def read_tum_trajectory(path: str | Path) -> tuple[np.ndarray, np.ndarray]:

@@ -37,6 +37,7 @@ from fgslam.export.colmap import write_colmap
 from fgslam.export.depth import DEPTH_FOLDER, METRIC_PLUGINS, is_metric, write_depths
 from fgslam.export.frames import RESOLUTIONS, centred_window, window_camera, write_frames
 from fgslam.export.nerfstudio import write_nerfstudio
+from fgslam.pixels import to_pixels
 from fgslam.refine import native_size_config
 from fgslam.rundir import RunDir, RunDirError
 from mapping.ply import load_ply, save_ply
@@ -130,5 +131,5 @@ def map_points(model) -> tuple[np.ndarray, np.ndarray]:
     """Centres (N, 3) and uint8 base colours (N, 3) of the map's Gaussians with opacity >= MIN_OPACITY."""
     p = {k: v.detach().numpy().astype(np.float64) for k, v in model.params.items()}
     keep = 1.0 / (1.0 + np.exp(-p["opacity_logits"])) >= MIN_OPACITY
-    colors = np.clip(np.round((0.5 + SH_C0 * p["sh_dc"][keep]) * 255), 0, 255).astype(np.uint8)
+    colors = to_pixels(0.5 + SH_C0 * p["sh_dc"][keep])
     return p["means"][keep], colors

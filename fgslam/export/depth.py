@@ -17,7 +17,7 @@ from pathlib import Path
 import numpy as np
 
 from fgslam.console import stage
-from fgslam.outputs import write_image
+from fgslam.rundir.outputs import write_image
 
 DEPTH_FOLDER = "depths"
 MILLIMETRES = 1000.0            # per metre

@@ -16,7 +16,7 @@ import numpy as np
 from fgslam.console import LOG, stage
 from fgslam.data import Camera, DatasetError
 from fgslam.data.base import CROP_WARNING
-from fgslam.outputs import to_bgr8, write_image
+from fgslam.rundir.outputs import to_bgr8, write_image
 
 RESOLUTIONS = ("run", "native")
 

@@ -6,7 +6,7 @@ from pathlib import Path
 import numpy as np
 
 from fgslam.export.frames import pixel_corner_intrinsics
-from fgslam.runio import write_json
+from fgslam.runtime.files import write_json
 from mapping.ply import save_points
 
 OPENCV_TO_OPENGL = np.diag([1.0, -1.0, -1.0, 1.0])   # flip the camera's y and z axes

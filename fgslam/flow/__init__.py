@@ -22,7 +22,7 @@ weights, ``tracking.flow_*`` the options; ``make_flow_from_config`` maps them):
 
 - ``dis``: OpenCV DIS, no weights. ``preset`` ultrafast | fast | medium | fine (default fine: ``fgslam.flow.dis``).
 - ``spynet``: SPyNet with the original Torch7 files ``modelL{1..6}_F.t7``; ``weights`` is their
-  folder (default: fgslam/weights.py finds it). ``levels`` 1..6 stops the pyramid early for speed
+  folder (default: fgslam/runtime/weights.py finds it). ``levels`` 1..6 stops the pyramid early for speed
   (default None: every level the image size supports).
 - ``raft``: torchvision's RAFT. ``model`` small | large, ``iters`` recurrent updates (default 12);
   ``weights`` a ``.pth`` state dict, default torchvision's weights from the torch hub cache (fetched

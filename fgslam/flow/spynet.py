@@ -36,7 +36,7 @@ from torch import nn
 
 from fgslam.errors import ConfigError, MissingFileError
 from fgslam.flow.base import FlowEstimator
-from fgslam.weights import find_weights
+from fgslam.runtime.weights import find_weights
 
 MAX_LEVELS = 6
 IMAGENET_MEAN = (0.485, 0.456, 0.406)

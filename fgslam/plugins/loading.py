@@ -1,7 +1,7 @@
 """From `graph.plugins` entries (and factories given in Python) to the run's `PluginSet`, each plug-in with
 its own settings.
 
-A factory may declare `Settings`, a frozen dataclass of its keys (fgslam/settings.py: types, bounds, defaults,
+A factory may declare `Settings`, a frozen dataclass of its keys (fgslam/settings/__init__.py: types, bounds, defaults,
 `check`). They are read from `graph.<name>`, `name` being a built-in's short name or the factory's own name
 (`factory` of `package.module:factory`), and the factory is called as `factory(run, settings)`; one without
 `Settings` as `factory(run)`. `check_graph` reads them all when the config is loaded, so a bad plug-in key

@@ -18,7 +18,7 @@ depth, CachedPrior its index. kind="none" gives None: no prior, callers skip pri
 Kinds and their options (config section `mono`, see prior_from_config):
   pydnet          PyDNet++ TFLite; its raw output rises with depth, so it is returned as
                   disparity = 1/raw (measured on TUM, see pydnet.py). weights: the .tflite
-                  (default: fgslam/weights.py finds it).
+                  (default: fgslam/runtime/weights.py finds it).
   dpt             transformers DPTForDepthEstimation; weights: local dir or hub id;
   depth_anything  transformers Depth Anything. Options allow_download, output (see hf.py).
   files           per-frame .npy / 16-bit .png; options path, output, metric, png_scale.

@@ -21,6 +21,7 @@ from pathlib import Path
 import numpy as np
 
 from fgslam.errors import ConfigError, MissingFileError
+from fgslam.pixels import to_pixels
 
 from .base import VALUE_KINDS, MonoPrior, require_package
 
@@ -95,7 +96,7 @@ class TransformersDepthPrior(MonoPrior):
     def predict(self, image: np.ndarray, frame) -> np.ndarray:
         import torch
 
-        pixels = np.round(np.clip(image, 0.0, 1.0) * 255.0).astype(np.uint8)
+        pixels = to_pixels(image)
         inputs = self._processor(images=pixels, return_tensors="pt")
         with torch.no_grad():
             pred = self._model(pixel_values=inputs["pixel_values"].to(self._device)).predicted_depth

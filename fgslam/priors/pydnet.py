@@ -25,7 +25,7 @@ from pathlib import Path
 import numpy as np
 
 from fgslam.errors import ConfigError, MissingFileError
-from fgslam.weights import find_weights
+from fgslam.runtime.weights import find_weights
 
 from .base import MonoPrior, require_package, resize_image
 

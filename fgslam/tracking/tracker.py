@@ -19,7 +19,7 @@ import numpy as np
 import torch
 
 from factors import init_scale_shift
-from fgslam.consistency import consistency_count, neighbour_indices
+from fgslam.fusion.consistency import consistency_count, neighbour_indices
 from fgslam.geometry import interpolate_pose
 from fgslam.graph import Edge, KeyframeGraph, measure_edges
 from fgslam.graph.grid import grid_intrinsics

@@ -10,7 +10,7 @@ from fgslam.viz.recording import RerunLogger, make_logger
 
 
 class Recorder:
-    """`logger` fed from the run's objects; `timings()` gives the run's stage totals (fgslam/profiling.py)."""
+    """`logger` fed from the run's objects; `timings()` gives the run's stage totals (fgslam/runtime/profiling.py)."""
 
     def __init__(self, logger: RerunLogger, timings):
         self.logger, self.timings = logger, timings

@@ -20,9 +20,10 @@ import numpy as np
 
 from fgslam.errors import ConfigError
 from fgslam.export import MIN_OPACITY
+from fgslam.pixels import to_pixels
 from fgslam.rundir import RunDir
-from fgslam.sections import VizSettings
 from fgslam.settings import settings_from
+from fgslam.settings.sections import VizSettings
 
 # an ellipsoid's half axes in standard deviations: where a Gaussian's weight falls to exp(-2) = 0.14 of its
 # peak, about the extent a splat renderer shows of it
@@ -90,7 +91,7 @@ class RerunLogger:
         self.rec.log("world/camera", rr.Transform3D(translation=T_wc[:3, 3], mat3x3=T_wc[:3, :3]))
         self.rec.log("world/camera/image", rr.Pinhole(focal_length=[fx / s, fy / s], principal_point=[cx / s, cy / s],
                                                       resolution=[self.size[0] // s, self.size[1] // s]))
-        self.rec.log("world/camera/image", rr.Image((np.clip(self._small(image), 0, 1) * 255).astype(np.uint8)))
+        self.rec.log("world/camera/image", rr.Image(to_pixels(self._small(image))))
 
     def trajectory(self, index: int, positions: np.ndarray, gt_positions: np.ndarray | None = None) -> None:
         rr = self.rr
@@ -102,7 +103,7 @@ class RerunLogger:
     def keyframe(self, index: int, image: np.ndarray, fused, mono_depth: np.ndarray | None = None) -> None:
         rr = self.rr
         self._time(index)
-        self.rec.log("keyframes/image", rr.Image((np.clip(self._small(image), 0, 1) * 255).astype(np.uint8)))
+        self.rec.log("keyframes/image", rr.Image(to_pixels(self._small(image))))
         self.rec.log("keyframes/mv_depth", rr.DepthImage(self._small(fused.mv_depth)))
         self.rec.log("keyframes/proxy_depth", rr.DepthImage(self._small(fused.depth)))
         self.rec.log("keyframes/count", rr.Image(self._small(fused.count).astype(np.uint8)))

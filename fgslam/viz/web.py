@@ -25,7 +25,7 @@ import numpy as np
 
 from fgslam.data import dataset_from_config
 from fgslam.errors import UsageError
-from fgslam.evaluate import check_run_dir
+from fgslam.eval.run import check_run_dir
 from fgslam.pixels import to_pixels
 from fgslam.rundir import RunDir, RunDirError
 

@@ -14,6 +14,8 @@ from dataclasses import dataclass
 
 import torch
 
+from mapping.quaternion import quat_to_matrix
+
 LOW_PASS_DILATION = 0.3   # pixels^2 added to the 2D covariance
 JACOBIAN_CLAMP = 1.3      # x/z, y/z are clamped to this multiple of the image's half-extent
 SIGMA_EXTENT = 3.0        # screen-space radius used for tile binning, in standard deviations
@@ -34,16 +36,6 @@ class Projection:
     radii: torch.Tensor
 
 
-def quat_to_rotmat(quats: torch.Tensor) -> torch.Tensor:
-    """(N,4) wxyz quaternions (normalised here) -> (N,3,3) rotation matrices."""
-    w, x, y, z = torch.nn.functional.normalize(quats, dim=-1).unbind(-1)
-    return torch.stack([
-        1 - 2 * (y * y + z * z), 2 * (x * y - w * z), 2 * (x * z + w * y),
-        2 * (x * y + w * z), 1 - 2 * (x * x + z * z), 2 * (y * z - w * x),
-        2 * (x * z - w * y), 2 * (y * z + w * x), 1 - 2 * (x * x + y * y),
-    ], dim=-1).reshape(-1, 3, 3)
-
-
 def project_gaussians(means, quats, scales, viewmat, intrinsics, width, height, near, far) -> Projection:
     fx, fy, cx, cy = (float(v) for v in intrinsics)
     rot_cw = viewmat[:3, :3].to(means.dtype)
@@ -55,7 +47,7 @@ def project_gaussians(means, quats, scales, viewmat, intrinsics, width, height, 
         indices = _touching_rows(points_cam, scales, intrinsics, width, height, near, far)
     x, y, z = points_cam[indices].unbind(-1)
 
-    rs = quat_to_rotmat(quats[indices]) * scales[indices][:, None, :]          # R S
+    rs = quat_to_matrix(quats[indices]) * scales[indices][:, None, :]          # R S
     cov_cam = rot_cw @ (rs @ rs.transpose(1, 2)) @ rot_cw.T
 
     tx = z * torch.clamp(x / z, -lim_x_neg, lim_x_pos)

@@ -5,7 +5,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from fgslam.rundir import RunDir
-from fgslam.runio import atomic_path, write_text
+from fgslam.runtime.files import atomic_path, write_text
 
 
 def plot_trajectory(path: Path, aligned) -> None:

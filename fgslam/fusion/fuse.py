@@ -3,14 +3,14 @@
 Per pixel of keyframe i, blend the multi-view depth D_mv (the tracker's inverse depths, upsampled
 to mapping resolution) with the scale-aligned monocular prior by how many neighbouring keyframes
 agree with D_mv: w_mv = n_i / N_key, D = w_mv * D_mv + (1 - w_mv) * D_mono. The count comes from
-`fgslam.consistency` (the same code that splits DSPO's high/low-error pixels).
+`fgslam.fusion.consistency` (the same code that splits DSPO's high/low-error pixels).
 
 Modes (config `fusion.mode`): `confidence` (the paper), `splatslam` (hard switch: multi-view where
 n >= 2, else mono), `mv` (multi-view where n >= 2, the rest masked), `mono` (scaled prior only).
 
 Prior alignment (config `fusion.prior_align`, shared by every mode that uses the prior): `global`
 is DSPO's one (theta, gamma) per keyframe; `local` (the default) also rescales the prior by a smooth
-field fitted to the multi-view depth on pixels with n >= 2 (`fgslam.fusion_align`), because the
+field fitted to the multi-view depth on pixels with n >= 2 (`fgslam.fusion.align`), because the
 global fit leaves the prior's low-frequency warp, which is most of its error where it takes over.
 
 Weights of `confidence` (config `fusion.weights`): `linear` is the paper's w_mv = n / N_key;
@@ -33,9 +33,9 @@ import cv2
 import numpy as np
 import torch
 
-from fgslam.consistency import consistency_count
 from fgslam.errors import ConfigError
-from fgslam.fusion_align import locally_aligned
+from fgslam.fusion.align import locally_aligned
+from fgslam.fusion.consistency import consistency_count
 from fgslam.settings import bounded
 
 Mode = Literal["confidence", "splatslam", "mv", "mono"]
@@ -256,7 +256,7 @@ def blend(mode: str, mv_depth: np.ndarray, mono_depth: np.ndarray | None, count:
 
 def count_agreement(mv_depth: np.ndarray, pose: np.ndarray, neighbour_depths: list[np.ndarray],
                     neighbour_poses: list[np.ndarray], intrinsics, eta: float) -> tuple[np.ndarray, int]:
-    """n_i(p) and N_key for numpy inputs (see `fgslam.consistency.consistency_count`)."""
+    """n_i(p) and N_key for numpy inputs (see `fgslam.fusion.consistency.consistency_count`)."""
     if not neighbour_depths:
         return np.zeros(mv_depth.shape, np.int64), 0
     count, n_key = consistency_count(
@@ -293,7 +293,7 @@ def aligned_prior(inputs: FusionInputs, align: str) -> np.ndarray | None:
 
     `global`: DSPO's (theta, gamma) when the tracker fitted them, else a least-squares fit against
     the multi-view depth. `local`: that, then rescaled by a smooth field fitted to the multi-view
-    depth on the pixels with n >= 2 (`fgslam.fusion_align`)."""
+    depth on the pixels with n >= 2 (`fgslam.fusion.align`)."""
     if align not in ALIGNMENTS:
         raise ConfigError(f"fusion.prior_align must be one of {', '.join(ALIGNMENTS)}, got '{align}'")
     if inputs.prior_depth is None:
@@ -332,7 +332,7 @@ def _grid_prior_depth(kf, stride: int, height: int, width: int) -> np.ndarray | 
 def prior_stability(graph, k: int, neighbours: list[int], stride: int, camera, eta: float) -> np.ndarray | None:
     """(H, W) fraction of `neighbours` whose aligned prior agrees with keyframe k's own at each pixel.
 
-    The consistency count of `fgslam.consistency` run on the priors instead of the multi-view depths
+    The consistency count of `fgslam.fusion.consistency` run on the priors instead of the multi-view depths
     (the tracker keeps every keyframe's prior on the grid, so no network runs again); None when k or
     all of its neighbours lack a prior."""
     h, w = camera.height, camera.width

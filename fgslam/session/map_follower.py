@@ -2,7 +2,7 @@
 
 A keyframe is mapped (its proxy depth fused, then `Mapper.add_keyframe` and `optimize`) once the keyframes its
 fusion neighbours need (the largest positive offset in `fusion.neighbours`) exist, or at the end; with
-`pipeline.mode: async` on the mapping thread (fgslam/mapping_worker.py) while tracking goes on. Before each
+`pipeline.mode: async` on the mapping thread (fgslam/session/mapping_worker.py) while tracking goes on. Before each
 mapping step the map follows the graph (`follow`): the graph counts every change of a keyframe's geometry in
 its revision, so only the mapped keyframes whose revision has changed since the last look are compared with
 what the map was built from. Their Gaussians are deformed (`Mapper.update_keyframes`), and the views the change
@@ -19,13 +19,13 @@ import torch
 
 from fgslam.backend.settings import BackendSettings
 from fgslam.console import stage
-from fgslam.fusion import FusedDepth, FusionSettings, proxy_depths
+from fgslam.fusion.fuse import FusedDepth, FusionSettings, proxy_depths
 from fgslam.geometry import rotation_angle_deg
-from fgslam.heap import release_freed
-from fgslam.mapping_worker import MappingWorker
-from fgslam.sections import PipelineSettings
+from fgslam.runtime.heap import release_freed
+from fgslam.runtime.stop import STOP
+from fgslam.session.mapping_worker import MappingWorker
 from fgslam.settings import settings_from
-from fgslam.stop import STOP
+from fgslam.settings.sections import PipelineSettings
 from fgslam.tracking.settings import TrackerSettings
 from mapping.config import MapperConfig
 

@@ -23,7 +23,7 @@ from pathlib import Path
 
 from fgslam.config_files import dump, saved_config
 from fgslam.errors import FgslamError, one_line
-from fgslam.runio import write_json, write_text
+from fgslam.runtime.files import write_json, write_text
 
 
 class _Entry:
@@ -42,7 +42,7 @@ class RunDir:
     around it) writes into it, and one reader and one writer per structured file. Writes are atomic."""
 
     config = _Entry("config.yaml")              # the resolved config
-    run_info = _Entry("run_info.json")          # status, timings, counters (fgslam/outputs.py)
+    run_info = _Entry("run_info.json")          # status, timings, counters (fgslam/rundir/outputs.py)
     log = _Entry("run.log")
     trajectory = _Entry("trajectory.txt")       # TUM format, every input frame
     keyframes = _Entry("keyframes.txt")         # TUM format, the keyframes

@@ -21,7 +21,7 @@ import numpy as np
 
 from fgslam.console import LOG
 from fgslam.data.errors import DatasetError
-from fgslam.stop import STOP
+from fgslam.runtime.stop import STOP
 
 
 class Clock:
@@ -76,7 +76,7 @@ class NewestOnly:
     index (an item is `(index, ...)`) appended to `dropped`. An error of `source` is raised where the next
     item is asked for; `close()` ends the reading after the item it is waiting for (then `source.close()`)."""
 
-    POLL_S = 0.1     # how often a wait for the next item looks for a stop request (fgslam/stop.py)
+    POLL_S = 0.1     # how often a wait for the next item looks for a stop request (fgslam/runtime/stop.py)
 
     def __init__(self, source: Iterator, dropped: list[int]):
         self._source, self._dropped = source, dropped

@@ -1,6 +1,6 @@
 """Forward-motion scenes for `fgslam synth --path corridor | street`: a camera walking down a corridor or
 driving along a street, at a given speed per frame, through geometry rendered with the room's materials
-and renderer (fgslam/synth.py), so the footage users bring most (moving into the scene) has exact GT.
+and renderer (fgslam/data/synth.py), so the footage users bring most (moving into the scene) has exact GT.
 
 World frame as in the room: z up, the camera travels along +y. The scenes extend past the end of the
 path by their far distance, so the last frame still looks into geometry.
@@ -11,8 +11,8 @@ from pathlib import Path
 
 import numpy as np
 
+from fgslam.data.synth import DEFAULT_FOCAL, box, noise_lattice, random_material, write_sequence
 from fgslam.errors import UsageError
-from fgslam.synth import DEFAULT_FOCAL, box, noise_lattice, random_material, write_sequence
 
 PATHS = ("corridor", "street")
 DEFAULT_SPEED = {"corridor": 0.05, "street": 0.5}
@@ -119,7 +119,7 @@ def forward_path(path: str, frames: int, speed: float) -> np.ndarray:
 
 def generate_forward(out_dir, path: str = "corridor", frames: int = 60, speed: float | None = None, size=(320, 240),
                      seed: int = 0, progress: bool = False, focal: float = DEFAULT_FOCAL) -> Path:
-    """Render `path` at `speed` m per frame (default `DEFAULT_SPEED`) into ``out_dir`` (fgslam.synth.write_sequence)."""
+    """Render `path` at `speed` m per frame (default `DEFAULT_SPEED`) into ``out_dir`` (`write_sequence`)."""
     speed = DEFAULT_SPEED[path] if speed is None else float(speed)
     poses = forward_path(path, frames, speed)
     return write_sequence(out_dir, build_forward_scene(path, seed, frames * speed), poses, size, progress, focal)

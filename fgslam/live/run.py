@@ -8,9 +8,9 @@ as it is known; `finish()` then runs the closing stages of `fgslam run` (without
             break
     session = run.finish()                   # final BA, the rest of the map; session.result: the trajectory
 
-It is the loop `fgslam run` runs (fgslam/session.py), fed one frame at a time and never asked how many will
+It is the loop `fgslam run` runs (fgslam/session/__init__.py), fed one frame at a time and never asked how many will
 come. With `pipeline.realtime` the frames come at their own pace and the ones tracking has no time for are
-dropped (fgslam/realtime.py). `fgslam.session.stream(cfg, dataset)` is the same run over a dataset, to its end.
+dropped (fgslam/live/realtime.py). `fgslam.session.stream(cfg, dataset)` is the same run over a dataset, to its end.
 """
 from __future__ import annotations
 
@@ -20,9 +20,9 @@ from dataclasses import dataclass
 import numpy as np
 
 from fgslam.errors import ConfigError
-from fgslam.realtime import Clock, dataset_frames
+from fgslam.live.realtime import Clock, dataset_frames
+from fgslam.live.sources import live_source
 from fgslam.session import Session
-from fgslam.sources import live_source
 
 
 @dataclass(frozen=True)
@@ -46,7 +46,7 @@ class LiveRun:
 
     def __init__(self, cfg: dict, source, camera=None, progress: bool = False, flow=None, prior=None, plugins=(),
                  clock: Clock | None = None):
-        from fgslam.self_calibration import calibrate, given_record
+        from fgslam.tracking.self_calibration import calibrate, given_record
         if hasattr(source, "camera") and hasattr(source, "timestamps"):        # a Dataset
             dataset, intrinsics = calibrate(cfg, source, flow=flow, progress=progress)
             live = None

@@ -25,7 +25,7 @@ from tqdm import tqdm
 
 from fgslam.data.trajectory import write_tum_trajectory
 from fgslam.errors import UsageError
-from fgslam.runio import write_text
+from fgslam.runtime.files import write_text
 
 FPS = 30.0
 DEPTH_SCALE = 5000.0

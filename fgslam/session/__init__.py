@@ -1,13 +1,13 @@
 """One SLAM session: the streaming loop over the frontend, the backend, the map and the recording.
 
 `fgslam run` (`pipeline.run`: `Session(...)`, `process_frames()`, `finish()`), `fgslam.stream(cfg, source)`
-(fgslam/live.py: each frame's pose as soon as it is tracked) and `stream(cfg, dataset)` here (the same run to
+(fgslam/live/run.py: each frame's pose as soon as it is tracked) and `stream(cfg, dataset)` here (the same run to
 its end, no run directory) all run this loop. `track_frames()` feeds each frame (a dataset's, or what a realtime
-source delivers: fgslam/realtime.py) to the `Frontend` (fgslam/frontend.py); each new keyframe runs the `Backend`
-(none when `tracking.source` gives the poses) and goes to the `MapFollower` (fgslam/map_follower.py), which maps
+source delivers: fgslam/live/realtime.py) to the `Frontend` (frontend.py); each new keyframe runs the `Backend`
+(none when `tracking.source` gives the poses) and goes to the `MapFollower` (map_follower.py), which maps
 it and keeps the map following the keyframe graph (fgslam/graph). `finish()` runs the final global BA, the last
-mapping and refinement, then writes the recording (fgslam/viz/recorder.py) and the outputs (fgslam/outputs.py,
-from `record()`); after a stop request (fgslam/stop.py) or a failure `write_partial()` writes what is finished.
+mapping and refinement, then writes the recording (fgslam/viz/recorder.py) and the outputs (fgslam/rundir/outputs.py,
+from `record()`); after a stop request (fgslam/runtime/stop.py) or a failure `write_partial()` writes what is finished.
 An `on_backend` observer sees the map in step with the geometry around every backend update (`BackendEvent`).
 """
 from __future__ import annotations
@@ -22,29 +22,29 @@ from tqdm import tqdm
 
 from fgslam.backend.settings import BackendSettings
 from fgslam.console import LOG, stage
-from fgslam.frontend import Frontend
-from fgslam.heap import limit_heaps, release_freed
-from fgslam.map_follower import BackendEvent, MapFollower, make_mapper
-from fgslam.profiling import FrameLog, StageTimes
-from fgslam.realtime import dataset_frames, report_dropped
+from fgslam.live.realtime import dataset_frames, report_dropped
 from fgslam.rundir import COMPLETE
-from fgslam.sections import PipelineSettings
+from fgslam.runtime.heap import limit_heaps, release_freed
+from fgslam.runtime.profiling import FrameLog, StageTimes
+from fgslam.runtime.stop import STOP
+from fgslam.session.frontend import Frontend
+from fgslam.session.map_follower import BackendEvent, MapFollower, make_mapper
 from fgslam.settings import settings_from
-from fgslam.stop import STOP
+from fgslam.settings.sections import PipelineSettings
 from fgslam.viz.recorder import make_recorder
 
 if TYPE_CHECKING:
     from fgslam.backend import BackendUpdate
     from fgslam.data.base import Frame
-    from fgslam.outputs import RunRecord
+    from fgslam.rundir.outputs import RunRecord
 
 
 def stream(cfg: dict, dataset, progress: bool = False, flow=None, prior=None, plugins=()) -> Session:
     """`dataset` through the whole streaming loop as `cfg` configures it (tracking, backend and, with
     `mapping.enabled`, the map), closed with the final stages but without writing a run directory:
     the library form of `fgslam run`, for benchmarks and tests. `session.result` is the trajectory.
-    `fgslam.stream` (fgslam/live.py) is the same run giving each frame's pose as soon as it is tracked."""
-    from fgslam.self_calibration import calibrate
+    `fgslam.stream` (fgslam/live/run.py) is the same run giving each frame's pose as soon as it is tracked."""
+    from fgslam.tracking.self_calibration import calibrate
     dataset, intrinsics = calibrate(cfg, dataset, flow=flow, progress=progress)
     session = Session(cfg, dataset, None, progress=progress, flow=flow, prior=prior, plugins=plugins,
                       intrinsics=intrinsics)
@@ -61,13 +61,13 @@ class Session:
         the map follows the frontend's changes before each backend run instead of at the next mapping step.
         `flow`, `prior` and `plugins` go to the `Frontend`; without a `run_dir` nothing is logged or cached
         (`finish` needs one, `complete` does not). `intrinsics`: how the camera's intrinsics were obtained
-        (fgslam/self_calibration.py; `run_info.json` keeps it); the dataset's camera must not be a guess."""
+        (fgslam/tracking/self_calibration.py; `run_info.json` keeps it); the dataset's camera must not be a guess."""
         limit_heaps()                    # before the mapping thread and the workers start allocating
         self.cfg, self.dataset, self.progress = cfg, dataset, progress
         self.run_dir = Path(run_dir) if run_dir is not None else None
         if dataset.camera.estimated:
             raise ValueError("Session: the dataset's intrinsics are a guess (data.intrinsics: auto); estimate them "
-                             "first (fgslam.self_calibration.calibrate)")
+                             "first (fgslam.tracking.self_calibration.calibrate)")
         self.pipeline = settings_from(cfg["pipeline"], PipelineSettings, "pipeline")
         self.intrinsics_record = intrinsics
         self.frontend = Frontend(cfg, dataset, run_dir, flow=flow, prior=prior, plugins=plugins)
@@ -87,7 +87,7 @@ class Session:
         self.last_update: BackendUpdate | None = None      # the newest backend update
         self.result = None                                 # TrackingResult, once complete() has run
         self.info: dict | None = None                      # run_info.json, once finish() has written it
-        self.dropped: list[int] = []                       # frames a realtime source had to drop (fgslam/realtime.py)
+        self.dropped: list[int] = []                       # frames a realtime source had to drop (live/realtime.py)
         self.frame_log = FrameLog()
         self.start = time.perf_counter()
 
@@ -116,8 +116,8 @@ class Session:
 
     def track_frames(self, frames: Iterable[Frame] | None = None, total: int | None = None) -> Iterator[Frame]:
         """Track each frame of `frames` in turn and yield it once it is tracked. `frames`: the dataset's `Frame`s
-        (each `index` its dataset index; fewer when a realtime source drops some: fgslam/realtime.py), default all
-        in order; `total` how many the source holds, None when it cannot know (a live source: fgslam/live.py)."""
+        (each `index` its dataset index; fewer when a realtime source drops some: fgslam/live/realtime.py), default all
+        in order; `total` how many the source holds, None when it cannot know (a live source: fgslam/live/run.py)."""
         if frames is None:
             frames, total = (self.dataset[i] for i in range(len(self.dataset))), len(self.dataset)
         frames, keyframes = iter(frames), self.graph.keyframes
@@ -192,7 +192,7 @@ class Session:
 
     def finish(self) -> None:
         """`complete`, then write the run directory (`run_info.json` status complete)."""
-        from fgslam.outputs import write_outputs
+        from fgslam.rundir.outputs import write_outputs
 
         if self.run_dir is None:
             raise RuntimeError("Session.finish: no run directory to write (Session(run_dir=None)); use complete()")
@@ -206,7 +206,7 @@ class Session:
         """After an interrupt or a failure: what is finished so far (trajectory of the frames tracked, map,
         proxy depths, recording) and `run_info.json` with `status`. Never raises: a part that cannot be
         written is logged and the others are still written."""
-        from fgslam.outputs import write_partial
+        from fgslam.rundir.outputs import write_partial
 
         self.stop_mapping()
         if self.info is not None:       # everything was written: only the evaluation did not end
@@ -227,7 +227,7 @@ class Session:
 
     def record(self) -> RunRecord:
         """What the outputs are written from, as the run stands now."""
-        from fgslam.outputs import RunRecord
+        from fgslam.rundir.outputs import RunRecord
 
         backend = self.backend.metrics() if self.backend is not None else {}
         follower, frontend = self.follower, self.frontend

@@ -18,10 +18,10 @@ from fgslam.eval import depth as depth_metrics
 from fgslam.eval.image import lpips_or_none, psnr, ssim
 from fgslam.eval.relative import relative_errors
 from fgslam.eval.trajectory import AlignmentError, align_trajectories, ate
-from fgslam.report import write_report
 from fgslam.rundir import COMPLETE, INTERRUPTED, RUNNING, RunDir, RunDirError, read_status
-from fgslam.sections import EvalSettings
+from fgslam.rundir.report import write_report
 from fgslam.settings import settings_from
+from fgslam.settings.sections import EvalSettings
 from mapping.config import MapperConfig
 
 METRIC_KEYS = ("ate_rmse_m", "ate_rmse_kf_m", "ate_static_m", "are_rmse_deg", "are_orient_rmse_deg", "rpe_trans_m_s",
@@ -217,7 +217,7 @@ def _masked_l1(est: np.ndarray, gt: np.ndarray, scale: float) -> float:
 
 
 def intrinsics_summary(record: dict | None) -> dict | None:
-    """How the run's intrinsics were obtained (fgslam/self_calibration.py), without the search's profiles."""
+    """How the run's intrinsics were obtained (fgslam/tracking/self_calibration.py), without the search's profiles."""
     if record is None:
         return None
     return {k: record[k] for k in ("source", "native", "determined", "uncertainty", "reason") if k in record}

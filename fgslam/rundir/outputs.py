@@ -4,7 +4,7 @@ The trajectory and keyframes in TUM format, the Gaussian map as a standard 3DGS 
 `map_state.npz` (scene scale, SH degree, per-keyframe exposure) that re-rendering it needs, a TSDF mesh, the
 proxy depths, sample renders, the rerun recording and `run_info.json` (timings and counters that
 `fgslam eval` cannot recompute). Each file is written atomically. The writers read a `RunRecord`: what a
-session has made (fgslam/session.py `Session.record`).
+session has made (fgslam/session/__init__.py `Session.record`).
 """
 from __future__ import annotations
 
@@ -18,9 +18,9 @@ import numpy as np
 
 from fgslam.console import LOG, stage
 from fgslam.pixels import to_pixels
-from fgslam.profiling import peak_rss_mb
 from fgslam.rundir import RunDir
-from fgslam.runio import atomic_path, save_npy
+from fgslam.runtime.files import atomic_path, save_npy
+from fgslam.runtime.profiling import peak_rss_mb
 
 SAMPLE_RENDERS = 6
 
@@ -36,7 +36,7 @@ class RunRecord:
     timestamps: np.ndarray          # of every dataset frame
     camera: object                  # fgslam.data.Camera of the frames' images
     mapper: object | None           # mapping.mapper.Mapper; None: tracking only
-    fused: dict                     # keyframe id -> fgslam.map_follower.KeptProxy
+    fused: dict                     # keyframe id -> fgslam.session.map_follower.KeptProxy
     close_recording: Callable[[], None] | None
     start: float                    # time.perf_counter() when the run started
     frames_done: int
@@ -48,8 +48,8 @@ class RunRecord:
     uninformative: list[int]
     backend: dict                   # Backend.metrics(); {} without a backend
     mono_simulated: bool
-    intrinsics: dict | None         # how the intrinsics were obtained (fgslam/self_calibration.py)
-    frame_log: object               # fgslam.profiling.FrameLog
+    intrinsics: dict | None         # how the intrinsics were obtained (fgslam/tracking/self_calibration.py)
+    frame_log: object               # fgslam.runtime.profiling.FrameLog
 
     @property
     def has_map(self) -> bool:
@@ -140,7 +140,7 @@ def write_mesh(record: RunRecord, run_dir: Path) -> None:
 def colorize(values: np.ndarray, vmin: float, vmax: float) -> np.ndarray:
     """uint8 BGR turbo colour map of `values` (0 stays black: invalid)."""
     scaled = np.clip((values - vmin) / max(vmax - vmin, 1e-12), 0, 1)
-    image = cv2.applyColorMap((scaled * 255).astype(np.uint8), cv2.COLORMAP_TURBO)
+    image = cv2.applyColorMap(to_pixels(scaled), cv2.COLORMAP_TURBO)
     image[values <= 0] = 0
     return image
 

@@ -19,7 +19,7 @@ import numpy as np
 
 from fgslam.data.base import AUTO, Camera, Frame, Preprocessor, check_distortion, check_intrinsics, check_size
 from fgslam.data.errors import DatasetError
-from fgslam.realtime import NewestOnly
+from fgslam.live.realtime import NewestOnly
 
 
 class LiveSequence:

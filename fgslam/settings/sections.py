@@ -17,7 +17,7 @@ from typing import Literal
 from fgslam.backend.settings import BackendSettings
 from fgslam.data.settings import DataSettings
 from fgslam.errors import ConfigError
-from fgslam.fusion import FusionSettings
+from fgslam.fusion.fuse import FusionSettings
 from fgslam.plugins.loading import check_graph
 from fgslam.priors import MonoSettings
 from fgslam.settings import bounded, settings_from
@@ -36,7 +36,7 @@ class RunSettings:
 
 @dataclass(frozen=True)
 class PipelineSettings:
-    """`pipeline:` (fgslam/pipeline.py, fgslam/session.py)."""
+    """`pipeline:` (fgslam/pipeline.py, fgslam/session/__init__.py)."""
 
     refine: bool
     mode: Literal["sequential", "async"]
@@ -70,7 +70,7 @@ class VizSettings:
 
 @dataclass(frozen=True)
 class EvalSettings:
-    """`eval:` (fgslam/evaluate.py)."""
+    """`eval:` (fgslam/eval/run.py)."""
 
     align: Literal["sim3", "se3", "none"]
     max_diff: float = bounded(gt=0.0)

@@ -5,7 +5,7 @@ import queue
 import threading
 
 from fgslam.errors import one_line
-from fgslam.stop import STOP, Interrupted
+from fgslam.runtime.stop import STOP, Interrupted
 
 
 class MappingWorker:
@@ -13,7 +13,7 @@ class MappingWorker:
 
     Tracking goes on while the map is optimised, as in the paper's two threads; an exception in
     the worker is re-raised in the caller at the next `submit` or at `close`. After a stop request
-    (`fgslam.stop`) the job in progress ends at its next step and the queued ones are dropped: the
+    (`fgslam.runtime.stop`) the job in progress ends at its next step and the queued ones are dropped: the
     caller's thread stops at its own next check.
     """
 

@@ -1,0 +1,1 @@
+"""Live use: `fgslam.stream` (`run`), its frame sources (`sources`) and realtime pacing (`realtime`)."""
