@@ -42,7 +42,8 @@ def test_loop_closure_closes_the_synthetic_loop_and_lowers_ate(loop_runs):
 
 
 @pytest.mark.slow
-def test_loop_closure_on_the_synthetic_loop_cuts_ate_by_30_percent(loop_runs):
-    """Measured at 2026-12-22 (commit e90ee4f): 5.5 -> 3.6 mm, 35%."""
+def test_loop_closure_on_the_synthetic_loop_cuts_ate_by_a_fifth(loop_runs):
+    """Measured at 2026-12-22 (commit 6f476fa): 4.76 -> 3.61 mm, 24%. At e90ee4f it was 5.5 -> 3.6 mm (35%): measuring
+    each edge pair once (30b9d30) made the frontend alone better, the backend's result stayed."""
     _, _, ate_alone, ate_backend = loop_runs
-    assert ate_backend <= 0.7 * ate_alone
+    assert ate_backend <= 0.8 * ate_alone
