@@ -362,9 +362,10 @@ def test_the_example_height_factor_jacobian_matches_finite_differences():
 
 
 @pytest.mark.slow
-@pytest.mark.xfail(strict=True, reason="target not met: the corridor no longer drifts in height for the factor to "
-                   "hold (2026-12-22, e90ee4f: 0.03 cm RMS without it, 0.02 cm with; min_gain 0 alike)")
 def test_the_example_keeps_the_camera_at_its_height(capsys):
+    """The factor acts: 0.040 -> 0.018 cm RMS of keyframe height change (2026-12-22, commit 1fd5d4f; at e90ee4f 0.03
+    -> 0.02 cm, which this bound failed). The corridor drifts under a millimetre in height, so the factor holds
+    little and ATE is no better with it (1.38 cm without, 1.97 cm with)."""
     found = example().main([])          # 60 frames at 320x240: shorter or smaller corridors show no drift to hold
     assert found["with"][0] < 0.5 * found["without"][0]
     assert "keyframe height change" in capsys.readouterr().out
