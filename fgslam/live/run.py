@@ -69,6 +69,7 @@ class LiveRun:
             self._frames, self._total = live.frames(cfg["pipeline"]["realtime"], self.session.dropped), None
         self._live = live
         self._reported: dict[int, np.ndarray] = {}       # keyframe id -> the pose last reported
+        self._seen: dict[int, int] = {}                  # keyframe id -> its revision when last compared
         self._finished = False
 
     @property
@@ -95,9 +96,13 @@ class LiveRun:
             pose = tracker.latest_pose()
             corrections = {}
             for kf in keyframes:
+                if self._seen.get(kf.id) == kf.revision:      # untouched since it was last compared
+                    continue
                 if kf.frame == frame.index:
                     self._reported[kf.id] = pose.copy()
-                elif kf.id not in self._reported or not np.array_equal(self._reported[kf.id], kf.pose):
+                    continue
+                self._seen[kf.id] = kf.revision
+                if kf.id not in self._reported or not np.array_equal(self._reported[kf.id], kf.pose):
                     self._reported[kf.id] = kf.pose.copy()
                     corrections[kf.frame] = kf.pose.copy()
         return FrameResult(frame.index, frame.timestamp, pose, keyframes[-1].frame == frame.index, corrections)
