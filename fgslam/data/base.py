@@ -21,6 +21,11 @@ from fgslam.pixels import from_pixels
 LOG = logging.getLogger(__name__)
 
 
+CORNER_PIXEL_CENTRE = 0.5
+"""Where pixel (0, 0)'s centre is for COLMAP, nerfstudio, gsplat and the rasterizer, whose image corner is (0, 0):
+fgslam's `Camera` (and OpenCV) put it at (0, 0), so their cx, cy are this much larger."""
+
+
 @dataclass(frozen=True)
 class Camera:
     """Pinhole intrinsics of an image of ``width`` x ``height`` pixels (pixel centres at integers).

@@ -10,7 +10,15 @@ from pathlib import Path
 import numpy as np
 import yaml
 
-from fgslam.data.base import Calibration, Camera, Distortion, check_distortion, check_model, read_camera_yaml
+from fgslam.data.base import (
+    CORNER_PIXEL_CENTRE,
+    Calibration,
+    Camera,
+    Distortion,
+    check_distortion,
+    check_model,
+    read_camera_yaml,
+)
 from fgslam.data.errors import DatasetError
 from fgslam.data.trajectory import read_lines
 
@@ -24,8 +32,6 @@ COLMAP_MODELS = {
     "OPENCV": ("fx fy cx cy k1 k2 p1 p2", lambda fx, fy, cx, cy, *k: ((fx, fy, cx, cy), "pinhole", k)),
     "OPENCV_FISHEYE": ("fx fy cx cy k1 k2 k3 k4", lambda fx, fy, cx, cy, *k: ((fx, fy, cx, cy), "fisheye", k)),
 }
-COLMAP_PIXEL_CENTRE = 0.5
-"""COLMAP's image corner is (0, 0), so pixel centres sit at half-integers; fgslam's (and OpenCV's) at integers."""
 
 KALIBR_DISTORTIONS = {"radtan": "pinhole", "radial-tangential": "pinhole", "plumb_bob": "pinhole",
                       "equidistant": "fisheye", "none": None}
@@ -113,7 +119,7 @@ def read_colmap_cameras(path: Path) -> Calibration:
     (fx, fy, cx, cy), model, coefficients = COLMAP_MODELS[name][1](*params)
     if fx <= 0 or fy <= 0:
         raise DatasetError(f"{path}:{number}: focal lengths must be positive, got {fx}, {fy}")
-    camera = Camera(fx, fy, cx - COLMAP_PIXEL_CENTRE, cy - COLMAP_PIXEL_CENTRE, width, height)
+    camera = Camera(fx, fy, cx - CORNER_PIXEL_CENTRE, cy - CORNER_PIXEL_CENTRE, width, height)
     return Calibration(camera, check_distortion(coefficients, f"{path}:{number}", model), f"{path}:{number}")
 
 

@@ -15,7 +15,7 @@ import numpy as np
 
 from fgslam.console import LOG, stage
 from fgslam.data import Camera, DatasetError
-from fgslam.data.base import CROP_WARNING
+from fgslam.data.base import CORNER_PIXEL_CENTRE, CROP_WARNING
 from fgslam.rundir.outputs import to_bgr8, write_image
 
 RESOLUTIONS = ("run", "native")
@@ -33,7 +33,7 @@ class Window:
 
 def pixel_corner_intrinsics(camera: Camera) -> tuple[float, float, float, float]:
     """(fx, fy, cx, cy) with pixel (u, v)'s centre at (u + 0.5, v + 0.5): COLMAP's, nerfstudio's, gsplat's."""
-    return camera.fx, camera.fy, camera.cx + 0.5, camera.cy + 0.5
+    return camera.fx, camera.fy, camera.cx + CORNER_PIXEL_CENTRE, camera.cy + CORNER_PIXEL_CENTRE
 
 
 def centred_window(camera: Camera) -> Window:
