@@ -49,7 +49,7 @@ class FlowEstimator(ABC):
         With ``fb_check`` each direction is the other's consistency check, so the pair costs two flow
         estimates where two calls cost four: the graph measures most edges in both directions."""
         img1, img2, init_forward = self._check_inputs(img1, img2, init_forward)
-        _, _, init_backward = self._check_inputs(img2, img1, init_backward)
+        init_backward = self._check_init(init_backward, img2.shape[:2])
         forward = self._estimate(img1, img2, init_forward)
         backward = self._estimate(img2, img1, init_backward)
         check_forward, check_backward = (backward, forward) if self.fb_check else (None, None)
@@ -71,14 +71,17 @@ class FlowEstimator(ABC):
             arrays.append(np.ascontiguousarray(image, dtype=np.float32))
         if arrays[0].shape != arrays[1].shape:
             raise ValueError(f"{self.name} flow: img1 {arrays[0].shape} and img2 {arrays[1].shape} differ in size")
-        if init_flow is not None:
-            init_flow = np.asarray(init_flow, dtype=np.float32)
-            if init_flow.shape != arrays[0].shape[:2] + (2,):
-                raise ValueError(f"{self.name} flow: init_flow must be {arrays[0].shape[:2] + (2,)}, "
-                                 f"got {init_flow.shape}")
-            if not np.all(np.isfinite(init_flow)):
-                raise ValueError(f"{self.name} flow: init_flow has non-finite values")
-        return arrays[0], arrays[1], init_flow
+        return arrays[0], arrays[1], self._check_init(init_flow, arrays[0].shape[:2])
+
+    def _check_init(self, init_flow, shape):
+        if init_flow is None:
+            return None
+        init_flow = np.asarray(init_flow, dtype=np.float32)
+        if init_flow.shape != shape + (2,):
+            raise ValueError(f"{self.name} flow: init_flow must be {shape + (2,)}, got {init_flow.shape}")
+        if not np.all(np.isfinite(init_flow)):
+            raise ValueError(f"{self.name} flow: init_flow has non-finite values")
+        return init_flow
 
 
 class ResidualNetworkFlow(FlowEstimator):

@@ -21,7 +21,7 @@ def measure_edge(graph: KeyframeGraph, flow, i: int, j: int, border: int = 0) ->
 def measure_edges(graph: KeyframeGraph, flow, pairs, border: int = 0) -> list[Edge]:
     """`measure_edge` for every pair; a pair wanted in both directions is measured once as a pair
     (`FlowEstimator.pair`), each direction the other's consistency check: half the flow estimates."""
-    wanted = list(dict.fromkeys(pairs))
+    wanted = dict.fromkeys(pairs)          # in order, without repeats
     done: dict[tuple[int, int], Edge] = {}
     for i, j in wanted:
         if (i, j) in done:

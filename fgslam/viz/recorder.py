@@ -6,7 +6,7 @@ from __future__ import annotations
 import torch
 
 from fgslam.eval.trajectory import gt_positions_on
-from fgslam.viz.recording import RerunLogger, make_logger
+from fgslam.viz.recording import RerunLogger, make_logger, most_opaque
 
 
 class Recorder:
@@ -26,10 +26,12 @@ class Recorder:
     def keyframe_mapped(self, kf, fused, mapper, pose) -> None:
         """Keyframe `kf` mapped at `pose` from its proxy depth `fused` (from the thread that owns the mapper)."""
         self.logger.keyframe(kf.frame, kf.image, fused, fused.mono_depth)
-        with torch.no_grad():
-            g = mapper.model.activated()
+        with torch.no_grad():       # only the rows the recording keeps are copied and coloured
+            opacities = torch.sigmoid(mapper.model.params["opacity_logits"]).numpy()
+            rows = torch.from_numpy(most_opaque(opacities, self.logger.max_points))
+            g = mapper.model.activated(rows)
             gaussians = [t.numpy() for t in (g.means, g.scales, g.quats, g.opacities)]
-            colors = mapper.model.colors(torch.from_numpy(pose[:3, 3]).float()).numpy()
+            colors = mapper.model.colors(torch.from_numpy(pose[:3, 3]).float(), rows=rows).numpy()
         self.logger.map(kf.frame, *gaussians, colors)
 
     def final(self, result, dataset) -> None:
