@@ -49,7 +49,7 @@ def saved_config(path: Path) -> dict:
     """A run's config.yaml, with base.yaml's value for every key it lacks: a run written before a key existed
     reads as if it had had the key's default (a file that is not a mapping comes back as it is, for the caller to
     refuse)."""
-    saved = yaml.safe_load(Path(path).read_text())
+    saved = parse_yaml(Path(path).read_text())         # YAML 1.2 booleans, as every config is read
     return _with_defaults(read_yaml(CONFIG_DIR / "base.yaml"), saved) if isinstance(saved, dict) else saved
 
 
