@@ -27,6 +27,11 @@ class MissingFileError(FgslamError, FileNotFoundError):
     """A file or folder that a key, flag or argument names and that is not there."""
 
 
+def first_line(error: BaseException) -> str:
+    """The first line of a library's error message (its type when it has none), to quote inside one of ours."""
+    return (str(error).splitlines() or [type(error).__name__])[0]
+
+
 def one_line(error: BaseException) -> str:
     """An error as one line of a message or a record: its type and its text with the line breaks folded."""
     text = " ".join(str(error).split())

@@ -16,6 +16,7 @@ import numpy as np
 
 from fgslam.data.base import Camera, Dataset, check_distortion, resolve_camera
 from fgslam.data.errors import DatasetError
+from fgslam.errors import first_line
 
 LOG = logging.getLogger(__name__)
 
@@ -46,8 +47,7 @@ def open_bag(path: Path):
         with AnyReader([path], default_typestore=get_typestore(Stores.ROS2_HUMBLE)) as reader:
             yield reader
     except (AnyReaderError, Ros1Error, Ros2Error, FileNotFoundError) as error:
-        message = (str(error).splitlines() or [type(error).__name__])[0]
-        raise DatasetError(f"{path}: cannot read the bag ({message})") from None
+        raise DatasetError(f"{path}: cannot read the bag ({first_line(error)})") from None
 
 
 def check_topic(value, key: str) -> str | None:

@@ -15,14 +15,11 @@ import numpy as np
 from fgslam.data.base import Dataset, resolve_camera
 from fgslam.data.errors import DatasetError
 from fgslam.data.folder import default_camera, groundtruth_poses
+from fgslam.errors import first_line
 
 LOG = logging.getLogger(__name__)
 
 VIDEO_SUFFIXES = {".mp4", ".avi", ".mov", ".mkv", ".webm", ".m4v", ".mpg", ".mpeg"}
-
-
-def first_line(error: Exception) -> str:
-    return (str(error).splitlines() or [type(error).__name__])[0]
 
 
 def quarter_turn(matrix: np.ndarray, path: Path) -> np.ndarray:
